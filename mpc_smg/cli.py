@@ -1,0 +1,183 @@
+"""The ``smg`` command. Every user error exits with status 2 and one line on stderr."""
+
+from __future__ import annotations
+
+import functools
+import sys
+from collections.abc import Callable
+from datetime import datetime
+from pathlib import Path
+from typing import Annotated, Any, TypeVar
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from mpc_smg.errors import SmgError
+
+__all__ = ["app", "main"]
+
+app = typer.Typer(add_completion=False, no_args_is_help=True,
+                  help="Safe and live multi-robot navigation in constrained spaces.")
+bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks: figures and ratios, side by side.")
+app.add_typer(bench_app, name="bench")
+console = Console()
+err_console = Console(stderr=True)
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def user_errors(func: F) -> F:
+    """Turn our own errors into one line on stderr and exit status 2 (no traceback)."""
+
+    @functools.wraps(func)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return func(*args, **kwargs)
+        except (SmgError, FileExistsError) as exc:
+            err_console.print(f"error: {exc}", markup=False, highlight=False, soft_wrap=True)
+            raise typer.Exit(2) from None
+
+    return wrapper  # type: ignore[return-value]
+
+
+def _progress() -> Progress:
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                    TimeElapsedColumn(), console=err_console, transient=True)
+
+
+@app.command("scenarios")
+@user_errors
+def scenarios_cmd() -> None:
+    """List the built-in scenarios and perturbation suites."""
+    from mpc_smg.scenarios import list_scenarios, list_suites
+
+    table = Table("name", "description", title="scenarios")
+    for name, desc in list_scenarios():
+        table.add_row(name, desc)
+    console.print(table)
+    suites = Table("suite", "configurations", title="suites")
+    for name, count in list_suites():
+        suites.add_row(name, str(count))
+    console.print(suites)
+
+
+@app.command("run")
+@user_errors
+def run_cmd(
+    scenario: Annotated[str, typer.Argument(help="Built-in name or YAML file.")] = "doorway",
+    controller: Annotated[str, typer.Option(help="Controller name.")] = "mpc-cbf",
+    params: Annotated[Path | None, typer.Option(help="Parameter file (YAML/JSON).")] = None,
+    backend: Annotated[str | None, typer.Option(help="NLP back-end of the experts.")] = None,
+    out: Annotated[Path | None, typer.Option(help="Run folder (default runs/NAME-TIME).")] = None,
+    animate: Annotated[bool, typer.Option(help="Also write an animated GIF.")] = False,
+) -> None:
+    """Run one closed-loop episode and write a run folder."""
+    from mpc_smg.controllers import make_controller, read_params_for
+    from mpc_smg.metrics import compute_metrics
+    from mpc_smg.plots import animate as write_gif
+    from mpc_smg.plots import plot_barrier_values, plot_speed_profiles, plot_trajectories
+    from mpc_smg.reference import desired_paths
+    from mpc_smg.runio import staged_folder, write_rollout
+    from mpc_smg.scenarios import get_scenario
+    from mpc_smg.sim import simulate
+    from mpc_smg.solvers import DEFAULT_BACKEND
+
+    scen = get_scenario(scenario)
+    param_obj = read_params_for(controller, params) if params is not None else None
+    chosen_backend = backend or DEFAULT_BACKEND
+    ctrls = [make_controller(controller, param_obj, backend=chosen_backend)
+             for _ in range(scen.n_agents)]
+    target = out or Path("runs") / f"{scen.name}-{controller}-{datetime.now():%Y%m%d-%H%M%S}"
+    with staged_folder(target) as folder:
+        with _progress() as bar:
+            task = bar.add_task(f"{scen.name} / {controller}", total=scen.n_steps)
+            rollout = simulate(scen, ctrls, progress=lambda t, n: bar.update(task, completed=t))
+        refs = desired_paths(scen)
+        metrics = compute_metrics(rollout, refs)
+        write_rollout(folder, rollout, metrics)
+        plot_trajectories(rollout, folder / "trajectories.png", desired_paths=refs)
+        plot_speed_profiles(rollout, folder / "speed_profiles.png")
+        plot_barrier_values(rollout, folder / "barrier_values.png")
+        if animate:
+            write_gif(rollout, folder / "animation.gif")
+    console.print(_metrics_table(metrics.to_json_dict(), f"{scen.name} / {controller}"))
+    console.print(f"run folder: {target}")
+
+
+def _metrics_table(m: dict[str, Any], title: str) -> Table:
+    def fmt(x: Any, unit: str = "") -> str:
+        if x is None:
+            return "n/a"
+        if isinstance(x, bool):
+            return "yes" if x else "no"
+        return f"{x:.4g}{unit}" if isinstance(x, float) else f"{x}{unit}"
+
+    outcome = next((k for k in ("success", "collision", "deadlock", "timeout") if m[k]), "?")
+    table = Table("metric", "value", title=title)
+    table.add_row("outcome", outcome)
+    table.add_row("makespan", fmt(m["makespan"], " s"))
+    table.add_row("delta_v", fmt(m["delta_v"], " m/s"))
+    table.add_row("delta_path", fmt(m["delta_path"], " m"))
+    table.add_row("cycle time median / p95",
+                  f"{fmt(m['cycle_time_ms']['median'])} / {fmt(m['cycle_time_ms']['p95'])} ms")
+    table.add_row("set-up time", fmt(m["setup_time_s"], " s"))
+    table.add_row("fallback steps", fmt(m["fallback_steps"]))
+    clear = [a["min_clearance"] for a in m["per_agent"] if a["min_clearance"] is not None]
+    table.add_row("min clearance", fmt(min(clear), " m") if clear else "n/a")
+    return table
+
+
+@bench_app.command("expert")
+@user_errors
+def bench_expert_cmd(
+    scenario: Annotated[str, typer.Option(help="Built-in name or YAML file.")] = "doorway",
+    controllers: Annotated[str, typer.Option(help="Comma-separated controllers.")] = "mpc-cbf",
+    backends: Annotated[str, typer.Option(help="Comma-separated NLP back-ends.")] = (
+        "fatrop,ipopt,do-mpc"),
+    horizon: Annotated[int, typer.Option(help="Plan steps.")] = 10,
+) -> None:
+    """Per-step solve time of each expert back-end on one scenario (set-up apart)."""
+    from mpc_smg.bench import bench_expert
+    from mpc_smg.controllers import PARAMS
+    from mpc_smg.scenarios import get_scenario
+
+    scen = get_scenario(scenario)
+    table = Table("controller", "back-end", "median ms", "p95 ms", "x fastest", "set-up s",
+                  "fallback share", "note", title=f"{scen.name}, horizon {horizon}")
+    for name in controllers.split(","):
+        if name not in PARAMS:
+            raise SmgError(f"--controllers: unknown controller {name!r}")
+        params = PARAMS[name](horizon=horizon)
+        rows = bench_expert(scen, name, backends.split(","), params)
+        fastest = min((r.median_ms for r in rows if r.median_ms is not None), default=None)
+        for r in rows:
+            ratio = (f"{r.median_ms / fastest:.2f}" if r.median_ms is not None and fastest
+                     else "-")
+            table.add_row(r.controller, r.backend,
+                          f"{r.median_ms:.2f}" if r.median_ms is not None else "-",
+                          f"{r.p95_ms:.2f}" if r.p95_ms is not None else "-", ratio,
+                          f"{r.setup_s:.3f}" if r.setup_s is not None else "-",
+                          f"{r.failed_share:.3f}" if r.failed_share is not None else "-", r.note)
+    console.print(table)
+
+
+def _mount_optional() -> None:
+    """Sub-commands of other modules, mounted lazily so a missing part never breaks ``smg``."""
+    from importlib import import_module
+
+    for module in ("mpc_smg.oracle_cli",):
+        try:
+            import_module(module).register(app)
+        except ModuleNotFoundError:
+            continue
+
+
+def main() -> None:
+    _mount_optional()
+    app(prog_name="smg")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

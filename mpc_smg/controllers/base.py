@@ -1,0 +1,73 @@
+"""What every controller sees and returns. Decentralised by construction: a controller is set up
+with its own robot's data only, and at each step observes the others' ``(x, y, theta, v, r)``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import IntEnum
+from typing import Protocol
+
+import numpy as np
+
+from mpc_smg.geometry import Capsules
+from mpc_smg.scenario import GoalTolerance, Limits
+
+__all__ = ["Fallback", "RobotSetup", "Observation", "StepInfo", "Controller"]
+
+
+class Fallback(IntEnum):
+    """Which action a controller applied at a step (recorded per robot and step)."""
+
+    NONE = 0
+    """The controller's own solution."""
+    SAFETY_FILTER = 1
+    """The optimiser failed; a one-step CBF-QP safety filter chose the control."""
+    BRAKE = 2
+    """The filter was infeasible too; braking along the heading."""
+
+
+@dataclass(frozen=True)
+class RobotSetup:
+    """Everything a robot knows before the episode: its own task, the map and the clock."""
+
+    dt: float
+    limits: Limits
+    goal_tolerance: GoalTolerance
+    goal: np.ndarray
+    radius: float
+    obstacles: Capsules
+    preferred_path: np.ndarray
+    """(m, 2) polyline from the start to the goal around the static obstacles."""
+    n_robots: int = 1
+    """Robots in the scene (known from the start, like the map); sizes a controller's slots."""
+
+
+@dataclass(frozen=True)
+class Observation:
+    """One robot's view at one step."""
+
+    state: np.ndarray
+    """(4,) own ``(x, y, theta, v)``."""
+    others: np.ndarray
+    """(k, 5) the other robots' ``(x, y, theta, v, r)``."""
+
+
+@dataclass(frozen=True)
+class StepInfo:
+    """What happened inside one controller call."""
+
+    fallback: Fallback = Fallback.NONE
+    solver_status: str = "ok"
+    iterations: int = 0
+    extras: dict[str, float] = field(default_factory=dict)
+    """Controller-specific scalars (e.g. slack used, liveness role), logged per step."""
+
+
+class Controller(Protocol):
+    """A per-robot controller. ``reset`` may build solvers; ``act`` is the timed per-step call."""
+
+    name: str
+
+    def reset(self, setup: RobotSetup) -> None: ...
+
+    def act(self, obs: Observation) -> tuple[np.ndarray, StepInfo]: ...

@@ -1,0 +1,198 @@
+"""MPC-CBF (Zeng et al. 2021): receding-horizon tracking of the preferred path with
+discrete-time CBF rows for every static obstacle and every other robot.
+
+Per step: build the stage parameters (reference along the preferred path, the nearest
+obstacles, the other robots predicted at constant velocity), solve the NLP that was built once at
+``reset`` from the shifted previous solution, and check the solver status. When the solve fails,
+the documented fallback applies: the one-step CBF-QP safety filter around the shifted previous
+plan, then braking along the heading. Each fallback is reported in the step info.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mpc_smg.controllers.base import Fallback, Observation, RobotSetup, StepInfo
+from mpc_smg.controllers.params import MpcCbfParams
+from mpc_smg.dynamics import braking_control, clip_control
+from mpc_smg.geometry import Capsules, merge_circle_chains, point_distances
+from mpc_smg.ocp import NX_AUG, WEIGHTS, ExtraRows, StageLayout, StageOcp, build_stage_ocp
+from mpc_smg.paths import polyline_length, project_on_polyline, resample_polyline
+from mpc_smg.safety_filter import safety_filter
+from mpc_smg.solvers import DEFAULT_BACKEND, NlpBackend, NlpResult, make_backend
+
+__all__ = ["MpcCbfController", "PathReference", "FAR_AWAY"]
+
+FAR_AWAY = 1.0e3
+"""m; where unused obstacle and robot slots are parked, so that their rows are inactive."""
+
+
+@dataclass
+class PathReference:
+    """Time-parameterised reference along the preferred path, re-anchored at every step.
+
+    From the robot's projection on the path, the reference accelerates at ``a_max`` from the
+    robot's current speed up to the fastest speed that can still stop at the goal,
+    ``min(v_max, sqrt(2 a_max (L - s)))``, so it never asks for an impossible stop.
+    """
+
+    path: np.ndarray
+    progress: float = 0.0
+
+    def __post_init__(self) -> None:
+        self.length = polyline_length(self.path)
+
+    def points(self, position: np.ndarray, speed: float, horizon: int, dt: float,
+               v_max: float, a_max: float) -> tuple[np.ndarray, np.ndarray]:
+        """Reference positions (N, 2) and speeds (N,) for plan steps 1..N."""
+        s, _ = project_on_polyline(self.path, position, s_min=max(0.0, self.progress - 0.05))
+        self.progress = max(self.progress, s)
+        s_k, v_k = s, speed
+        ss, vs = np.zeros(horizon), np.zeros(horizon)
+        for k in range(horizon):
+            v_stop = np.sqrt(2.0 * a_max * max(self.length - s_k, 0.0))
+            v_k = float(min(v_k + a_max * dt, v_max, v_stop))
+            s_k = min(s_k + v_k * dt, self.length)
+            ss[k], vs[k] = s_k, v_k
+        return resample_polyline(self.path, ss), vs
+
+
+class MpcCbfController:
+    """One robot's MPC-CBF expert. ``backend`` picks the NLP solver (see :mod:`mpc_smg.solvers`)."""
+
+    name = "mpc-cbf"
+
+    def __init__(self, params: MpcCbfParams | None = None, backend: str = DEFAULT_BACKEND,
+                 max_iter: int = 100) -> None:
+        self.params = params if params is not None else MpcCbfParams()
+        self.backend_name = backend
+        self.max_iter = max_iter
+
+    # Hooks for subclasses (SMG-CBF adds a liveness row) -------------------------------------
+    def _extra_layout(self) -> tuple[tuple[str, int], ...]:
+        return ()
+
+    def _extra_rows(self) -> tuple[int, ExtraRows | None]:
+        return 0, None
+
+    def _extra_stage_values(self, obs: Observation, others: np.ndarray,
+                            info: dict[str, float]) -> dict[str, np.ndarray | float]:
+        return {}
+
+    def _robot_hard_steps(self, others: np.ndarray) -> int:
+        return self.params.hard_robot_steps
+
+    # Life cycle ---------------------------------------------------------------------------
+    def reset(self, setup: RobotSetup) -> None:
+        p = self.params
+        self.setup = setup
+        self.caps: Capsules = merge_circle_chains(setup.obstacles)
+        self.n_obstacles = min(len(self.caps), p.max_obstacles)
+        self.n_others = setup.n_robots - 1
+        self.layout = StageLayout(self.n_others, self.n_obstacles, self._extra_layout())
+        n_slack, rows = self._extra_rows()
+        self.ocp: StageOcp = build_stage_ocp(p.horizon, setup.dt, setup.limits, self.layout,
+                                             n_extra_slacks=n_slack, extra_rows=rows)
+        self.backend: NlpBackend = make_backend(self.backend_name, self.ocp, self.max_iter)
+        self.reference = PathReference(np.asarray(setup.preferred_path, float))
+        self.u_prev = np.zeros(2)
+        self.plan_x: np.ndarray | None = None
+        self.plan_u: np.ndarray | None = None
+        self._weights = np.array([getattr(p, name) for name in WEIGHTS])
+
+    def act(self, obs: Observation) -> tuple[np.ndarray, StepInfo]:
+        p, setup = self.params, self.setup
+        lim, dt, N = setup.limits, setup.dt, p.horizon
+        state = np.asarray(obs.state, float)
+        others = self._nearest_others(state, obs.others)
+        extras: dict[str, float] = {}
+        thetas = self._stage_parameters(state, obs, others, extras)
+        x0 = np.concatenate([state, self.u_prev])
+        x_guess, u_guess = self._initial_guess(x0)
+        result = self.backend.solve(x0, thetas, x_guess, u_guess)
+        if result.success and np.all(np.isfinite(result.u[0, :2])):
+            self.plan_x, self.plan_u = result.x, result.u
+            u = result.u[0, :2]
+            extras["slack"] = float(np.max(result.u[:, 2:])) if result.u.shape[1] > 2 else 0.0
+            info = StepInfo(Fallback.NONE, result.status, result.iterations, extras)
+        else:
+            u, info = self._fallback(state, obs.others, result, extras)
+        u = clip_control(u, float(state[3]), dt, lim.a_max, lim.omega_max, lim.v_max)
+        self.u_prev = u
+        return u, info
+
+    # Pieces -------------------------------------------------------------------------------
+    def _nearest_others(self, state: np.ndarray, others: np.ndarray) -> np.ndarray:
+        """The ``n_others`` nearest observed robots; empty slots are parked far away."""
+        others = np.asarray(others, float).reshape(-1, 5)
+        order = np.argsort(np.linalg.norm(others[:, :2] - state[:2], axis=1))
+        chosen = others[order[: self.n_others]]
+        pad = np.tile([FAR_AWAY, FAR_AWAY, 0.0, 0.0, 0.0], (self.n_others - len(chosen), 1))
+        return np.vstack([chosen, pad]) if len(pad) else chosen
+
+    def _stage_parameters(self, state: np.ndarray, obs: Observation, others: np.ndarray,
+                          extras: dict[str, float]) -> np.ndarray:
+        p, setup = self.params, self.setup
+        lim, dt, N = setup.limits, setup.dt, p.horizon
+        ref_pos, ref_v = self.reference.points(state[:2], float(state[3]), N, dt, lim.v_max,
+                                               lim.a_max)
+        if self.n_obstacles:
+            dist = point_distances(state[:2], self.caps)
+            near = self.caps.subset(np.argsort(dist)[: self.n_obstacles])
+            obstacles = np.concatenate([near.start, near.end, near.radius[:, None]], axis=1)
+        else:
+            obstacles = np.zeros((0, 5))
+        vel = others[:, 3:4] * np.stack([np.cos(others[:, 2]), np.sin(others[:, 2])], axis=1)
+        k = np.arange(N)[:, None, None]
+        q_now = others[None, :, :2] + k * dt * vel[None]
+        robots = np.concatenate([q_now, q_now + dt * vel[None],
+                                 np.broadcast_to(others[None, :, 4:5], (N, len(others), 1))],
+                                axis=2)
+        hard_robot = self._robot_hard_steps(others)
+        sl = self.layout.slices
+        thetas = np.zeros((N, self.layout.size))
+        thetas[:, sl["ref"]] = np.column_stack([ref_pos, ref_v])
+        thetas[:, sl["others"]] = robots.reshape(N, -1)
+        thetas[:, sl["obstacles"]] = obstacles.ravel()
+        thetas[:, sl["weights"]] = self._weights
+        thetas[N - 1, sl["q_terminal"]] = p.q_terminal
+        thetas[1:, sl["hard_obstacle"]] = 1.0
+        thetas[1 : hard_robot + 1, sl["hard_robot"]] = 1.0
+        thetas[:, sl["radius"]] = setup.radius
+        for name, value in self._extra_stage_values(obs, others, extras).items():
+            thetas[:, sl[name]] = np.reshape(value, (N, -1)) if np.ndim(value) > 1 else value
+        return thetas
+
+    def _initial_guess(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The previous plan shifted by one step; at the start, a coast at constant speed."""
+        N, nu = self.params.horizon, self.ocp.nu
+        if self.plan_x is not None and self.plan_u is not None:
+            xs = np.vstack([self.plan_x[1:], self.plan_x[-1:]])
+            us = np.vstack([self.plan_u[1:], self.plan_u[-1:]])
+            xs[0] = x0
+            return xs, us
+        us = np.zeros((N, nu))
+        xs = np.zeros((N + 1, NX_AUG))
+        xs[0] = x0
+        for k in range(N):
+            xs[k + 1] = np.asarray(self.ocp.dynamics(xs[k], us[k])).ravel()
+        return xs, us
+
+    def _fallback(self, state: np.ndarray, others: np.ndarray, result: NlpResult,
+                  extras: dict[str, float]) -> tuple[np.ndarray, StepInfo]:
+        """Safety filter around the shifted previous plan, else braking along the heading."""
+        p, setup = self.params, self.setup
+        if self.plan_u is not None and len(self.plan_u) > 1:
+            nominal = self.plan_u[1, :2]
+            self.plan_x = np.vstack([self.plan_x[1:], self.plan_x[-1:]])  # type: ignore[index]
+            self.plan_u = np.vstack([self.plan_u[1:], self.plan_u[-1:]])
+        else:
+            nominal = braking_control(float(state[3]), setup.dt, setup.limits.a_max)
+        u = safety_filter(state, setup.radius, self.caps, others, nominal, setup.limits,
+                          setup.dt, p.filter_p1, p.filter_p2)
+        if u is not None:
+            return u, StepInfo(Fallback.SAFETY_FILTER, result.status, result.iterations, extras)
+        brake = braking_control(float(state[3]), setup.dt, setup.limits.a_max)
+        return brake, StepInfo(Fallback.BRAKE, result.status, result.iterations, extras)

@@ -1,0 +1,66 @@
+"""Unicycle with a double-integrator speed: x = (px, py, theta, v), u = (omega, a).
+
+Continuous model ``px' = v cos(theta), py' = v sin(theta), theta' = omega, v' = a``,
+discretised by forward Euler with the scenario's ``dt``. One generic right-hand side is written
+once and evaluated with either numpy or CasADi, so the simulator and the optimisers cannot drift.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+__all__ = [
+    "NX",
+    "NU",
+    "rhs",
+    "euler_step",
+    "euler_step_casadi",
+    "clip_control",
+    "braking_control",
+]
+
+NX = 4
+NU = 2
+
+
+def rhs(x: Any, u: Any, cos: Any = np.cos, sin: Any = np.sin) -> list[Any]:
+    """Continuous-time right-hand side as a list of four expressions (numpy or CasADi)."""
+    return [x[3] * cos(x[2]), x[3] * sin(x[2]), u[0], u[1]]
+
+
+def euler_step(x: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
+    """One forward-Euler step of one state (4,) or a batch (n, 4) with controls (n, 2)."""
+    x = np.asarray(x, dtype=float)
+    u = np.asarray(u, dtype=float)
+    xt, ut = x.T, u.T
+    dx = np.stack(rhs(xt, ut), axis=0).T
+    return x + dt * dx
+
+
+def euler_step_casadi(x: ca.SX | ca.MX, u: ca.SX | ca.MX, dt: float | ca.SX) -> ca.SX | ca.MX:
+    """The same step as :func:`euler_step`, symbolic."""
+    return x + dt * ca.vertcat(*rhs(x, u, ca.cos, ca.sin))
+
+
+def clip_control(u: np.ndarray, v: float, dt: float, a_max: float, omega_max: float,
+                 v_max: float) -> np.ndarray:
+    """Clip a control to the actuator box and to the speed limits reachable in one step.
+
+    Non-finite entries are replaced by the braking control, so no NaN reaches the simulator.
+    """
+    u = np.array(u, dtype=float).reshape(NU)
+    if not np.all(np.isfinite(u)):
+        u = braking_control(v, dt, a_max)
+    omega = float(np.clip(u[0], -omega_max, omega_max))
+    a_lo = max(-a_max, -v / dt)
+    a_hi = min(a_max, (v_max - v) / dt)
+    a = float(np.clip(u[1], a_lo, max(a_lo, a_hi)))
+    return np.array([omega, a])
+
+
+def braking_control(v: float, dt: float, a_max: float) -> np.ndarray:
+    """The defined safe action: no turn, full deceleration along the heading, never reversing."""
+    return np.array([0.0, -min(a_max, max(v, 0.0) / dt)])

@@ -1,0 +1,177 @@
+r"""The receding-horizon optimal control problem, written once in CasADi, stage by stage.
+
+Stage ``k`` has the augmented state ``x_k = (px, py, theta, v, omega_prev, a_prev)`` (the
+previous input is a state so that the input-rate cost stays stage-wise, as FATROP's structure
+detection and do-mpc's stage functions both need) and the stage input
+``u_k = (omega, a, s_obs, s_rob, ...extra slacks)``. Every cost term and constraint row of stage
+``k`` is a function of ``(x_k, u_k)`` and the stage parameters ``theta_k`` only, with the next
+state written as ``F(x_k, u_k)``:
+
+.. math::
+
+    \ell_k = q_p |p_{k+1} - r_{k+1}|^2 + q_v (v_{k+1} - \bar v_{k+1})^2 + q_T^{(k)} |p_{k+1} - r_{k+1}|^2
+           + r_\omega \omega_k^2 + r_a a_k^2 + \bar r_\omega (\omega_k - \omega_{k-1})^2
+           + \bar r_a (a_k - a_{k-1})^2 + \rho_1 \textstyle\sum s + \rho_2 \sum s^2
+
+    b_j(F(x_k, u_k)) - (1 - \gamma) b_j(x_k) + s_k \ge 0 \quad\text{(decay, every obstacle/robot)}
+
+    \eta_k\, b_j(F(x_k, u_k)) \ge 0 \quad\text{(hard clearance; } \eta_k \in \{0, 1\}\text{)}
+
+Under forward Euler ``p_{k+1}`` depends on ``x_k`` only, so the state after the first step is
+fixed by the current one: its clearance cannot be a row (it would make a step infeasible that
+no input can change), and hard rows start at plan step 2 (stage ``k >= 1``). The decay condition
+is slacked with an exact L1 penalty so that a robot predicted to run into us at constant
+velocity makes the decay row expensive, never the problem infeasible; the clearance rows stay
+hard, so slack cannot buy overlap.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from mpc_smg.barriers import capsule_barrier_casadi, robot_barrier_casadi
+from mpc_smg.dynamics import euler_step_casadi
+from mpc_smg.scenario import Limits
+
+__all__ = ["StageLayout", "StageOcp", "ExtraRows", "build_stage_ocp", "NX_AUG", "WEIGHTS"]
+
+NX_AUG = 6
+"""Augmented state size: (px, py, theta, v, omega_prev, a_prev)."""
+
+WEIGHTS = ("q_position", "q_speed", "r_omega", "r_accel", "rd_omega", "rd_accel",
+           "gamma_obstacle", "gamma_robot", "slack_l1", "slack_l2", "obstacle_buffer",
+           "robot_buffer")
+"""Parameter names passed to the NLP as values, so retuning them never rebuilds it."""
+
+
+@dataclass(frozen=True)
+class StageLayout:
+    """Named slices of the stage parameter vector ``theta_k``."""
+
+    n_others: int
+    n_obstacles: int
+    extra: tuple[tuple[str, int], ...] = ()
+    slices: dict[str, slice] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        sizes = [("ref", 3), ("others", 5 * self.n_others), ("obstacles", 5 * self.n_obstacles),
+                 ("weights", len(WEIGHTS)), ("q_terminal", 1), ("hard_obstacle", 1),
+                 ("hard_robot", 1), ("radius", 1), *self.extra]
+        out, start = {}, 0
+        for name, size in sizes:
+            out[name] = slice(start, start + size)
+            start += size
+        object.__setattr__(self, "slices", out)
+
+    @property
+    def size(self) -> int:
+        return max(s.stop for s in self.slices.values())
+
+    def pack(self, values: dict[str, np.ndarray | float]) -> np.ndarray:
+        theta = np.zeros(self.size)
+        for name, value in values.items():
+            theta[self.slices[name]] = np.ravel(value)
+        return theta
+
+
+ExtraRows = Callable[[ca.SX, ca.SX, ca.SX, ca.SX, StageLayout],
+                     tuple[list[ca.SX], list[float], list[float], ca.SX]]
+"""Hook for a controller that adds rows: ``(x, u, x_next, theta, layout) -> (rows, lb, ub,
+cost)``. It may use the stage inputs beyond index ``4 + n_base_slacks`` as its own slacks."""
+
+
+@dataclass(frozen=True)
+class StageOcp:
+    """One stage of the OCP as CasADi functions, plus bounds: everything a back-end needs."""
+
+    horizon: int
+    nx: int
+    nu: int
+    layout: StageLayout
+    dynamics: ca.Function
+    """(x, u) -> x_next."""
+    cost: ca.Function
+    """(x, u, theta) -> stage cost."""
+    rows: ca.Function
+    """(x, u, theta) -> constraint rows g with lbg <= g <= ubg."""
+    lbg: np.ndarray
+    ubg: np.ndarray
+    lbx: np.ndarray
+    ubx: np.ndarray
+    lbu: np.ndarray
+    ubu: np.ndarray
+
+
+def build_stage_ocp(horizon: int, dt: float, limits: Limits, layout: StageLayout,
+                    n_extra_slacks: int = 0, extra_rows: ExtraRows | None = None) -> StageOcp:
+    """Assemble the stage functions of the MPC-CBF OCP (plus optional extra rows)."""
+    nu = 4 + n_extra_slacks
+    x = ca.SX.sym("x", NX_AUG)
+    u = ca.SX.sym("u", nu)
+    theta = ca.SX.sym("theta", layout.size)
+    sl = layout.slices
+
+    pose_next = euler_step_casadi(x[:4], u[:2], dt)
+    x_next = ca.vertcat(pose_next, u[0], u[1])
+
+    w = {name: theta[sl["weights"].start + i] for i, name in enumerate(WEIGHTS)}
+    ref = theta[sl["ref"]]
+    p_next = pose_next[:2]
+    track = ca.sumsqr(p_next - ref[:2])
+    s_obs, s_rob = u[2], u[3]
+    slacks = u[2:]
+    cost = (w["q_position"] * track + theta[sl["q_terminal"]][0] * track
+            + w["q_speed"] * (pose_next[3] - ref[2]) ** 2
+            + w["r_omega"] * u[0] ** 2 + w["r_accel"] * u[1] ** 2
+            + w["rd_omega"] * (u[0] - x[4]) ** 2 + w["rd_accel"] * (u[1] - x[5]) ** 2
+            + w["slack_l1"] * ca.sum1(slacks) + w["slack_l2"] * ca.sumsqr(slacks))
+
+    radius = theta[sl["radius"]][0]
+    hard_obs = theta[sl["hard_obstacle"]][0]
+    hard_rob = theta[sl["hard_robot"]][0]
+    rows: list[ca.SX] = []
+    lbg: list[float] = []
+    ubg: list[float] = []
+    obs = ca.reshape(theta[sl["obstacles"]], 5, layout.n_obstacles)
+    for m in range(layout.n_obstacles):
+        a, b, r = obs[0:2, m], obs[2:4, m], obs[4, m]
+        reach = radius + r + w["obstacle_buffer"]
+        b_now = capsule_barrier_casadi(x[:2], a, b, reach)
+        b_next = capsule_barrier_casadi(p_next, a, b, reach)
+        rows += [b_next - (1 - w["gamma_obstacle"]) * b_now + s_obs, hard_obs * b_next]
+        lbg += [0.0, 0.0]
+        ubg += [ca.inf, ca.inf]
+    oth = ca.reshape(theta[sl["others"]], 5, layout.n_others)
+    for j in range(layout.n_others):
+        q_now, q_next, r = oth[0:2, j], oth[2:4, j], oth[4, j]
+        reach = radius + r + w["robot_buffer"]
+        b_now = robot_barrier_casadi(x[:2], q_now, reach)
+        b_next = robot_barrier_casadi(p_next, q_next, reach)
+        rows += [b_next - (1 - w["gamma_robot"]) * b_now + s_rob, hard_rob * b_next]
+        lbg += [0.0, 0.0]
+        ubg += [ca.inf, ca.inf]
+    if extra_rows is not None:
+        e_rows, e_lb, e_ub, e_cost = extra_rows(x, u, x_next, theta, layout)
+        rows += e_rows
+        lbg += e_lb
+        ubg += e_ub
+        cost = cost + e_cost
+
+    big = 1e20
+    lbx = np.array([-big, -big, -big, 0.0, -limits.omega_max, -limits.a_max])
+    ubx = np.array([big, big, big, limits.v_max, limits.omega_max, limits.a_max])
+    lbu = np.concatenate([[-limits.omega_max, -limits.a_max], np.zeros(nu - 2)])
+    ubu = np.concatenate([[limits.omega_max, limits.a_max], np.full(nu - 2, big)])
+    g = ca.vertcat(*rows) if rows else ca.SX(0, 1)
+    return StageOcp(
+        horizon=horizon, nx=NX_AUG, nu=nu, layout=layout,
+        dynamics=ca.Function("F", [x, u], [x_next]),
+        cost=ca.Function("l", [x, u, theta], [cost]),
+        rows=ca.Function("g", [x, u, theta], [g]),
+        lbg=np.array(lbg, dtype=float), ubg=np.array(ubg, dtype=float),
+            lbx=lbx, ubx=ubx, lbu=lbu, ubu=ubu,
+    )

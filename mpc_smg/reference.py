@@ -1,0 +1,39 @@
+"""Desired paths for ``delta_path``: each robot driven alone by MPC-CBF with default parameters.
+
+DESIGN.md fixes this reference so every method is measured against the same path. The solo runs
+are deterministic, so they are cached on disk by the scenario's content.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mpc_smg.cache import cache_get, cache_key, cache_put
+from mpc_smg.controllers.mpc_cbf import MpcCbfController
+from mpc_smg.scenario import Scenario
+from mpc_smg.sim import simulate
+
+__all__ = ["desired_paths", "solo_scenario"]
+
+
+def solo_scenario(scenario: Scenario, index: int) -> Scenario:
+    """The scenario with every robot but ``index`` removed."""
+    data = scenario.model_dump(mode="json")
+    data["agents"] = [data["agents"][index]]
+    data["name"] = f"{scenario.name}-solo{index}"
+    return Scenario.model_validate(data)
+
+
+def desired_paths(scenario: Scenario, backend: str = "ipopt") -> list[np.ndarray]:
+    """(T_i, 2) positions of each robot's solo MPC-CBF run, up to its arrival."""
+    out = []
+    for i in range(scenario.n_agents):
+        solo = solo_scenario(scenario, i)
+        key = cache_key("desired-path", solo.model_dump(mode="json"), backend)
+        hit = cache_get("desired-paths", key)
+        if hit is None:
+            rollout = simulate(solo, [MpcCbfController(backend=backend)])
+            hit = rollout.states[:, 0, :2].tolist()
+            cache_put("desired-paths", key, hit)
+        out.append(np.asarray(hit, dtype=float))
+    return out

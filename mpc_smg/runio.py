@@ -1,0 +1,67 @@
+"""Run folders: everything one ``smg run`` produced, written all-or-nothing.
+
+A run is assembled in a hidden temporary folder beside the target and renamed into place at the
+end, so an interrupted or failed run leaves no half-written folder behind.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mpc_smg.metrics import EpisodeMetrics
+from mpc_smg.sim import Rollout
+
+__all__ = ["staged_folder", "write_rollout", "write_json", "load_rollout_arrays"]
+
+
+@contextmanager
+def staged_folder(target: Path) -> Iterator[Path]:
+    """Yield a temporary folder that becomes ``target`` only if the block succeeds."""
+    target = Path(target)
+    if target.exists() and any(target.iterdir()):
+        raise FileExistsError(f"--out: {target} exists and is not empty")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
+    try:
+        yield tmp
+        if target.exists():
+            target.rmdir()
+        tmp.rename(target)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def write_json(path: Path, data: Any) -> Path:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2), encoding="utf-8")
+    tmp.replace(path)
+    return path
+
+
+def write_rollout(folder: Path, rollout: Rollout, metrics: EpisodeMetrics) -> None:
+    """Scenario as resolved, rollout arrays (npz), step infos and metrics."""
+    (folder / "scenario.yaml").write_text(rollout.scenario.to_yaml(), encoding="utf-8")
+    np.savez_compressed(
+        folder / "rollout.npz",
+        times=rollout.times, states=rollout.states, controls=rollout.controls,
+        solve_times=rollout.solve_times, fallback=rollout.fallback,
+        solver_status=rollout.solver_status.astype(str), setup_times=rollout.setup_times,
+        **{f"preferred_path_{i}": p for i, p in enumerate(rollout.preferred_paths)},
+    )
+    write_json(folder / "step_info.json", {"controller": rollout.controller,
+                                           "extras": rollout.extras})
+    write_json(folder / "metrics.json", metrics.to_json_dict())
+
+
+def load_rollout_arrays(folder: Path) -> dict[str, np.ndarray]:
+    with np.load(Path(folder) / "rollout.npz", allow_pickle=False) as data:
+        return {k: data[k] for k in data.files}

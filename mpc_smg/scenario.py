@@ -1,0 +1,286 @@
+"""Scenario, agent and obstacle models; YAML loading and validation.
+
+Every model forbids unknown fields and rejects non-finite numbers, so a typo in a file is an
+error, never a silent default. :func:`load_scenario` turns every problem into one
+:class:`~mpc_smg.errors.ScenarioError` whose message names the field and the reason.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from mpc_smg.errors import ScenarioError
+from mpc_smg.geometry import Capsules, point_distances
+
+__all__ = [
+    "Limits",
+    "GoalTolerance",
+    "Circle",
+    "Segment",
+    "CircleObstacle",
+    "SegmentObstacle",
+    "Start",
+    "Agent",
+    "Scenario",
+    "load_scenario",
+    "scenario_from_dict",
+]
+
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegativeFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Point = tuple[FiniteFloat, FiniteFloat]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
+
+
+class Limits(_Strict):
+    """Actuator and speed limits (the paper's values by default)."""
+
+    v_max: PositiveFloat = 0.3
+    """Largest forward speed, m/s; the smallest is 0 (robots never reverse)."""
+    a_max: PositiveFloat = 0.1
+    """Largest |acceleration|, m/s^2."""
+    omega_max: PositiveFloat = 0.5
+    """Largest |turn rate|, rad/s."""
+
+
+class GoalTolerance(_Strict):
+    """A robot has reached its goal when both distances are below these values."""
+
+    position: PositiveFloat = 0.05
+    """m."""
+    speed: PositiveFloat = 0.05
+    """m/s."""
+
+
+class Circle(_Strict):
+    center: Point
+    radius: PositiveFloat
+
+
+class Segment(_Strict):
+    start: Point
+    end: Point
+
+    @model_validator(mode="after")
+    def _not_a_point(self) -> Segment:
+        if self.start == self.end:
+            raise ValueError("segment start and end coincide")
+        return self
+
+
+class CircleObstacle(_Strict):
+    circle: Circle
+
+
+class SegmentObstacle(_Strict):
+    segment: Segment
+
+
+Obstacle = CircleObstacle | SegmentObstacle
+
+
+class Start(_Strict):
+    x: FiniteFloat
+    y: FiniteFloat
+    theta: FiniteFloat | Literal["facing_goal"] = "facing_goal"
+    """rad, or ``facing_goal``: the heading from the start to the goal."""
+    v: NonNegativeFloat = 0.0
+    """m/s."""
+
+
+class Agent(_Strict):
+    start: Start
+    goal: Point
+    radius: PositiveFloat = 0.1
+    via: list[Point] = Field(default_factory=list)
+    """Optional waypoints of the preferred path, in order."""
+
+
+class Scenario(_Strict):
+    """One social mini-game: a static map, robots with starts and goals, and the clock."""
+
+    name: str = "scenario"
+    dt: PositiveFloat = 0.2
+    """Simulation and control period, s."""
+    duration: PositiveFloat = 18.0
+    """Episode length, s."""
+    limits: Limits = Field(default_factory=Limits)
+    goal_tolerance: GoalTolerance = Field(default_factory=GoalTolerance)
+    obstacles: list[Obstacle] = Field(default_factory=list)
+    agents: list[Agent]
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Scenario:
+        if not self.agents:
+            raise ValueError("agents: the robot list is empty")
+        caps = self.capsules()
+        for i, agent in enumerate(self.agents):
+            if agent.start.v > self.limits.v_max:
+                raise ValueError(
+                    f"agents[{i}].start.v: start speed {agent.start.v} is outside the limits "
+                    f"[0, {self.limits.v_max}]")
+            for label, point in (("start", (agent.start.x, agent.start.y)), ("goal", agent.goal)):
+                if len(caps):
+                    gap = point_distances(np.array(point), caps) - agent.radius
+                    k = int(np.argmin(gap))
+                    if gap[k] < 0:
+                        raise ValueError(
+                            f"agents[{i}].{label}: {label} {tuple(point)} is inside obstacle "
+                            f"{k} (clearance {gap[k]:.3f} m)")
+        for i in range(len(self.agents)):
+            for j in range(i + 1, len(self.agents)):
+                a, b = self.agents[i], self.agents[j]
+                dist = math.hypot(a.start.x - b.start.x, a.start.y - b.start.y)
+                if dist < a.radius + b.radius:
+                    raise ValueError(
+                        f"agents[{j}].start: robots {i} and {j} overlap at the start "
+                        f"(centres {dist:.3f} m apart, radii sum {a.radius + b.radius:.3f} m)")
+        return self
+
+    # Derived numeric views -------------------------------------------------------------
+    @property
+    def n_agents(self) -> int:
+        return len(self.agents)
+
+    @property
+    def n_steps(self) -> int:
+        """Number of control steps in one episode."""
+        return int(round(self.duration / self.dt))
+
+    def capsules(self) -> Capsules:
+        """Every static obstacle as a capsule (circles: zero-length core; walls: zero radius)."""
+        if not self.obstacles:
+            return Capsules.empty()
+        starts, ends, radii = [], [], []
+        for ob in self.obstacles:
+            if isinstance(ob, CircleObstacle):
+                starts.append(ob.circle.center)
+                ends.append(ob.circle.center)
+                radii.append(ob.circle.radius)
+            else:
+                starts.append(ob.segment.start)
+                ends.append(ob.segment.end)
+                radii.append(0.0)
+        return Capsules(np.array(starts, float), np.array(ends, float), np.array(radii, float))
+
+    def initial_states(self) -> np.ndarray:
+        """Start states (n, 4) with ``facing_goal`` resolved."""
+        rows = []
+        for agent in self.agents:
+            s = agent.start
+            theta = (math.atan2(agent.goal[1] - s.y, agent.goal[0] - s.x)
+                     if s.theta == "facing_goal" else float(s.theta))
+            rows.append((s.x, s.y, theta, s.v))
+        return np.array(rows, dtype=float)
+
+    def goals(self) -> np.ndarray:
+        return np.array([a.goal for a in self.agents], dtype=float)
+
+    def radii(self) -> np.ndarray:
+        return np.array([a.radius for a in self.agents], dtype=float)
+
+    def with_overrides(self, **overrides: Any) -> Scenario:
+        """A validated copy with top-level fields replaced (nested dicts are merged)."""
+        return scenario_from_dict(_deep_merge(self.model_dump(mode="json"), overrides))
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.model_dump(mode="json"), sort_keys=False)
+
+
+def _deep_merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in extra.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _deep_merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def _field_path(loc: tuple[Any, ...]) -> str:
+    """Pydantic location -> ``agents[0].start.v``, dropping union-branch tags."""
+    parts: list[str] = []
+    for item in loc:
+        if isinstance(item, int):
+            parts.append(f"[{item}]")
+        elif item in ("CircleObstacle", "SegmentObstacle", "float", "literal['facing_goal']"):
+            continue
+        else:
+            parts.append(("." if parts else "") + str(item))
+    return "".join(parts) or "scenario"
+
+
+def _describe(err: dict[str, Any]) -> str:
+    kind = err["type"]
+    if kind == "extra_forbidden":
+        return "unknown field"
+    if kind == "missing":
+        return "missing field"
+    if kind == "finite_number":
+        return f"must be a finite number, got {err.get('input')!r}"
+    if kind in ("greater_than", "greater_than_equal"):
+        bound = err.get("ctx", {}).get("gt", err.get("ctx", {}).get("ge"))
+        op = ">" if kind == "greater_than" else ">="
+        return f"must be {op} {bound}, got {err.get('input')!r}"
+    if kind.endswith("_type") or kind.endswith("_parsing") or kind == "literal_error":
+        return f"wrong type: {err['msg'].lower()}, got {err.get('input')!r}"
+    return str(err["msg"])
+
+
+_RANK = {"value_error": 3, "extra_forbidden": 2, "missing": 0}
+
+
+def _specificity(err: Any) -> tuple[int, int]:
+    return len(err["loc"]), _RANK.get(err["type"], 1)
+
+
+def scenario_from_dict(data: Any, source: str = "scenario") -> Scenario:
+    """Validate a plain mapping into a :class:`Scenario` or raise one clear ScenarioError."""
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{source}: expected a mapping of scenario fields, "
+                            f"got {type(data).__name__}")
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as exc:
+        errors = exc.errors()
+        # A union (circle | segment) reports every branch; the most specific one is the deepest,
+        # and at equal depth a branch's own reason beats "unknown field" beats "missing field".
+        err = max(errors, key=_specificity) if errors else None
+        if err is None:
+            raise ScenarioError(f"{source}: invalid scenario") from exc
+        if err["type"] == "value_error":
+            msg = str(err["msg"]).removeprefix("Value error, ")
+            loc = _field_path(err["loc"])
+            text = msg if loc == "scenario" else f"{loc}: {msg}"
+            raise ScenarioError(f"{source}: {text}") from exc
+        raise ScenarioError(f"{source}: {_field_path(err['loc'])}: {_describe(err)}") from exc
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario YAML file."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read the file ({exc.strerror})") from exc
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{path}: not a valid YAML file (not UTF-8 text)") from exc
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" (line {mark.line + 1})" if mark is not None else ""
+        problem = getattr(exc, "problem", None)
+        why = f": {problem}" if problem else ""
+        raise ScenarioError(f"{path}: not a valid YAML file{where}{why}") from exc
+    return scenario_from_dict(data, source=str(path))

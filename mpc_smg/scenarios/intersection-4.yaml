@@ -1,0 +1,140 @@
+# Four robots, two queued 0.5 m apart on each arm of an intersection with 1.8 m walls.
+name: intersection-4
+dt: 0.2                 # s
+duration: 30.0          # s
+limits: {v_max: 0.3, a_max: 0.1, omega_max: 0.5}     # m/s, m/s^2, rad/s
+goal_tolerance: {position: 0.05, speed: 0.05}        # m, m/s
+obstacles:              # walls x = +-0.3 and y = +-0.3 for 0.3 <= |coord| <= 1.8; corners once
+  - {circle: {center: [0.3, 0.3], radius: 0.1}}
+  - {circle: {center: [0.3, 0.4], radius: 0.1}}
+  - {circle: {center: [0.3, 0.5], radius: 0.1}}
+  - {circle: {center: [0.3, 0.6], radius: 0.1}}
+  - {circle: {center: [0.3, 0.7], radius: 0.1}}
+  - {circle: {center: [0.3, 0.8], radius: 0.1}}
+  - {circle: {center: [0.3, 0.9], radius: 0.1}}
+  - {circle: {center: [0.3, 1.0], radius: 0.1}}
+  - {circle: {center: [0.3, 1.1], radius: 0.1}}
+  - {circle: {center: [0.3, 1.2], radius: 0.1}}
+  - {circle: {center: [0.3, 1.3], radius: 0.1}}
+  - {circle: {center: [0.3, 1.4], radius: 0.1}}
+  - {circle: {center: [0.3, 1.5], radius: 0.1}}
+  - {circle: {center: [0.3, 1.6], radius: 0.1}}
+  - {circle: {center: [0.3, 1.7], radius: 0.1}}
+  - {circle: {center: [0.3, 1.8], radius: 0.1}}
+  - {circle: {center: [0.3, -0.3], radius: 0.1}}
+  - {circle: {center: [0.3, -0.4], radius: 0.1}}
+  - {circle: {center: [0.3, -0.5], radius: 0.1}}
+  - {circle: {center: [0.3, -0.6], radius: 0.1}}
+  - {circle: {center: [0.3, -0.7], radius: 0.1}}
+  - {circle: {center: [0.3, -0.8], radius: 0.1}}
+  - {circle: {center: [0.3, -0.9], radius: 0.1}}
+  - {circle: {center: [0.3, -1.0], radius: 0.1}}
+  - {circle: {center: [0.3, -1.1], radius: 0.1}}
+  - {circle: {center: [0.3, -1.2], radius: 0.1}}
+  - {circle: {center: [0.3, -1.3], radius: 0.1}}
+  - {circle: {center: [0.3, -1.4], radius: 0.1}}
+  - {circle: {center: [0.3, -1.5], radius: 0.1}}
+  - {circle: {center: [0.3, -1.6], radius: 0.1}}
+  - {circle: {center: [0.3, -1.7], radius: 0.1}}
+  - {circle: {center: [0.3, -1.8], radius: 0.1}}
+  - {circle: {center: [-0.3, 0.3], radius: 0.1}}
+  - {circle: {center: [-0.3, 0.4], radius: 0.1}}
+  - {circle: {center: [-0.3, 0.5], radius: 0.1}}
+  - {circle: {center: [-0.3, 0.6], radius: 0.1}}
+  - {circle: {center: [-0.3, 0.7], radius: 0.1}}
+  - {circle: {center: [-0.3, 0.8], radius: 0.1}}
+  - {circle: {center: [-0.3, 0.9], radius: 0.1}}
+  - {circle: {center: [-0.3, 1.0], radius: 0.1}}
+  - {circle: {center: [-0.3, 1.1], radius: 0.1}}
+  - {circle: {center: [-0.3, 1.2], radius: 0.1}}
+  - {circle: {center: [-0.3, 1.3], radius: 0.1}}
+  - {circle: {center: [-0.3, 1.4], radius: 0.1}}
+  - {circle: {center: [-0.3, 1.5], radius: 0.1}}
+  - {circle: {center: [-0.3, 1.6], radius: 0.1}}
+  - {circle: {center: [-0.3, 1.7], radius: 0.1}}
+  - {circle: {center: [-0.3, 1.8], radius: 0.1}}
+  - {circle: {center: [-0.3, -0.3], radius: 0.1}}
+  - {circle: {center: [-0.3, -0.4], radius: 0.1}}
+  - {circle: {center: [-0.3, -0.5], radius: 0.1}}
+  - {circle: {center: [-0.3, -0.6], radius: 0.1}}
+  - {circle: {center: [-0.3, -0.7], radius: 0.1}}
+  - {circle: {center: [-0.3, -0.8], radius: 0.1}}
+  - {circle: {center: [-0.3, -0.9], radius: 0.1}}
+  - {circle: {center: [-0.3, -1.0], radius: 0.1}}
+  - {circle: {center: [-0.3, -1.1], radius: 0.1}}
+  - {circle: {center: [-0.3, -1.2], radius: 0.1}}
+  - {circle: {center: [-0.3, -1.3], radius: 0.1}}
+  - {circle: {center: [-0.3, -1.4], radius: 0.1}}
+  - {circle: {center: [-0.3, -1.5], radius: 0.1}}
+  - {circle: {center: [-0.3, -1.6], radius: 0.1}}
+  - {circle: {center: [-0.3, -1.7], radius: 0.1}}
+  - {circle: {center: [-0.3, -1.8], radius: 0.1}}
+  - {circle: {center: [0.4, 0.3], radius: 0.1}}
+  - {circle: {center: [0.5, 0.3], radius: 0.1}}
+  - {circle: {center: [0.6, 0.3], radius: 0.1}}
+  - {circle: {center: [0.7, 0.3], radius: 0.1}}
+  - {circle: {center: [0.8, 0.3], radius: 0.1}}
+  - {circle: {center: [0.9, 0.3], radius: 0.1}}
+  - {circle: {center: [1.0, 0.3], radius: 0.1}}
+  - {circle: {center: [1.1, 0.3], radius: 0.1}}
+  - {circle: {center: [1.2, 0.3], radius: 0.1}}
+  - {circle: {center: [1.3, 0.3], radius: 0.1}}
+  - {circle: {center: [1.4, 0.3], radius: 0.1}}
+  - {circle: {center: [1.5, 0.3], radius: 0.1}}
+  - {circle: {center: [1.6, 0.3], radius: 0.1}}
+  - {circle: {center: [1.7, 0.3], radius: 0.1}}
+  - {circle: {center: [1.8, 0.3], radius: 0.1}}
+  - {circle: {center: [-0.4, 0.3], radius: 0.1}}
+  - {circle: {center: [-0.5, 0.3], radius: 0.1}}
+  - {circle: {center: [-0.6, 0.3], radius: 0.1}}
+  - {circle: {center: [-0.7, 0.3], radius: 0.1}}
+  - {circle: {center: [-0.8, 0.3], radius: 0.1}}
+  - {circle: {center: [-0.9, 0.3], radius: 0.1}}
+  - {circle: {center: [-1.0, 0.3], radius: 0.1}}
+  - {circle: {center: [-1.1, 0.3], radius: 0.1}}
+  - {circle: {center: [-1.2, 0.3], radius: 0.1}}
+  - {circle: {center: [-1.3, 0.3], radius: 0.1}}
+  - {circle: {center: [-1.4, 0.3], radius: 0.1}}
+  - {circle: {center: [-1.5, 0.3], radius: 0.1}}
+  - {circle: {center: [-1.6, 0.3], radius: 0.1}}
+  - {circle: {center: [-1.7, 0.3], radius: 0.1}}
+  - {circle: {center: [-1.8, 0.3], radius: 0.1}}
+  - {circle: {center: [0.4, -0.3], radius: 0.1}}
+  - {circle: {center: [0.5, -0.3], radius: 0.1}}
+  - {circle: {center: [0.6, -0.3], radius: 0.1}}
+  - {circle: {center: [0.7, -0.3], radius: 0.1}}
+  - {circle: {center: [0.8, -0.3], radius: 0.1}}
+  - {circle: {center: [0.9, -0.3], radius: 0.1}}
+  - {circle: {center: [1.0, -0.3], radius: 0.1}}
+  - {circle: {center: [1.1, -0.3], radius: 0.1}}
+  - {circle: {center: [1.2, -0.3], radius: 0.1}}
+  - {circle: {center: [1.3, -0.3], radius: 0.1}}
+  - {circle: {center: [1.4, -0.3], radius: 0.1}}
+  - {circle: {center: [1.5, -0.3], radius: 0.1}}
+  - {circle: {center: [1.6, -0.3], radius: 0.1}}
+  - {circle: {center: [1.7, -0.3], radius: 0.1}}
+  - {circle: {center: [1.8, -0.3], radius: 0.1}}
+  - {circle: {center: [-0.4, -0.3], radius: 0.1}}
+  - {circle: {center: [-0.5, -0.3], radius: 0.1}}
+  - {circle: {center: [-0.6, -0.3], radius: 0.1}}
+  - {circle: {center: [-0.7, -0.3], radius: 0.1}}
+  - {circle: {center: [-0.8, -0.3], radius: 0.1}}
+  - {circle: {center: [-0.9, -0.3], radius: 0.1}}
+  - {circle: {center: [-1.0, -0.3], radius: 0.1}}
+  - {circle: {center: [-1.1, -0.3], radius: 0.1}}
+  - {circle: {center: [-1.2, -0.3], radius: 0.1}}
+  - {circle: {center: [-1.3, -0.3], radius: 0.1}}
+  - {circle: {center: [-1.4, -0.3], radius: 0.1}}
+  - {circle: {center: [-1.5, -0.3], radius: 0.1}}
+  - {circle: {center: [-1.6, -0.3], radius: 0.1}}
+  - {circle: {center: [-1.7, -0.3], radius: 0.1}}
+  - {circle: {center: [-1.8, -0.3], radius: 0.1}}
+agents:
+  # arm A, +y: the leader takes the farther goal so it does not block its follower
+  - {start: {x: 0.0, y: -0.9, theta: 1.5707963267948966, v: 0.0}, goal: [0.0, 1.4],
+     radius: 0.1}
+  - {start: {x: 0.0, y: -1.4, theta: 1.5707963267948966, v: 0.0}, goal: [0.0, 0.9],
+     radius: 0.1}
+  # arm B, +x
+  - {start: {x: -0.9, y: 0.0, theta: 0.0, v: 0.0}, goal: [1.4, 0.0], radius: 0.1}
+  - {start: {x: -1.4, y: 0.0, theta: 0.0, v: 0.0}, goal: [0.9, 0.0], radius: 0.1}

@@ -1,0 +1,137 @@
+"""Decentralised closed-loop simulator: one controller per robot, all stepped together."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mpc_smg.controllers.base import Controller, Observation, RobotSetup, StepInfo
+from mpc_smg.dynamics import clip_control, euler_step
+from mpc_smg.paths import preferred_path
+from mpc_smg.scenario import Scenario
+
+__all__ = ["Rollout", "robot_setups", "simulate"]
+
+
+@dataclass
+class Rollout:
+    """A closed-loop episode. Time index ``t`` runs over control steps of ``scenario.dt``.
+
+    Arrays: ``states`` (T+1, n, 4) [m, m, rad, m/s]; ``controls`` (T, n, 2) [rad/s, m/s^2] as
+    applied (after clipping); ``solve_times`` (T, n) wall time of each controller call [s];
+    ``fallback`` (T, n) :class:`Fallback` codes; ``solver_status`` (T, n) strings;
+    ``setup_times`` (n,) time to build each controller [s].
+    """
+
+    scenario: Scenario
+    controller: str
+    states: np.ndarray
+    controls: np.ndarray
+    solve_times: np.ndarray
+    fallback: np.ndarray
+    solver_status: np.ndarray
+    setup_times: np.ndarray
+    preferred_paths: list[np.ndarray]
+    extras: list[list[dict[str, float]]] = field(default_factory=list)
+    """Per step, per robot: the controller's extra scalars."""
+
+    @property
+    def n_steps(self) -> int:
+        return int(self.controls.shape[0])
+
+    @property
+    def times(self) -> np.ndarray:
+        """(T+1,) time of each state, s."""
+        return np.arange(self.states.shape[0]) * self.scenario.dt
+
+
+def robot_setups(scenario: Scenario) -> list[RobotSetup]:
+    """Each robot's private set-up: its goal, its preferred path and the shared static map."""
+    caps = scenario.capsules()
+    starts = scenario.initial_states()
+    setups = []
+    for i, agent in enumerate(scenario.agents):
+        path = preferred_path(starts[i, :2], np.array(agent.goal), agent.radius, caps,
+                              via=[np.array(p) for p in agent.via])
+        setups.append(RobotSetup(dt=scenario.dt, limits=scenario.limits,
+                                 goal_tolerance=scenario.goal_tolerance,
+                                 goal=np.array(agent.goal, dtype=float), radius=agent.radius,
+                                 obstacles=caps, preferred_path=path,
+                                 n_robots=scenario.n_agents))
+    return setups
+
+
+def _observations(states: np.ndarray, radii: np.ndarray) -> list[Observation]:
+    n = states.shape[0]
+    full = np.concatenate([states, radii[:, None]], axis=1)
+    return [Observation(state=states[i].copy(), others=np.delete(full, i, axis=0))
+            for i in range(n)]
+
+
+def simulate(scenario: Scenario, controllers: Sequence[Controller],
+             progress: Callable[[int, int], None] | None = None,
+             stop_when_done: bool = True) -> Rollout:
+    """Run one episode. ``controllers[i]`` drives robot ``i`` and sees only its observation.
+
+    The episode ends after ``scenario.duration`` or, with ``stop_when_done``, once every robot
+    is within the goal tolerance. Controls are clipped to the limits and non-finite ones replaced
+    by braking, so no NaN reaches the dynamics.
+    """
+    n = scenario.n_agents
+    if len(controllers) != n:
+        raise ValueError(f"controllers: expected {n} (one per robot), got {len(controllers)}")
+    setups = robot_setups(scenario)
+    setup_times = np.zeros(n)
+    for i, (ctrl, setup) in enumerate(zip(controllers, setups, strict=True)):
+        t0 = time.perf_counter()
+        ctrl.reset(setup)
+        setup_times[i] = time.perf_counter() - t0
+
+    lim, tol, dt = scenario.limits, scenario.goal_tolerance, scenario.dt
+    radii, goals = scenario.radii(), scenario.goals()
+    T = scenario.n_steps
+    states = [scenario.initial_states()]
+    controls, solve_times, fallback, status, extras = [], [], [], [], []
+    for t in range(T):
+        x = states[-1]
+        obs = _observations(x, radii)
+        u_t = np.zeros((n, 2))
+        times_t = np.zeros(n)
+        infos: list[StepInfo] = []
+        for i, ctrl in enumerate(controllers):
+            t0 = time.perf_counter()
+            u, info = ctrl.act(obs[i])
+            times_t[i] = time.perf_counter() - t0
+            u_t[i] = clip_control(u, x[i, 3], dt, lim.a_max, lim.omega_max, lim.v_max)
+            infos.append(info)
+        x_next = euler_step(x, u_t, dt)
+        x_next[:, 3] = np.clip(x_next[:, 3], 0.0, lim.v_max)
+        states.append(x_next)
+        controls.append(u_t)
+        solve_times.append(times_t)
+        fallback.append([int(info.fallback) for info in infos])
+        status.append([info.solver_status for info in infos])
+        extras.append([dict(info.extras) for info in infos])
+        if progress is not None:
+            progress(t + 1, T)
+        done = (np.linalg.norm(x_next[:, :2] - goals, axis=1) < tol.position) & (
+            x_next[:, 3] < tol.speed)
+        if stop_when_done and bool(np.all(done)):
+            break
+    return Rollout(
+        scenario=scenario,
+        controller=getattr(controllers[0], "name", type(controllers[0]).__name__),
+        states=np.array(states),
+        controls=np.array(controls).reshape(-1, n, 2),
+        solve_times=np.array(solve_times).reshape(-1, n),
+        fallback=np.array(fallback, dtype=int).reshape(-1, n),
+        solver_status=np.array(status, dtype=object).reshape(-1, n),
+        setup_times=setup_times,
+        preferred_paths=[s.preferred_path for s in setups],
+        extras=extras,
+    )
+
+
