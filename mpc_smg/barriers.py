@@ -28,6 +28,7 @@ The HOCBF row of relative degree two with class-K gains ``p1, p2`` reads
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -37,9 +38,9 @@ from mpc_smg.geometry import Capsules, closest_points
 __all__ = [
     "BarrierTerms",
     "barrier_terms",
-    "obstacle_barrier_terms",
-    "hocbf_rows",
     "capsule_barrier_casadi",
+    "hocbf_rows",
+    "obstacle_barrier_terms",
     "robot_barrier_casadi",
 ]
 
@@ -128,7 +129,7 @@ def hocbf_rows(terms: BarrierTerms, p1: float | np.ndarray,
     return G, h
 
 
-def capsule_barrier_casadi(p: ca.SX, start: ca.SX, end: ca.SX, radius_sum: ca.SX) -> ca.SX:
+def capsule_barrier_casadi(p: Any, start: Any, end: Any, radius_sum: Any) -> Any:
     """``b = |p - c(p)|^2 - R^2`` with ``c`` the closest point of segment [start, end].
 
     A circle is the case ``start == end``; the guard keeps the expression finite there.
@@ -141,7 +142,7 @@ def capsule_barrier_casadi(p: ca.SX, start: ca.SX, end: ca.SX, radius_sum: ca.SX
     return ca.dot(d, d) - radius_sum**2
 
 
-def robot_barrier_casadi(p: ca.SX, q: ca.SX, radius_sum: ca.SX) -> ca.SX:
+def robot_barrier_casadi(p: Any, q: Any, radius_sum: Any) -> Any:
     """``b = |p - q|^2 - R^2`` for two robot centres."""
     d = p - q
     return ca.dot(d, d) - radius_sum**2

@@ -12,7 +12,7 @@ from typing import Any
 
 from mpc_smg import __version__
 
-__all__ = ["cache_dir", "cache_key", "cache_get", "cache_put"]
+__all__ = ["cache_dir", "cache_get", "cache_key", "cache_put"]
 
 
 def cache_dir(kind: str) -> Path:

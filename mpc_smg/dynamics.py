@@ -13,13 +13,13 @@ import casadi as ca
 import numpy as np
 
 __all__ = [
-    "NX",
     "NU",
-    "rhs",
+    "NX",
+    "braking_control",
+    "clip_control",
     "euler_step",
     "euler_step_casadi",
-    "clip_control",
-    "braking_control",
+    "rhs",
 ]
 
 NX = 4
@@ -40,7 +40,7 @@ def euler_step(x: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
     return x + dt * dx
 
 
-def euler_step_casadi(x: ca.SX | ca.MX, u: ca.SX | ca.MX, dt: float | ca.SX) -> ca.SX | ca.MX:
+def euler_step_casadi(x: Any, u: Any, dt: Any) -> Any:
     """The same step as :func:`euler_step`, symbolic."""
     return x + dt * ca.vertcat(*rhs(x, u, ca.cos, ca.sin))
 
@@ -52,6 +52,7 @@ def clip_control(u: np.ndarray, v: float, dt: float, a_max: float, omega_max: fl
     Non-finite entries are replaced by the braking control, so no NaN reaches the simulator.
     """
     u = np.array(u, dtype=float).reshape(NU)
+    v = max(float(v), 0.0)
     if not np.all(np.isfinite(u)):
         u = braking_control(v, dt, a_max)
     omega = float(np.clip(u[0], -omega_max, omega_max))

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["SmgError", "ScenarioError", "ParamsError", "SolverUnavailable", "SolverFailure"]
+__all__ = ["ParamsError", "ScenarioError", "SmgError", "SolverFailure", "SolverUnavailable"]
 
 
 class SmgError(Exception):

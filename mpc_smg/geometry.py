@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Capsules", "closest_points", "point_distances", "merge_circle_chains"]
+__all__ = ["Capsules", "closest_points", "merge_circle_chains", "point_distances"]
 
 
 @dataclass(frozen=True)
@@ -110,7 +110,7 @@ def _grow_chain(seed: int, circles: list[int], centers: np.ndarray, radius: np.n
             continue  # circles that do not overlap leave a gap a robot may use
         chain_fwd = _walk(seed, step, circles, centers, radius, used, tol, r)
         chain_bwd = _walk(seed, -step, circles, centers, radius, used, tol, r)
-        chain = chain_bwd[::-1] + [seed] + chain_fwd
+        chain = [*chain_bwd[::-1], seed, *chain_fwd]
         if len(chain) > len(best):
             best = chain
     return best

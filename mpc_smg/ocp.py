@@ -9,7 +9,7 @@ state written as ``F(x_k, u_k)``:
 
 .. math::
 
-    \ell_k = q_p |p_{k+1} - r_{k+1}|^2 + q_v (v_{k+1} - \bar v_{k+1})^2 + q_T^{(k)} |p_{k+1} - r_{k+1}|^2
+    \ell_k = (q_p + q_T^{(k)}) |p_{k+1} - r_{k+1}|^2 + q_v (v_{k+1} - \bar v_{k+1})^2
            + r_\omega \omega_k^2 + r_a a_k^2 + \bar r_\omega (\omega_k - \omega_{k-1})^2
            + \bar r_a (a_k - a_{k-1})^2 + \rho_1 \textstyle\sum s + \rho_2 \sum s^2
 
@@ -37,7 +37,7 @@ from mpc_smg.barriers import capsule_barrier_casadi, robot_barrier_casadi
 from mpc_smg.dynamics import euler_step_casadi
 from mpc_smg.scenario import Limits
 
-__all__ = ["StageLayout", "StageOcp", "ExtraRows", "build_stage_ocp", "NX_AUG", "WEIGHTS"]
+__all__ = ["NX_AUG", "WEIGHTS", "ExtraRows", "StageLayout", "StageOcp", "build_stage_ocp"]
 
 NX_AUG = 6
 """Augmented state size: (px, py, theta, v, omega_prev, a_prev)."""

@@ -9,6 +9,8 @@ line-of-sight pruning so that it becomes a polyline with few vertices.
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
@@ -16,7 +18,7 @@ from scipy.sparse.csgraph import dijkstra
 from mpc_smg.errors import ScenarioError
 from mpc_smg.geometry import Capsules, point_distances
 
-__all__ = ["preferred_path", "resample_polyline", "project_on_polyline", "polyline_length"]
+__all__ = ["polyline_length", "preferred_path", "project_on_polyline", "resample_polyline"]
 
 GRID_RESOLUTION = 0.01
 """m; fine enough to thread the 0.1 m-wide centre corridor of a 0.3 m doorway."""
@@ -30,7 +32,7 @@ def preferred_path(start: np.ndarray, goal: np.ndarray, radius: float, caps: Cap
     points = [np.asarray(start, float), *[np.asarray(v, float) for v in via or []],
               np.asarray(goal, float)]
     out = [points[0]]
-    for a, b in zip(points[:-1], points[1:], strict=True):
+    for a, b in itertools.pairwise(points):
         out.extend(_leg(a, b, radius, caps)[1:])
     return np.array(out)
 
@@ -68,8 +70,8 @@ def _grid_path(a: np.ndarray, b: np.ndarray, caps: Capsules, clear: float) -> np
     gx, gy = np.meshgrid(xs, ys, indexing="ij")
     pts = np.stack([gx.ravel(), gy.ravel()], axis=1)
     free = (point_distances(pts, caps).min(axis=1) >= clear).reshape(nx, ny)
-    ia = (int(round((a[0] - lo[0]) / res)), int(round((a[1] - lo[1]) / res)))
-    ib = (int(round((b[0] - lo[0]) / res)), int(round((b[1] - lo[1]) / res)))
+    ia = (round((a[0] - lo[0]) / res), round((a[1] - lo[1]) / res))
+    ib = (round((b[0] - lo[0]) / res), round((b[1] - lo[1]) / res))
     free[ia] = free[ib] = True
     idx = np.arange(nx * ny).reshape(nx, ny)
     rows, cols, weights = [], [], []

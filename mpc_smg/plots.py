@@ -9,10 +9,11 @@ temporary name in the target folder and renamed, so an interrupted run leaves no
 from __future__ import annotations
 
 import os
-import tempfile
+import uuid
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from matplotlib.animation import PillowWriter
@@ -25,10 +26,8 @@ from matplotlib.patches import Circle, Polygon
 from mpc_smg.geometry import Capsules, point_distances
 from mpc_smg.sim import Rollout
 
-__all__ = ["plot_trajectories", "plot_speed_profiles", "plot_barrier_values", "animate"]
+__all__ = ["animate", "plot_barrier_values", "plot_speed_profiles", "plot_trajectories"]
 
-MAX_FRAMES = 100
-"""Upper bound on animation frames; longer rollouts are subsampled to keep the GIF small."""
 SNAPSHOTS = 5
 """Robot discs drawn along each trajectory (including start and end) to show timing."""
 _OBSTACLE_COLOR = "0.35"
@@ -40,22 +39,22 @@ def _colors(n: int) -> list[str]:
     return [f"C{i % 10}" for i in range(n)]
 
 
-def _new_figure(width: float, height: float) -> Figure:
-    fig = Figure(figsize=(width, height))
+def _new_figure(width: float, height: float,
+                layout: Literal["constrained"] | None = "constrained") -> Figure:
+    fig = Figure(figsize=(width, height), layout=layout)
     FigureCanvasAgg(fig)
     return fig
 
 
 @contextmanager
 def _atomic_path(path: Path, suffix: str) -> Iterator[Path]:
-    """A temporary file next to ``path`` that replaces it on success and vanishes on failure.
+    """A temporary name next to ``path`` that replaces it on success and vanishes on failure.
 
-    ``suffix`` ends the temporary name because Pillow picks the image format from it.
+    ``suffix`` ends the temporary name because Pillow picks the image format from it. The file
+    is left for the writer to create (not ``mkstemp``) so it gets the usual permissions.
     """
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
-    os.close(fd)
-    tmp = Path(name)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}{suffix}")
     try:
         yield tmp
         os.replace(tmp, path)
@@ -71,7 +70,10 @@ def _save_png(fig: Figure, path: str | os.PathLike[str]) -> Path:
 
 
 def _capsule_outline(start: np.ndarray, end: np.ndarray, radius: float) -> np.ndarray:
-    """Polygon (k, 2) of a capsule: a half circle around each end, joined by straight sides."""
+    """Polygon (k, 2) of a capsule: a half circle around each end, joined by straight sides.
+
+    With ``start == end`` the two halves make a full circle.
+    """
     dx, dy = end - start
     axis = np.arctan2(dy, dx)
     half = np.linspace(-np.pi / 2, np.pi / 2, 24)
@@ -82,11 +84,9 @@ def _capsule_outline(start: np.ndarray, end: np.ndarray, radius: float) -> np.nd
 
 
 def _draw_obstacles(ax: Axes, caps: Capsules) -> None:
-    """Obstacles to scale: discs, capsules, and zero-thickness walls as thick lines."""
+    """Obstacles to scale (a circle is a capsule of zero length); walls as thick lines."""
     for start, end, radius in zip(caps.start, caps.end, caps.radius, strict=True):
-        if np.allclose(start, end):
-            ax.add_patch(Circle(tuple(start), radius, color=_OBSTACLE_COLOR))
-        elif radius > 0:
+        if radius > 0:
             ax.add_patch(Polygon(_capsule_outline(start, end, radius), closed=True,
                                  color=_OBSTACLE_COLOR))
         else:
@@ -120,8 +120,8 @@ def plot_trajectories(rollout: Rollout, path: str | os.PathLike[str],
         ax.plot(*goals[i], "*", color=color, ms=13)
         for k in snapshots[:-1]:
             ax.add_patch(Circle(tuple(pos[k]), radii[i], color=color, alpha=0.15))
-            ax.annotate(f"{rollout.times[k]:.1f}s", tuple(pos[k]), fontsize=6, color=color,
-                        ha="center", va="center")
+            ax.annotate(f"{rollout.times[k]:.1f} s", tuple(pos[k]), xytext=(0, 9),
+                        textcoords="offset points", fontsize=7, color=color, ha="center")
         ax.add_patch(Circle(tuple(pos[-1]), radii[i], facecolor=color, edgecolor="k",
                             alpha=0.6))
         if i < len(rollout.preferred_paths):
@@ -133,14 +133,13 @@ def plot_trajectories(rollout: Rollout, path: str | os.PathLike[str],
         fell_back = np.flatnonzero(rollout.fallback[:, i] != 0)
         if fell_back.size:
             ax.plot(pos[fell_back, 0], pos[fell_back, 1], "x", color=color, ms=6, mew=1.5)
-    style = dict(color="0.3", lw=0)
-    handles += [Line2D([], [], marker="o", mfc="white", label="start", **style),
-                Line2D([], [], marker="*", ms=10, label="goal", **style),
-                Line2D([], [], ls="--", color="0.3", label="preferred path")]
+    handles += [Line2D([], [], color="0.3", lw=0, marker="o", mfc="white", label="start"),
+                Line2D([], [], color="0.3", lw=0, marker="*", ms=10, label="goal"),
+                Line2D([], [], color="0.3", ls="--", label="preferred path")]
     if desired_paths is not None:
         handles.append(Line2D([], [], ls=":", color="0.3", lw=1.5, label="desired path"))
     if np.any(rollout.fallback != 0):
-        handles.append(Line2D([], [], marker="x", mew=1.5, label="fallback", **style))
+        handles.append(Line2D([], [], color="0.3", lw=0, marker="x", mew=1.5, label="fallback"))
     ax.set_aspect("equal")
     ax.autoscale_view()
     ax.set_xlabel("x [m]")
@@ -222,29 +221,39 @@ def _view_bounds(rollout: Rollout, margin: float = 0.2) -> tuple[float, float, f
     return float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1])
 
 
-def animate(rollout: Rollout, path: str | os.PathLike[str], fps: int = 10) -> Path:
-    """GIF of the robots moving as discs with their trails, at most ``MAX_FRAMES`` frames."""
+def animate(rollout: Rollout, path: str | os.PathLike[str], fps: int = 10,
+            max_frames: int = 100) -> Path:
+    """GIF of the robots moving as discs with their trails.
+
+    Longer rollouts are subsampled to ``max_frames`` evenly spaced states (first and last
+    included) to keep the file small; at the default 10 fps a frame then spans several steps.
+    """
     if fps <= 0:
         raise ValueError(f"fps: must be > 0, got {fps}")
+    if max_frames < 2:
+        raise ValueError(f"max_frames: must be >= 2, got {max_frames}")
     scenario = rollout.scenario
     states, radii = rollout.states, scenario.radii()
-    frames = _snapshot_indices(states.shape[0], MAX_FRAMES)
-    fig = _new_figure(5.0, 4.0)
+    frames = _snapshot_indices(states.shape[0], max_frames)
+    fig = _new_figure(5.0, 4.0, layout=None)
     ax = fig.add_subplot()
     _draw_obstacles(ax, scenario.capsules())
     x0, x1, y0, y1 = _view_bounds(rollout)
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
     ax.set_aspect("equal")
-    discs, trails = [], []
+    discs: list[Circle] = []
+    trails: list[Line2D] = []
     for i, color in enumerate(_colors(scenario.n_agents)):
         ax.plot(*scenario.goals()[i], "*", color=color, ms=10)
         (trail,) = ax.plot([], [], color=color, lw=1)
         trails.append(trail)
-        discs.append(ax.add_patch(Circle(tuple(states[0, i, :2]), radii[i], color=color,
-                                         alpha=0.8)))
-    clock = ax.set_title("")
-    fig.tight_layout()
+        disc = Circle(tuple(states[0, i, :2]), radii[i], color=color, alpha=0.8)
+        ax.add_patch(disc)
+        discs.append(disc)
+    clock = ax.set_title("", fontsize=9)
+    # Fixed margins: a layout engine would make every frame draw twice.
+    fig.subplots_adjust(left=0.12, right=0.97, bottom=0.08, top=0.92)
     path = Path(path)
     with _atomic_path(path, ".tmp.gif") as tmp:
         writer = PillowWriter(fps=fps)

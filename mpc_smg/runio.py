@@ -19,7 +19,7 @@ import numpy as np
 from mpc_smg.metrics import EpisodeMetrics
 from mpc_smg.sim import Rollout
 
-__all__ = ["staged_folder", "write_rollout", "write_json", "load_rollout_arrays"]
+__all__ = ["load_rollout_arrays", "staged_folder", "write_json", "write_rollout"]
 
 
 @contextmanager
@@ -50,13 +50,13 @@ def write_json(path: Path, data: Any) -> Path:
 def write_rollout(folder: Path, rollout: Rollout, metrics: EpisodeMetrics) -> None:
     """Scenario as resolved, rollout arrays (npz), step infos and metrics."""
     (folder / "scenario.yaml").write_text(rollout.scenario.to_yaml(), encoding="utf-8")
-    np.savez_compressed(
-        folder / "rollout.npz",
-        times=rollout.times, states=rollout.states, controls=rollout.controls,
-        solve_times=rollout.solve_times, fallback=rollout.fallback,
-        solver_status=rollout.solver_status.astype(str), setup_times=rollout.setup_times,
-        **{f"preferred_path_{i}": p for i, p in enumerate(rollout.preferred_paths)},
-    )
+    arrays: dict[str, np.ndarray] = {
+        "times": rollout.times, "states": rollout.states, "controls": rollout.controls,
+        "solve_times": rollout.solve_times, "fallback": rollout.fallback,
+        "solver_status": rollout.solver_status.astype(str), "setup_times": rollout.setup_times,
+    }
+    arrays.update({f"preferred_path_{i}": p for i, p in enumerate(rollout.preferred_paths)})
+    np.savez_compressed(folder / "rollout.npz", **arrays)  # type: ignore[arg-type]
     write_json(folder / "step_info.json", {"controller": rollout.controller,
                                            "extras": rollout.extras})
     write_json(folder / "metrics.json", metrics.to_json_dict())

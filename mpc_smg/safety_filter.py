@@ -18,7 +18,7 @@ from mpc_smg.barriers import hocbf_rows, obstacle_barrier_terms
 from mpc_smg.geometry import Capsules
 from mpc_smg.scenario import Limits
 
-__all__ = ["safety_filter", "control_bounds", "FILTER_QP_SOLVER"]
+__all__ = ["FILTER_QP_SOLVER", "control_bounds", "safety_filter"]
 
 FILTER_QP_SOLVER = "daqp"
 """Exact dual active-set solver; fastest and most accurate on this 2-variable QP."""

@@ -8,6 +8,7 @@ error, never a silent default. :func:`load_scenario` turns every problem into on
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -19,22 +20,22 @@ from mpc_smg.errors import ScenarioError
 from mpc_smg.geometry import Capsules, point_distances
 
 __all__ = [
-    "Limits",
-    "GoalTolerance",
+    "Agent",
     "Circle",
-    "Segment",
     "CircleObstacle",
+    "GoalTolerance",
+    "Limits",
+    "Scenario",
+    "Segment",
     "SegmentObstacle",
     "Start",
-    "Agent",
-    "Scenario",
     "load_scenario",
     "scenario_from_dict",
 ]
 
-FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
-PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-NonNegativeFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False, strict=True)]
+PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False, strict=True)]
+NonNegativeFloat = Annotated[float, Field(ge=0, allow_inf_nan=False, strict=True)]
 Point = tuple[FiniteFloat, FiniteFloat]
 
 
@@ -155,7 +156,7 @@ class Scenario(_Strict):
     @property
     def n_steps(self) -> int:
         """Number of control steps in one episode."""
-        return int(round(self.duration / self.dt))
+        return round(self.duration / self.dt)
 
     def capsules(self) -> Capsules:
         """Every static obstacle as a capsule (circles: zero-length core; walls: zero radius)."""
@@ -220,7 +221,7 @@ def _field_path(loc: tuple[Any, ...]) -> str:
     return "".join(parts) or "scenario"
 
 
-def _describe(err: dict[str, Any]) -> str:
+def _describe(err: Mapping[str, Any]) -> str:
     kind = err["type"]
     if kind == "extra_forbidden":
         return "unknown field"
@@ -263,7 +264,10 @@ def scenario_from_dict(data: Any, source: str = "scenario") -> Scenario:
             loc = _field_path(err["loc"])
             text = msg if loc == "scenario" else f"{loc}: {msg}"
             raise ScenarioError(f"{source}: {text}") from exc
-        raise ScenarioError(f"{source}: {_field_path(err['loc'])}: {_describe(err)}") from exc
+        field, reason = _field_path(err["loc"]), _describe(err)
+        if field.endswith(".theta"):
+            reason += " (a heading in rad, or 'facing_goal')"
+        raise ScenarioError(f"{source}: {field}: {reason}") from exc
 
 
 def load_scenario(path: str | Path) -> Scenario:

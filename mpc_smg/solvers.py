@@ -12,7 +12,7 @@ import importlib
 import importlib.util
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import casadi as ca
 import numpy as np
@@ -21,13 +21,13 @@ from mpc_smg.errors import SolverUnavailable
 from mpc_smg.ocp import StageOcp
 
 __all__ = [
-    "NlpResult",
-    "NlpBackend",
-    "CasadiBackend",
     "BACKENDS",
     "DEFAULT_BACKEND",
-    "make_backend",
+    "CasadiBackend",
+    "NlpBackend",
+    "NlpResult",
     "backend_availability",
+    "make_backend",
 ]
 
 
@@ -60,7 +60,7 @@ class CasadiBackend:
     condition (stage 0), then path rows of ``(x_k, u_k)``; the problem is SX-expanded once.
     """
 
-    def __init__(self, ocp: StageOcp, plugin: str, options: dict[str, object]) -> None:
+    def __init__(self, ocp: StageOcp, plugin: str, options: dict[str, Any]) -> None:
         self.name = plugin
         self.ocp = ocp
         N, nx, nu, npar = ocp.horizon, ocp.nx, ocp.nu, ocp.layout.size
@@ -69,7 +69,7 @@ class CasadiBackend:
         x0 = ca.SX.sym("x0", nx)
         TH = ca.SX.sym("theta", npar, N)
         w, g, lbw, ubw, lbg, ubg, eq = [], [], [], [], [], [], []
-        cost = 0
+        cost: Any = 0
         big = 1e20
         for k in range(N):
             w += [X[k], U[k]]
@@ -96,7 +96,7 @@ class CasadiBackend:
         ubw += list(ocp.ubx)
         nlp = {"x": ca.vertcat(*w), "p": ca.vertcat(x0, ca.vec(TH)), "f": cost,
                "g": ca.vertcat(*g)}
-        opts: dict[str, object] = {"expand": True, "print_time": False}
+        opts: dict[str, Any] = {"expand": True, "print_time": False}
         if plugin == "fatrop":
             opts.update({"structure_detection": "auto", "equality": eq, "debug": False})
         opts.update(options)
@@ -177,10 +177,9 @@ def backend_availability() -> dict[str, str | None]:
     for name in BACKENDS:
         kind, plugin = _plugin_of(name)
         ok = ca.has_nlpsol(plugin) if kind == "nlpsol" else ca.has_conic(plugin)
-        out[name] = None if ok else f"CasADi {ca.__version__} has no {kind} plugin '{plugin}'"
-        if name == "do-mpc" and ok:
-            if importlib.util.find_spec("do_mpc") is None:
-                out[name] = "do-mpc is not installed (pip install do-mpc)"
+        out[name] = None if ok else f"CasADi {ca.CasadiMeta.version()} has no {kind} plugin '{plugin}'"
+        if name == "do-mpc" and ok and importlib.util.find_spec("do_mpc") is None:
+            out[name] = "do-mpc is not installed (pip install do-mpc)"
     return out
 
 

@@ -198,8 +198,9 @@ def test_random_capsules_match_symbolic_derivatives() -> None:
             tau = _segment_parameter(state[:2], s, e)
             closest = s + np.clip(tau, 0.0, 1.0) * (e - s)
             inside = 0.0 < tau < 1.0
-            if inside and min(np.linalg.norm(closest - s), np.linalg.norm(closest - e)) < END_MARGIN:
-                continue
+            to_end = min(np.linalg.norm(closest - s), np.linalg.norm(closest - e))
+            if inside and to_end < END_MARGIN:
+                continue  # on the kink between sliding and pivoting
             if np.linalg.norm(state[:2] - closest) <= ROBOT_RADIUS + radii[k]:
                 continue  # overlapping
             _assert_row(terms, k, _evaluate(ref, state, s, e, ROBOT_RADIUS + radii[k]),

@@ -64,7 +64,8 @@ def test_batch_step_equals_row_by_row() -> None:
 def test_clip_control_respects_every_limit(dt: float) -> None:
     rng = np.random.default_rng(int(dt * 100))
     for _ in range(2000):
-        v_max, a_max, omega_max = rng.uniform(0.05, 2.0), rng.uniform(0.01, 2.0), rng.uniform(0.1, 3)
+        v_max, a_max = rng.uniform(0.05, 2.0), rng.uniform(0.01, 2.0)
+        omega_max = rng.uniform(0.1, 3.0)
         v = rng.choice([0.0, v_max, rng.uniform(0.0, 1e-3), v_max - rng.uniform(0.0, 1e-3),
                         rng.uniform(0.0, v_max)])
         u = rng.uniform(-5.0, 5.0, 2) * rng.choice([1e-3, 1.0, 100.0])

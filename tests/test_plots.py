@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from matplotlib.animation import PillowWriter
 from matplotlib.figure import Figure
+from PIL import Image
 
 from mpc_smg.plots import animate, plot_barrier_values, plot_speed_profiles, plot_trajectories
 from mpc_smg.scenario import scenario_from_dict
@@ -80,12 +81,10 @@ def test_animation_writes_gif(tmp_path: Path) -> None:
 
 
 def test_long_animation_is_subsampled(tmp_path: Path) -> None:
-    from PIL import Image
-
     target = tmp_path / "long.gif"
-    animate(_rollout(n_steps=250), target)
+    animate(_rollout(n_steps=40), target, max_frames=8)
     with Image.open(target) as gif:
-        assert 2 <= gif.n_frames <= 100
+        assert gif.n_frames == 8
 
 
 def test_interrupted_write_leaves_no_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -121,4 +120,6 @@ def test_interrupted_animation_leaves_no_file(tmp_path: Path,
     assert list(tmp_path.iterdir()) == []
     with pytest.raises(ValueError, match="fps"):
         animate(_rollout(), tmp_path / "run.gif", fps=0)
+    with pytest.raises(ValueError, match="max_frames"):
+        animate(_rollout(), tmp_path / "run.gif", max_frames=1)
     assert list(tmp_path.iterdir()) == []

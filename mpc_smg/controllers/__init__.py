@@ -15,20 +15,20 @@ from mpc_smg.errors import ParamsError
 from mpc_smg.solvers import DEFAULT_BACKEND
 
 __all__ = [
+    "CONTROLLERS",
+    "PARAMS",
     "Controller",
     "Fallback",
+    "MpcCbfController",
+    "MpcCbfParams",
     "Observation",
     "RobotSetup",
     "StepInfo",
-    "MpcCbfController",
-    "MpcCbfParams",
-    "CONTROLLERS",
-    "PARAMS",
-    "make_controller",
     "load_params",
+    "make_controller",
     "parse_params",
-    "save_params",
     "read_params_for",
+    "save_params",
 ]
 
 CONTROLLERS: dict[str, Callable[..., Controller]] = {

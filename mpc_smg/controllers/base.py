@@ -12,7 +12,7 @@ import numpy as np
 from mpc_smg.geometry import Capsules
 from mpc_smg.scenario import GoalTolerance, Limits
 
-__all__ = ["Fallback", "RobotSetup", "Observation", "StepInfo", "Controller"]
+__all__ = ["Controller", "Fallback", "Observation", "RobotSetup", "StepInfo"]
 
 
 class Fallback(IntEnum):

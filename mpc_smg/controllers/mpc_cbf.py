@@ -23,7 +23,7 @@ from mpc_smg.paths import polyline_length, project_on_polyline, resample_polylin
 from mpc_smg.safety_filter import safety_filter
 from mpc_smg.solvers import DEFAULT_BACKEND, NlpBackend, NlpResult, make_backend
 
-__all__ = ["MpcCbfController", "PathReference", "FAR_AWAY"]
+__all__ = ["FAR_AWAY", "MpcCbfController", "PathReference"]
 
 FAR_AWAY = 1.0e3
 """m; where unused obstacle and robot slots are parked, so that their rows are inactive."""
@@ -104,7 +104,7 @@ class MpcCbfController:
 
     def act(self, obs: Observation) -> tuple[np.ndarray, StepInfo]:
         p, setup = self.params, self.setup
-        lim, dt, N = setup.limits, setup.dt, p.horizon
+        lim, dt, _N = setup.limits, setup.dt, p.horizon
         state = np.asarray(obs.state, float)
         others = self._nearest_others(state, obs.others)
         extras: dict[str, float] = {}

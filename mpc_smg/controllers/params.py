@@ -7,6 +7,7 @@ every default lives here and nowhere else.
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
@@ -15,7 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from mpc_smg.errors import ParamsError
 
-__all__ = ["MpcCbfParams", "parse_params", "load_params", "save_params"]
+__all__ = ["MpcCbfParams", "load_params", "parse_params", "save_params"]
 
 P = TypeVar("P", bound=BaseModel)
 
@@ -59,7 +60,7 @@ class MpcCbfParams(BaseModel):
     filter_p2: float = Field(1.0, gt=0, allow_inf_nan=False)
 
 
-def _fmt(err: dict[str, Any]) -> str:
+def _fmt(err: Mapping[str, Any]) -> str:
     loc = ".".join(str(x) for x in err["loc"]) or "params"
     if err["type"] == "extra_forbidden":
         return f"{loc}: unknown parameter"

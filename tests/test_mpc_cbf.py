@@ -1,0 +1,136 @@
+"""Closed-loop behaviour of the MPC-CBF expert: it reaches goals, threads a doorway, never
+collides, deadlocks where the paper says it must, and falls back safely when its NLP fails."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mpc_smg.controllers import Fallback, MpcCbfController, MpcCbfParams
+from mpc_smg.controllers.base import Observation
+from mpc_smg.metrics import compute_metrics
+from mpc_smg.scenario import scenario_from_dict
+from mpc_smg.scenarios import doorway, intersection
+from mpc_smg.sim import robot_setups, simulate
+from mpc_smg.solvers import NlpResult, make_backend
+
+BACKEND = "fatrop"
+
+
+def _run(scenario, backend=BACKEND, params=None):
+    ctrls = [MpcCbfController(params, backend=backend) for _ in scenario.agents]
+    rollout = simulate(scenario, ctrls)
+    return rollout, compute_metrics(rollout, None)
+
+
+def _solo_doorway(**start):
+    base = doorway()
+    data = base.model_dump(mode="json")
+    agent = data["agents"][0]
+    agent["start"].update(start.pop("start", {}))
+    agent.update(start)
+    data["agents"] = [agent]
+    return scenario_from_dict(data)
+
+
+@pytest.mark.parametrize("backend", ["fatrop", "ipopt"])
+def test_one_robot_without_obstacles_reaches_its_goal(backend):
+    scen = scenario_from_dict({"duration": 12.0, "agents": [
+        {"start": {"x": 0.0, "y": 0.0, "theta": 0.5, "v": 0.0}, "goal": [2.0, 0.5]}]})
+    rollout, m = _run(scen, backend)
+    assert m.success and m.fallback_steps == 0
+    final = rollout.states[-1, 0]
+    assert np.linalg.norm(final[:2] - [2.0, 0.5]) < 0.05 and final[3] < 0.05
+
+
+def test_one_robot_passes_the_doorway_close_to_the_time_bound():
+    _, m = _run(_solo_doorway())
+    assert m.success and not m.collision and m.fallback_steps == 0
+    # the path is ~3.06 m; cruising at 0.3 m/s and braking at 0.1 m/s^2 takes >= 11.2 s
+    assert 11.0 <= m.makespan <= 12.0
+
+
+def test_preferred_path_threads_the_gap_when_the_straight_line_misses_it():
+    # no via waypoint: the straight line from (-0.5, 0.5) to (2, 0.45) hits the wall face
+    scen = _solo_doorway(start={"x": -0.5, "y": 0.5, "theta": 0.0}, goal=[2.0, 0.45], via=[])
+    setup = robot_setups(scen)[0]
+    door = setup.preferred_path[np.argmin(np.abs(setup.preferred_path[:, 0] - 1.0))]
+    assert abs(door[1]) < 0.06
+    _, m = _run(scen)
+    assert m.success and not m.collision
+
+
+@pytest.mark.parametrize("build", [doorway, intersection], ids=["doorway", "intersection"])
+def test_two_robots_are_safe_but_deadlock(build):
+    """The paper's finding: MPC-CBF without liveness never collides and never gets through."""
+    _rollout, m = _run(build())
+    assert not m.collision
+    assert m.deadlock and not m.success
+    assert min(a.min_clearance for a in m.per_agent) > 0.0
+
+
+def test_fallback_keeps_clearance_on_an_infeasible_start():
+    """Two robots at rest 0.01 m apart, facing each other with goals behind one another: the
+    robot rows (0.02 m buffer) cannot hold at plan step 2, so every solve fails; the safety
+    filter takes over and the robots never touch."""
+    scen = scenario_from_dict({"duration": 6.0, "agents": [
+        {"start": {"x": -0.105, "y": 0.0, "theta": 0.0, "v": 0.0}, "goal": [1.0, 0.0]},
+        {"start": {"x": 0.105, "y": 0.0, "theta": np.pi, "v": 0.0}, "goal": [-1.0, 0.0]}]})
+    rollout, m = _run(scen)
+    assert m.fallback_steps > 0
+    assert np.all(rollout.fallback[:5] != Fallback.NONE)
+    assert not m.collision
+    assert min(a.min_clearance for a in m.per_agent) > 0.0
+
+
+def test_fallback_keeps_clearance_to_a_wall():
+    scen = scenario_from_dict({"duration": 6.0, "obstacles": [
+        {"segment": {"start": [0.105, -1.0], "end": [0.105, 1.0]}}], "agents": [
+        {"start": {"x": 0.0, "y": 0.0, "theta": 0.0, "v": 0.0}, "goal": [-1.0, 0.5]}]})
+    _, m = _run(scen)
+    assert not m.collision and m.per_agent[0].min_clearance > 0.0
+
+
+class _NanBackend:
+    name = "nan"
+
+    def solve(self, x0, thetas, x_guess, u_guess):
+        n = len(thetas)
+        return NlpResult(x=np.full((n + 1, 6), np.nan), u=np.full((n, 4), np.nan),
+                         success=True, status="lies", iterations=0, cost=float("nan"))
+
+
+def test_a_non_finite_solution_never_reaches_the_simulator():
+    scen = _solo_doorway()
+    ctrl = MpcCbfController(backend=BACKEND)
+    ctrl.reset(robot_setups(scen)[0])
+    ctrl.backend = _NanBackend()
+    u, info = ctrl.act(Observation(state=scen.initial_states()[0], others=np.zeros((0, 5))))
+    assert np.all(np.isfinite(u)) and info.fallback != Fallback.NONE
+
+
+def test_backends_agree_on_the_same_problem():
+    """FATROP and IPOPT solve the identical NLP: the same optimum up to their tolerances (the
+    cost here is ~3e-3, so IPOPT's default tol of 1e-6 leaves about 1 % of it)."""
+    scen = doorway()
+    ctrl = MpcCbfController(backend="fatrop")
+    ctrl.reset(robot_setups(scen)[0])
+    state = scen.initial_states()[0]
+    obs = Observation(state=state, others=np.append(scen.initial_states()[1], 0.1)[None])
+    thetas = ctrl._stage_parameters(state, obs, ctrl._nearest_others(state, obs.others), {})
+    x0 = np.concatenate([state, np.zeros(2)])
+    guess = ctrl._initial_guess(x0)
+    results = [make_backend(name, ctrl.ocp).solve(x0, thetas, *guess)
+               for name in ("fatrop", "ipopt")]
+    assert all(r.success for r in results)
+    assert results[0].cost == pytest.approx(results[1].cost, rel=2e-2)
+    assert np.allclose(results[0].u[0, :2], results[1].u[0, :2], atol=1e-3)
+
+
+def test_parameters_change_the_nlp_without_rebuilding_it():
+    scen = _solo_doorway()
+    slow = MpcCbfParams(q_speed=0.0, q_position=1.0, r_accel=50.0)
+    _, fast_m = _run(scen)
+    _, slow_m = _run(scen, params=slow)
+    assert fast_m.success
+    assert slow_m.makespan is None or slow_m.makespan > fast_m.makespan
