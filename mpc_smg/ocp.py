@@ -15,7 +15,7 @@ state written as ``F(x_k, u_k)``:
 
     b_j(F(x_k, u_k)) - (1 - \gamma) b_j(x_k) + s_k \ge 0 \quad\text{(decay, every obstacle/robot)}
 
-    \eta_k\, b_j(F(x_k, u_k)) \ge 0 \quad\text{(hard clearance; } \eta_k \in \{0, 1\}\text{)}
+    b_j(F(x_k, u_k)) \ge 0 \quad\text{(hard clearance, at the stages where it is switched on)}
 
 Under forward Euler ``p_{k+1}`` depends on ``x_k`` only, so the state after the first step is
 fixed by the current one: its clearance cannot be a row (it would make a step infeasible that
@@ -29,6 +29,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -106,6 +107,15 @@ class StageOcp:
     ubu: np.ndarray
 
 
+def _switch(flag: Any, row: Any) -> Any:
+    """``row`` where ``flag = 1``; a constant 1 (strictly satisfied) where ``flag = 0``.
+
+    An inactive row must not read ``0 >= 0``: a constraint that is identically at its bound has
+    no strict interior, and interior-point solvers then need many more iterations.
+    """
+    return flag * row + (1 - flag)
+
+
 def build_stage_ocp(horizon: int, dt: float, limits: Limits, layout: StageLayout,
                     n_extra_slacks: int = 0, extra_rows: ExtraRows | None = None) -> StageOcp:
     """Assemble the stage functions of the MPC-CBF OCP (plus optional extra rows)."""
@@ -142,7 +152,7 @@ def build_stage_ocp(horizon: int, dt: float, limits: Limits, layout: StageLayout
         reach = radius + r + w["obstacle_buffer"]
         b_now = capsule_barrier_casadi(x[:2], a, b, reach)
         b_next = capsule_barrier_casadi(p_next, a, b, reach)
-        rows += [b_next - (1 - w["gamma_obstacle"]) * b_now + s_obs, hard_obs * b_next]
+        rows += [b_next - (1 - w["gamma_obstacle"]) * b_now + s_obs, _switch(hard_obs, b_next)]
         lbg += [0.0, 0.0]
         ubg += [ca.inf, ca.inf]
     oth = ca.reshape(theta[sl["others"]], 5, layout.n_others)
@@ -151,7 +161,7 @@ def build_stage_ocp(horizon: int, dt: float, limits: Limits, layout: StageLayout
         reach = radius + r + w["robot_buffer"]
         b_now = robot_barrier_casadi(x[:2], q_now, reach)
         b_next = robot_barrier_casadi(p_next, q_next, reach)
-        rows += [b_next - (1 - w["gamma_robot"]) * b_now + s_rob, hard_rob * b_next]
+        rows += [b_next - (1 - w["gamma_robot"]) * b_now + s_rob, _switch(hard_rob, b_next)]
         lbg += [0.0, 0.0]
         ubg += [ca.inf, ca.inf]
     if extra_rows is not None:
