@@ -1,8 +1,9 @@
 r"""The receding-horizon optimal control problem, written once in CasADi, stage by stage.
 
-Stage ``k`` has the augmented state ``x_k = (px, py, theta, v, omega_prev, a_prev)`` (the
-previous input is a state so that the input-rate cost stays stage-wise, as FATROP's structure
-detection and do-mpc's stage functions both need) and the stage input
+Stage ``k`` has the augmented state ``x_k = (px, py, theta, v, omega_prev, a_prev, sigma)``
+(the previous input is a state so that the input-rate cost stays stage-wise, as FATROP's
+structure detection and do-mpc's stage functions both need; ``sigma`` is the distance driven
+since the plan's start, so speed-only rows such as liveness never involve the heading) and the stage input
 ``u_k = (omega, a, s_obs, s_rob, ...extra slacks)``. Every cost term and constraint row of stage
 ``k`` is a function of ``(x_k, u_k)`` and the stage parameters ``theta_k`` only, with the next
 state written as ``F(x_k, u_k)``:
@@ -40,8 +41,12 @@ from mpc_smg.scenario import Limits
 
 __all__ = ["NX_AUG", "WEIGHTS", "ExtraRows", "StageLayout", "StageOcp", "build_stage_ocp"]
 
-NX_AUG = 6
-"""Augmented state size: (px, py, theta, v, omega_prev, a_prev)."""
+NX_AUG = 7
+"""Augmented state size: (px, py, theta, v, omega_prev, a_prev, sigma)."""
+
+OTHER_FIELDS = ("x", "y", "x_next", "y_next", "radius", "decay_on", "hard_on")
+"""Per other-robot slot and stage: its predicted centre at this and the next plan step, its
+radius, and whether this stage's decay row and hard clearance row are switched on."""
 
 WEIGHTS = ("q_position", "q_speed", "r_omega", "r_accel", "rd_omega", "rd_accel",
            "gamma_obstacle", "gamma_robot", "slack_l1", "slack_l2", "obstacle_buffer",
@@ -59,9 +64,9 @@ class StageLayout:
     slices: dict[str, slice] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        sizes = [("ref", 3), ("others", 5 * self.n_others), ("obstacles", 5 * self.n_obstacles),
-                 ("weights", len(WEIGHTS)), ("q_terminal", 1), ("hard_obstacle", 1),
-                 ("hard_robot", 1), ("radius", 1), *self.extra]
+        sizes = [("ref", 3), ("others", len(OTHER_FIELDS) * self.n_others),
+                 ("obstacles", 5 * self.n_obstacles), ("weights", len(WEIGHTS)),
+                 ("q_terminal", 1), ("hard_obstacle", 1), ("radius", 1), *self.extra]
         out, start = {}, 0
         for name, size in sizes:
             out[name] = slice(start, start + size)
@@ -71,12 +76,6 @@ class StageLayout:
     @property
     def size(self) -> int:
         return max(s.stop for s in self.slices.values())
-
-    def pack(self, values: dict[str, np.ndarray | float]) -> np.ndarray:
-        theta = np.zeros(self.size)
-        for name, value in values.items():
-            theta[self.slices[name]] = np.ravel(value)
-        return theta
 
 
 ExtraRows = Callable[[ca.SX, ca.SX, ca.SX, ca.SX, StageLayout],
@@ -126,7 +125,7 @@ def build_stage_ocp(horizon: int, dt: float, limits: Limits, layout: StageLayout
     sl = layout.slices
 
     pose_next = euler_step_casadi(x[:4], u[:2], dt)
-    x_next = ca.vertcat(pose_next, u[0], u[1])
+    x_next = ca.vertcat(pose_next, u[0], u[1], x[6] + dt * x[3])
 
     w = {name: theta[sl["weights"].start + i] for i, name in enumerate(WEIGHTS)}
     ref = theta[sl["ref"]]
@@ -142,7 +141,6 @@ def build_stage_ocp(horizon: int, dt: float, limits: Limits, layout: StageLayout
 
     radius = theta[sl["radius"]][0]
     hard_obs = theta[sl["hard_obstacle"]][0]
-    hard_rob = theta[sl["hard_robot"]][0]
     rows: list[ca.SX] = []
     lbg: list[float] = []
     ubg: list[float] = []
@@ -155,13 +153,15 @@ def build_stage_ocp(horizon: int, dt: float, limits: Limits, layout: StageLayout
         rows += [b_next - (1 - w["gamma_obstacle"]) * b_now + s_obs, _switch(hard_obs, b_next)]
         lbg += [0.0, 0.0]
         ubg += [ca.inf, ca.inf]
-    oth = ca.reshape(theta[sl["others"]], 5, layout.n_others)
+    oth = ca.reshape(theta[sl["others"]], len(OTHER_FIELDS), layout.n_others)
     for j in range(layout.n_others):
         q_now, q_next, r = oth[0:2, j], oth[2:4, j], oth[4, j]
+        decay_on, hard_on = oth[5, j], oth[6, j]
         reach = radius + r + w["robot_buffer"]
         b_now = robot_barrier_casadi(x[:2], q_now, reach)
         b_next = robot_barrier_casadi(p_next, q_next, reach)
-        rows += [b_next - (1 - w["gamma_robot"]) * b_now + s_rob, _switch(hard_rob, b_next)]
+        rows += [_switch(decay_on, b_next - (1 - w["gamma_robot"]) * b_now + s_rob),
+                 _switch(hard_on, b_next)]
         lbg += [0.0, 0.0]
         ubg += [ca.inf, ca.inf]
     if extra_rows is not None:
@@ -172,8 +172,8 @@ def build_stage_ocp(horizon: int, dt: float, limits: Limits, layout: StageLayout
         cost = cost + e_cost
 
     big = 1e20
-    lbx = np.array([-big, -big, -big, 0.0, -limits.omega_max, -limits.a_max])
-    ubx = np.array([big, big, big, limits.v_max, limits.omega_max, limits.a_max])
+    lbx = np.array([-big, -big, -big, 0.0, -limits.omega_max, -limits.a_max, -big])
+    ubx = np.array([big, big, big, limits.v_max, limits.omega_max, limits.a_max, big])
     lbu = np.concatenate([[-limits.omega_max, -limits.a_max], np.zeros(nu - 2)])
     ubu = np.concatenate([[limits.omega_max, limits.a_max], np.full(nu - 2, big)])
     g = ca.vertcat(*rows) if rows else ca.SX(0, 1)

@@ -7,40 +7,43 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from mpc_smg.controllers import MpcCbfController, MpcCbfParams
+from mpc_smg.controllers import MpcCbfController, MpcCbfParams, Observation
 from mpc_smg.controllers.mpc_cbf import FAR_AWAY
-from mpc_smg.ocp import WEIGHTS, StageLayout, StageOcp, build_stage_ocp
+from mpc_smg.ocp import StageOcp, build_stage_ocp
 from mpc_smg.scenario import Limits, scenario_from_dict
 from mpc_smg.sim import simulate
 from mpc_smg.solvers import NlpBackend, make_backend
 
 N, DT, RADIUS = 10, 0.2, 0.1
-LAYOUT = StageLayout(n_others=1, n_obstacles=2)
 DOOR_WALLS = np.array([[1.0, 0.25, 1.0, 1.05, 0.1], [1.0, -0.25, 1.0, -1.05, 0.1]])
 """The doorway's two walls as capsules (start, end, radius): its 18 circles, merged."""
 GOAL = np.array([2.0, -0.15])
 PARAMS = MpcCbfParams()
 
 
+def _expert() -> MpcCbfController:
+    """An MPC-CBF expert of the doorway's first robot: it packs the stage parameters."""
+    from mpc_smg.scenarios import doorway
+    from mpc_smg.sim import robot_setups
+
+    ctrl = MpcCbfController(PARAMS, backend="ipopt")
+    ctrl.reset(robot_setups(doorway())[0])
+    return ctrl
+
+
+EXPERT = _expert()
+LAYOUT = EXPERT.layout
+
+
 def _thetas(state: np.ndarray, other: np.ndarray, obstacles: np.ndarray = DOOR_WALLS
             ) -> np.ndarray:
-    """Stage parameters packed as the MPC-CBF expert does: a reference ramping up to v_max
-    along door -> goal, the other robot ``(x, y, theta, v, r)`` at constant velocity."""
-    vel = other[3] * np.array([np.cos(other[2]), np.sin(other[2])])
-    weights = np.array([getattr(PARAMS, name) for name in WEIGHTS])
-    p, v = state[:2].copy(), float(state[3])
-    thetas = np.zeros((N, LAYOUT.size))
-    for k in range(N):
-        v = min(v + 0.1 * DT, 0.3)
-        to = (np.array([1.0, 0.0]) if p[0] < 1.0 else GOAL) - p
-        p = p + min(v * DT, np.linalg.norm(to)) * to / max(np.linalg.norm(to), 1e-9)
-        q_now = other[:2] + k * DT * vel
-        thetas[k] = LAYOUT.pack({
-            "ref": [p[0], p[1], v], "others": np.r_[q_now, q_now + DT * vel, other[4]],
-            "obstacles": obstacles, "weights": weights,
-            "q_terminal": PARAMS.q_terminal if k == N - 1 else 0.0,
-            "hard_obstacle": float(k >= 1), "hard_robot": float(1 <= k <= PARAMS.hard_robot_steps),
-            "radius": RADIUS})
+    """Stage parameters exactly as the MPC-CBF expert packs them (reference along its
+    preferred path, the other robot ``(x, y, theta, v, r)`` at constant velocity), with the
+    static capsules replaced by ``obstacles``."""
+    EXPERT.reference.progress = 0.0
+    obs = Observation(state=state, others=other[None])
+    thetas = EXPERT._stage_parameters(state, obs, EXPERT._nearest_others(state, obs.others), {})
+    thetas[:, LAYOUT.slices["obstacles"]] = np.asarray(obstacles).ravel()
     return thetas
 
 
@@ -59,7 +62,7 @@ def _random_problem(seed: int) -> tuple[np.ndarray, np.ndarray]:
     rng = np.random.default_rng(seed)
     state = np.array([rng.uniform(-0.9, 0.3), rng.uniform(-0.4, 0.4), rng.uniform(-0.5, 0.5),
                       rng.uniform(0.0, 0.3)])
-    x0 = np.r_[state, rng.uniform(-0.5, 0.5), rng.uniform(-0.1, 0.1)]
+    x0 = np.r_[state, rng.uniform(-0.5, 0.5), rng.uniform(-0.1, 0.1), 0.0]
     other = np.array([rng.uniform(1.5, 2.0), rng.uniform(-0.5, 0.5), rng.uniform(-np.pi, np.pi),
                       rng.uniform(0.0, 0.3), RADIUS])
     return x0, _thetas(state, other)
@@ -101,7 +104,7 @@ def test_two_sided_and_upper_rows_are_enforced_like_direct_ipopt():
     ocp = build_stage_ocp(N, DT, Limits(), LAYOUT, extra_rows=band)
     dm, ip = make_backend("do-mpc", ocp), make_backend("ipopt", ocp)
     state = np.array([-0.8, 0.4, 1.2, 0.1])  # facing away from the door: it must turn hard
-    x0 = np.r_[state, 0.0, 0.0]
+    x0 = np.r_[state, 0.0, 0.0, 0.0]
     thetas = _thetas(state, np.array([FAR_AWAY, FAR_AWAY, 0.0, 0.0, RADIUS]))
     _assert_same_solution(ocp, dm, ip, x0, thetas)
     plan = dm.solve(x0, thetas, *_coast(ocp, x0))
@@ -114,7 +117,7 @@ def test_infeasible_step_is_reported_not_raised_and_the_next_one_solves(ocp, bac
     step 2, so the solve fails; the back-end says so and recovers on the next problem."""
     dm, ip = backends
     wall = np.array([[0.2, -1.0, 0.2, 1.0, 0.05], [5.0, 5.0, 5.0, 6.0, 0.1]])
-    x0 = np.array([0.0, 0.0, 0.0, 0.3, 0.0, 0.0])
+    x0 = np.array([0.0, 0.0, 0.0, 0.3, 0.0, 0.0, 0.0])
     thetas = _thetas(x0[:4], np.array([FAR_AWAY, FAR_AWAY, 0.0, 0.0, RADIUS]), wall)
     failed = dm.solve(x0, thetas, *_coast(ocp, x0))
     assert not failed.success
@@ -141,7 +144,7 @@ def test_state_bounds_hold_on_the_last_plan_state_too(ocp, backends):
     the speed bound bind up to the last state, and both back-ends stop there."""
     dm, ip = backends
     state = np.array([-0.9, 0.0, 0.0, 0.3])
-    x0 = np.r_[state, 0.0, 0.0]
+    x0 = np.r_[state, 0.0, 0.0, 0.0]
     thetas = _thetas(state, np.array([FAR_AWAY, FAR_AWAY, 0.0, 0.0, RADIUS]))
     thetas[:, LAYOUT.slices["ref"].start + 2] = 0.5
     _assert_same_solution(ocp, dm, ip, x0, thetas)

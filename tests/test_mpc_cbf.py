@@ -96,7 +96,7 @@ class _NanBackend:
 
     def solve(self, x0, thetas, x_guess, u_guess):
         n = len(thetas)
-        return NlpResult(x=np.full((n + 1, 6), np.nan), u=np.full((n, 4), np.nan),
+        return NlpResult(x=np.full((n + 1, 7), np.nan), u=np.full((n, 4), np.nan),
                          success=True, status="lies", iterations=0, cost=float("nan"))
 
 
@@ -118,7 +118,7 @@ def test_backends_agree_on_the_same_problem():
     state = scen.initial_states()[0]
     obs = Observation(state=state, others=np.append(scen.initial_states()[1], 0.1)[None])
     thetas = ctrl._stage_parameters(state, obs, ctrl._nearest_others(state, obs.others), {})
-    x0 = np.concatenate([state, np.zeros(2)])
+    x0 = np.concatenate([state, np.zeros(3)])
     guess = ctrl._initial_guess(x0)
     results = [make_backend(name, ctrl.ocp).solve(x0, thetas, *guess)
                for name in ("fatrop", "ipopt")]

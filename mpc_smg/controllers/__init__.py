@@ -11,6 +11,7 @@ from pydantic import BaseModel
 from mpc_smg.controllers.base import Controller, Fallback, Observation, RobotSetup, StepInfo
 from mpc_smg.controllers.mpc_cbf import MpcCbfController
 from mpc_smg.controllers.params import MpcCbfParams, load_params, parse_params, save_params
+from mpc_smg.controllers.smg_cbf import SmgCbfController, SmgCbfParams
 from mpc_smg.errors import ParamsError
 from mpc_smg.solvers import DEFAULT_BACKEND
 
@@ -23,6 +24,8 @@ __all__ = [
     "MpcCbfParams",
     "Observation",
     "RobotSetup",
+    "SmgCbfController",
+    "SmgCbfParams",
     "StepInfo",
     "load_params",
     "make_controller",
@@ -33,9 +36,11 @@ __all__ = [
 
 CONTROLLERS: dict[str, Callable[..., Controller]] = {
     "mpc-cbf": MpcCbfController,
+    "smg-cbf": SmgCbfController,
 }
 PARAMS: dict[str, type[BaseModel]] = {
     "mpc-cbf": MpcCbfParams,
+    "smg-cbf": SmgCbfParams,
 }
 
 

@@ -81,8 +81,10 @@ class MpcCbfController:
                             info: dict[str, float]) -> dict[str, np.ndarray | float]:
         return {}
 
-    def _robot_hard_steps(self, others: np.ndarray) -> int:
-        return self.params.hard_robot_steps
+    def _robot_row_steps(self, others: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per slot: plan steps with a robot decay row, and steps with a hard clearance row."""
+        n = len(others)
+        return (np.full(n, self.params.horizon), np.full(n, self.params.hard_robot_steps))
 
     # Life cycle ---------------------------------------------------------------------------
     def reset(self, setup: RobotSetup) -> None:
@@ -109,7 +111,7 @@ class MpcCbfController:
         others = self._nearest_others(state, obs.others)
         extras: dict[str, float] = {}
         thetas = self._stage_parameters(state, obs, others, extras)
-        x0 = np.concatenate([state, self.u_prev])
+        x0 = np.concatenate([state, self.u_prev, [0.0]])
         x_guess, u_guess = self._initial_guess(x0)
         result = self.backend.solve(x0, thetas, x_guess, u_guess)
         if result.success and np.all(np.isfinite(result.u[0, :2])):
@@ -125,17 +127,23 @@ class MpcCbfController:
 
     # Pieces -------------------------------------------------------------------------------
     def _nearest_others(self, state: np.ndarray, others: np.ndarray) -> np.ndarray:
-        """The ``n_others`` nearest observed robots; empty slots are parked far away."""
+        """The ``n_others`` nearest observed robots; empty slots are parked far away.
+
+        Returns (n_others, 6): ``(x, y, theta, v, r, index)`` with ``index`` the robot's row in
+        the observation (-1 for an empty slot), which identifies it from step to step.
+        """
         others = np.asarray(others, float).reshape(-1, 5)
-        order = np.argsort(np.linalg.norm(others[:, :2] - state[:2], axis=1))
-        chosen = others[order[: self.n_others]]
-        pad = np.tile([FAR_AWAY, FAR_AWAY, 0.0, 0.0, 0.0], (self.n_others - len(chosen), 1))
+        order = np.argsort(np.linalg.norm(others[:, :2] - state[:2], axis=1), kind="stable")
+        order = order[: self.n_others]
+        chosen = np.column_stack([others[order], order.astype(float)])
+        pad = np.tile([FAR_AWAY, FAR_AWAY, 0.0, 0.0, 0.0, -1.0], (self.n_others - len(chosen), 1))
         return np.vstack([chosen, pad]) if len(pad) else chosen
 
     def _stage_parameters(self, state: np.ndarray, obs: Observation, others: np.ndarray,
                           extras: dict[str, float]) -> np.ndarray:
         p, setup = self.params, self.setup
         lim, dt, N = setup.limits, setup.dt, p.horizon
+        extra = self._extra_stage_values(obs, others, extras)  # may set roles used below
         ref_pos, ref_v = self.reference.points(state[:2], float(state[3]), N, dt, lim.v_max,
                                                lim.a_max)
         if self.n_obstacles:
@@ -145,12 +153,15 @@ class MpcCbfController:
         else:
             obstacles = np.zeros((0, 5))
         vel = others[:, 3:4] * np.stack([np.cos(others[:, 2]), np.sin(others[:, 2])], axis=1)
-        k = np.arange(N)[:, None, None]
-        q_now = others[None, :, :2] + k * dt * vel[None]
-        robots = np.concatenate([q_now, q_now + dt * vel[None],
-                                 np.broadcast_to(others[None, :, 4:5], (N, len(others), 1))],
-                                axis=2)
-        hard_robot = self._robot_hard_steps(others)
+        k = np.arange(N)[:, None]
+        q_now = others[None, :, :2] + k[:, :, None] * dt * vel[None]
+        decay_steps, hard_steps = self._robot_row_steps(others)
+        decay_on = (k < decay_steps[None, :]).astype(float)
+        # the state after plan step 1 is fixed by the current one: hard rows from stage 1 on
+        hard_on = ((k >= 1) & (k <= hard_steps[None, :])).astype(float)
+        radii = np.broadcast_to(others[None, :, 4], (N, len(others)))
+        robots = np.concatenate([q_now, q_now + dt * vel[None], radii[..., None],
+                                 decay_on[..., None], hard_on[..., None]], axis=2)
         sl = self.layout.slices
         thetas = np.zeros((N, self.layout.size))
         thetas[:, sl["ref"]] = np.column_stack([ref_pos, ref_v])
@@ -159,10 +170,9 @@ class MpcCbfController:
         thetas[:, sl["weights"]] = self._weights
         thetas[N - 1, sl["q_terminal"]] = p.q_terminal
         thetas[1:, sl["hard_obstacle"]] = 1.0
-        thetas[1 : hard_robot + 1, sl["hard_robot"]] = 1.0
         thetas[:, sl["radius"]] = setup.radius
-        for name, value in self._extra_stage_values(obs, others, extras).items():
-            thetas[:, sl[name]] = np.reshape(value, (N, -1)) if np.ndim(value) > 1 else value
+        for name, value in extra.items():
+            thetas[:, sl[name]] = value
         return thetas
 
     def _initial_guess(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

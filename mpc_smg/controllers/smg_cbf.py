@@ -1,0 +1,177 @@
+r"""SMG-CBF: MPC-CBF plus a liveness constraint, so that robots yield by changing speed only.
+
+Two strategies (``SmgCbfParams.strategy``):
+
+``time_to_conflict`` (default; the paper's Section 4.2 barrier, errata applied). The robot that
+arrives later at the heading rays' conflict point keeps ``t_i - t_j >= tau`` (``tau``: a time
+margin). Multiplying by ``v_i > 0`` removes the ``v -> 0`` singularity and turns the barrier into
+a speed cap that needs neither heading nor position:
+
+.. math::
+
+    h_k = (d_i - \sigma_k) - v_k\,T_k \ge 0, \qquad T_k = \max(0,\; t_j - k\,dt + \tau),
+
+with ``d_i`` the current distance of the critical point to the conflict point, ``sigma_k`` the
+distance driven by plan step ``k`` and ``t_j - k dt`` the other robot's remaining time at
+constant velocity. The row is imposed as the discrete CBF ``h_{k+1} >= (1 - gamma_l) h_k``
+with a penalised slack (liveness is not safety: an unreachable cap must never make the step
+infeasible; the clearance rows stay hard). The robot that goes first gets no liveness row and
+checks the yielding robot only over its first ``leader_check_steps`` plan steps, so it does not
+swerve away from the yielder's constant-velocity projection.
+
+``threshold`` (Chandra et al. 2024, the paper's SMG-CBF baseline). With the liveness value
+``l = pi - arccos(dp . dv / (|dp| |dv|))`` below ``liveness_threshold`` and intersecting rays,
+the slower robot is held to ``v <= v_j / zeta`` and the faster one to ``v >= min(zeta v_j,
+v_max)``.
+
+Roles are decided from the observed pair by :func:`mpc_smg.liveness.decide_order` and kept
+while the conflict lasts (a role flip mid-approach deadlocks the pair).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import casadi as ca
+import numpy as np
+from pydantic import Field
+
+from mpc_smg.controllers.base import Observation, RobotSetup
+from mpc_smg.controllers.mpc_cbf import MpcCbfController
+from mpc_smg.controllers.params import MpcCbfParams
+from mpc_smg.liveness import decide_order, liveness_value
+from mpc_smg.ocp import ExtraRows, StageLayout
+
+__all__ = ["SmgCbfController", "SmgCbfParams", "speed_rows"]
+
+INACTIVE_ROW = (1.0, 0.0, 0.0)
+"""``h = c0 + c_sigma sigma + c_v v`` with ``c0 = 1``: strictly satisfied, never binding."""
+
+
+class SmgCbfParams(MpcCbfParams):
+    """MPC-CBF parameters plus the liveness constraint's."""
+
+    kind: Literal["smg-cbf"] = "smg-cbf"  # type: ignore[assignment]
+    strategy: Literal["time_to_conflict", "threshold"] = "time_to_conflict"
+    time_margin: float = Field(1.0, ge=0, le=10, allow_inf_nan=False)
+    """s between the leader's and the yielder's arrival at the conflict point."""
+    gamma_liveness: float = Field(0.5, gt=0, le=1, allow_inf_nan=False)
+    """Discrete CBF decay rate of the liveness row."""
+    slack_liveness: float = Field(100.0, gt=0, allow_inf_nan=False)
+    """Linear penalty on the liveness slack."""
+    leader_check_steps: int = Field(5, ge=1, le=60)
+    """Plan steps over which the robot that goes first keeps robot rows for the yielder."""
+    v_floor: float = Field(0.05, gt=0, le=1, allow_inf_nan=False)
+    """m/s; speeds below it count as this when arrival times are compared (v -> 0 guard)."""
+    liveness_threshold: float = Field(0.3, gt=0, le=np.pi, allow_inf_nan=False)
+    """rad; ``threshold`` strategy: the liveness value below which the rule applies."""
+    zeta: float = Field(2.0, ge=1, le=100, allow_inf_nan=False)
+    """``threshold`` strategy: speed ratio imposed between the slower and the faster robot."""
+
+
+def speed_rows(x: Any, u: Any, x_next: Any, theta: Any,
+               layout: StageLayout) -> tuple[list[Any], list[float], list[float], Any]:
+    """The liveness rows of every other-robot slot, as an :data:`ExtraRows` hook."""
+    sl = layout.slices
+    coef = ca.reshape(theta[sl["liveness"]], 6, layout.n_others)
+    gamma, weight = theta[sl["liveness_weights"]][0], theta[sl["liveness_weights"]][1]
+    slack = u[4]
+    rows = []
+    for j in range(layout.n_others):
+        h_now = coef[0, j] + coef[1, j] * x[6] + coef[2, j] * x[3]
+        h_next = coef[3, j] + coef[4, j] * x_next[6] + coef[5, j] * x_next[3]
+        rows.append(h_next - (1 - gamma) * h_now + slack)
+    n = layout.n_others
+    return rows, [0.0] * n, [ca.inf] * n, weight * slack + 10.0 * weight * slack**2
+
+
+_SPEED_ROWS: ExtraRows = speed_rows
+
+
+class SmgCbfController(MpcCbfController):
+    """One robot's SMG-CBF expert (see the module docstring)."""
+
+    name = "smg-cbf"
+    params: SmgCbfParams
+
+    def __init__(self, params: SmgCbfParams | None = None, backend: str | None = None,
+                 max_iter: int = 100) -> None:
+        kwargs: dict[str, Any] = {"max_iter": max_iter}
+        if backend is not None:
+            kwargs["backend"] = backend
+        super().__init__(params if params is not None else SmgCbfParams(), **kwargs)
+
+    def reset(self, setup: RobotSetup) -> None:
+        self.roles: dict[int, bool] = {}
+        super().reset(setup)
+
+    def _extra_layout(self) -> tuple[tuple[str, int], ...]:
+        return (("liveness", 6 * (self.setup.n_robots - 1)), ("liveness_weights", 2))
+
+    def _extra_rows(self) -> tuple[int, ExtraRows | None]:
+        return 1, _SPEED_ROWS
+
+    # Roles ---------------------------------------------------------------------------------
+    def _update_roles(self, state: np.ndarray, others: np.ndarray) -> dict[int, Any]:
+        """Conflicts with each observed robot; roles fixed at first sight, kept while they last."""
+        p = self.params
+        ego = np.append(state, self.setup.radius)
+        conflicts: dict[int, Any] = {}
+        for row in others:
+            index = int(row[5])
+            if index < 0:
+                continue
+            conflict = decide_order(ego, row[:5], p.v_floor)
+            if conflict is None or (p.strategy == "threshold"
+                                    and liveness_value(ego, row[:5]) >= p.liveness_threshold):
+                self.roles.pop(index, None)
+                continue
+            if p.strategy == "threshold" and index not in self.roles:
+                slower = (state[3], state[1], state[0]) < (row[3], row[1], row[0])
+                self.roles[index] = not slower
+            self.roles.setdefault(index, conflict.ego_first)
+            conflicts[index] = conflict
+        for index in [i for i in self.roles if i not in conflicts]:
+            del self.roles[index]
+        return conflicts
+
+    def _robot_row_steps(self, others: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        decay, hard = super()._robot_row_steps(others)
+        lead = self.params.leader_check_steps
+        for slot, row in enumerate(others):
+            if self.roles.get(int(row[5])):
+                decay[slot] = min(decay[slot], lead)
+                hard[slot] = min(hard[slot], lead)
+        return decay, hard
+
+    def _extra_stage_values(self, obs: Observation, others: np.ndarray,
+                            info: dict[str, float]) -> dict[str, np.ndarray | float]:
+        p, dt, N = self.params, self.setup.dt, self.params.horizon
+        conflicts = self._update_roles(np.asarray(obs.state, float), others)
+        # coefficients (c0, c_sigma, c_v) of h for plan steps 0..N, per slot
+        coef = np.tile(INACTIVE_ROW, (N + 1, len(others), 1))
+        yielding = 0
+        for slot, row in enumerate(others):
+            index = int(row[5])
+            if index not in conflicts:
+                continue
+            conflict, leads = conflicts[index], self.roles[index]
+            if p.strategy == "time_to_conflict":
+                if leads:
+                    continue
+                yielding += 1
+                remaining = conflict.t_other - dt * np.arange(N + 1) + p.time_margin
+                active = remaining > 0
+                coef[active, slot] = np.column_stack([
+                    np.full(active.sum(), conflict.d_ego), np.full(active.sum(), -1.0),
+                    -remaining[active]])
+            elif leads:
+                coef[:, slot] = (-min(p.zeta * row[3], 0.999 * self.setup.limits.v_max), 0, 1)
+            else:
+                yielding += 1
+                coef[:, slot] = (row[3] / p.zeta, 0.0, -1.0)
+        info["yielding_to"] = float(yielding)
+        info["leading"] = float(sum(1 for i in conflicts if self.roles.get(i)))
+        stage = np.concatenate([coef[:-1], coef[1:]], axis=2)  # (N, slots, 6)
+        return {"liveness": stage.reshape(N, -1),
+                "liveness_weights": np.tile([p.gamma_liveness, p.slack_liveness], (N, 1))}
