@@ -119,11 +119,12 @@ def obstacle_barrier_terms(state: np.ndarray, radius: float, caps: Capsules,
     return BarrierTerms.concat(parts)
 
 
-def hocbf_rows(terms: BarrierTerms, p1: float | np.ndarray,
-               p2: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(G, h)`` with ``G u <= h`` for the relative-degree-two HOCBF of every barrier."""
-    p1 = np.asarray(p1, dtype=float)
-    p2 = np.asarray(p2, dtype=float)
+def hocbf_rows(terms: BarrierTerms, p1: Any, p2: Any) -> tuple[Any, Any]:
+    """``(G, h)`` with ``G u <= h`` for the relative-degree-two HOCBF of every barrier.
+
+    Written with plain arithmetic only, so the same function builds the rows from numpy arrays
+    at run time and from differentiable tensors (terms and penalties) in training.
+    """
     G = -terms.lglf
     h = terms.lf2 + (p1 + p2) * terms.lf + p1 * p2 * terms.b
     return G, h

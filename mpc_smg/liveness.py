@@ -109,10 +109,8 @@ def decide_order(ego: np.ndarray, other: np.ndarray, v_floor: float) -> Conflict
     point, d_a, d_b = geo
     t_a = d_a / max(float(a[3]), v_floor)
     t_b = d_b / max(float(b[3]), v_floor)
-    if abs(t_a - t_b) <= TIE_TOLERANCE:
-        a_first = (a[1], a[0]) > (b[1], b[0])
-    else:
-        a_first = t_a < t_b
+    tie = abs(t_a - t_b) <= TIE_TOLERANCE
+    a_first = (a[1], a[0]) > (b[1], b[0]) if tie else t_a < t_b
     if ego_is_a:
         return Conflict(point, d_a, d_b, t_a, t_b, bool(a_first))
     return Conflict(point, d_b, d_a, t_b, t_a, not a_first)

@@ -3,10 +3,10 @@ r"""The receding-horizon optimal control problem, written once in CasADi, stage 
 Stage ``k`` has the augmented state ``x_k = (px, py, theta, v, omega_prev, a_prev, sigma)``
 (the previous input is a state so that the input-rate cost stays stage-wise, as FATROP's
 structure detection and do-mpc's stage functions both need; ``sigma`` is the distance driven
-since the plan's start, so speed-only rows such as liveness never involve the heading) and the stage input
-``u_k = (omega, a, s_obs, s_rob, ...extra slacks)``. Every cost term and constraint row of stage
-``k`` is a function of ``(x_k, u_k)`` and the stage parameters ``theta_k`` only, with the next
-state written as ``F(x_k, u_k)``:
+since the plan's start, so speed-only rows such as liveness never involve the heading) and
+the stage input ``u_k = (omega, a, s_obs, s_rob, ...extra slacks)``. Every cost term and
+constraint row of stage ``k`` is a function of ``(x_k, u_k)`` and the stage parameters
+``theta_k`` only, with the next state written as ``F(x_k, u_k)``:
 
 .. math::
 

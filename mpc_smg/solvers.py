@@ -188,7 +188,8 @@ def backend_availability() -> dict[str, str | None]:
     for name in BACKENDS:
         kind, plugin = _plugin_of(name)
         ok = ca.has_nlpsol(plugin) if kind == "nlpsol" else ca.has_conic(plugin)
-        out[name] = None if ok else f"CasADi {ca.CasadiMeta.version()} has no {kind} plugin '{plugin}'"
+        version = ca.CasadiMeta.version()
+        out[name] = None if ok else f"CasADi {version} has no {kind} plugin '{plugin}'"
         if name == "do-mpc" and ok and importlib.util.find_spec("do_mpc") is None:
             out[name] = "do-mpc is not installed (pip install do-mpc)"
     return out

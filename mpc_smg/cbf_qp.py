@@ -1,0 +1,76 @@
+r"""The one-step CBF-QP, built in one place for the safety filter, LiveNet and the reports.
+
+.. math::
+
+    u^* = \arg\min_u \tfrac12 \|u - u_{ref}\|^2 \quad\text{s.t.}\quad
+    G_o u \le h_o(p_1, p_2),\;\; G_l u \le h_l(p_l),\;\; lb \le u \le ub
+
+``G_o, h_o``: the HOCBF rows of :func:`mpc_smg.barriers.hocbf_rows` (every static capsule and
+every other robot); ``G_l, h_l``: the liveness rows ``-L_g b . u <= L_f b + p_l b`` of
+:mod:`mpc_smg.liveness`; ``lb, ub``: the actuator box tightened so that the next speed stays in
+``[0, v_max]``. Building is split from solving (as in *pink*): :func:`build_cbf_qp` returns a
+``qpsolvers.Problem`` that can be inspected, logged and solved by any back-end.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+
+import numpy as np
+import qpsolvers
+
+from mpc_smg.barriers import BarrierTerms, hocbf_rows
+from mpc_smg.liveness import LivenessTerms
+from mpc_smg.scenario import Limits
+
+__all__ = ["build_cbf_qp", "control_bounds", "liveness_rows", "solve_cbf_qp"]
+
+
+def control_bounds(v: float, dt: float, limits: Limits) -> tuple[np.ndarray, np.ndarray]:
+    """Box on ``(omega, a)`` that also keeps the next speed within ``[0, v_max]``."""
+    v = max(float(v), 0.0)
+    a_lo = max(-limits.a_max, -v / dt)
+    a_hi = max(min(limits.a_max, (limits.v_max - v) / dt), a_lo)
+    return np.array([-limits.omega_max, a_lo]), np.array([limits.omega_max, a_hi])
+
+
+def liveness_rows(terms: Sequence[LivenessTerms], p_live: np.ndarray | float
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """``(G, h)`` of the liveness rows ``-L_g b . u <= L_f b + p b`` (one row per conflict)."""
+    if not terms:
+        return np.zeros((0, 2)), np.zeros(0)
+    G = -np.array([t.lg for t in terms])
+    h = np.array([t.lf for t in terms]) + np.asarray(p_live) * np.array([t.b for t in terms])
+    return G, h
+
+
+def build_cbf_qp(u_ref: np.ndarray, terms: BarrierTerms, p1: float | np.ndarray,
+                 p2: float | np.ndarray, bounds: tuple[np.ndarray, np.ndarray],
+                 liveness: tuple[np.ndarray, np.ndarray] | None = None) -> qpsolvers.Problem:
+    """The QP above as a ``qpsolvers.Problem`` (``P = I``, ``q = -u_ref``)."""
+    G, h = hocbf_rows(terms, p1, p2)
+    if liveness is not None and len(liveness[1]):
+        G = np.vstack([G, liveness[0]])
+        h = np.concatenate([h, liveness[1]])
+    lb, ub = bounds
+    u_ref = np.clip(np.nan_to_num(np.asarray(u_ref, float)), lb, ub)
+    has_rows = len(h) > 0
+    return qpsolvers.Problem(P=np.eye(2), q=-u_ref, G=G if has_rows else None,
+                             h=h if has_rows else None, lb=lb, ub=ub)
+
+
+def solve_cbf_qp(problem: qpsolvers.Problem, solver: str, **options: float) -> np.ndarray | None:
+    """The QP's solution, or ``None`` if the solver finds none or it violates a row."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        solution = qpsolvers.solve_problem(problem, solver=solver, **options)
+    u = solution.x
+    if not solution.found or u is None or not np.all(np.isfinite(u)):
+        return None
+    tol = 1e-6
+    if problem.G is not None and np.max(problem.G @ u - problem.h) > tol * (
+            1.0 + np.max(np.abs(problem.h))):
+        return None
+    assert problem.lb is not None and problem.ub is not None
+    return np.clip(u, problem.lb, problem.ub)
