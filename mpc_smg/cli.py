@@ -128,6 +128,100 @@ def _metrics_table(m: dict[str, Any], title: str) -> Table:
     return table
 
 
+def _episode_figures(folder: Path, stem: str, episode: Any) -> None:
+    from mpc_smg.plots import plot_barrier_values, plot_speed_profiles, plot_trajectories
+
+    plot_trajectories(episode.rollout, folder / f"{stem}_trajectories.png",
+                      desired_paths=episode.desired)
+    plot_speed_profiles(episode.rollout, folder / f"{stem}_speed_profiles.png")
+    plot_barrier_values(episode.rollout, folder / f"{stem}_barrier_values.png")
+
+
+@app.command("table")
+@user_errors
+def table_cmd(
+    scenario: Annotated[str, typer.Option(help="doorway, intersection or all.")] = "all",
+    controllers: Annotated[str, typer.Option(help="Comma-separated controllers.")] = (
+        "mpc-cbf,smg-cbf"),
+    runs: Annotated[int, typer.Option(min=1, help="Perturbed runs per controller.")] = 50,
+    seed: Annotated[int, typer.Option(help="Seed of the start perturbations.")] = 0,
+    backend: Annotated[str | None, typer.Option(help="NLP back-end of the experts.")] = None,
+    oracle: Annotated[bool, typer.Option(help="Add the centralised optimum row.")] = True,
+    out: Annotated[Path | None, typer.Option(help="Output folder.")] = None,
+) -> None:
+    """The paper's Table 1 over seeded perturbed runs (Markdown + JSON + figures)."""
+    from mpc_smg.controllers import CONTROLLERS
+    from mpc_smg.reports.table import table_markdown, table_rows
+    from mpc_smg.runio import staged_folder, write_json
+    from mpc_smg.scenarios import get_scenario
+    from mpc_smg.solvers import DEFAULT_BACKEND
+
+    names = {"all": ["doorway", "intersection"]}.get(scenario, [scenario])
+    scens = [get_scenario(n) for n in names]
+    ctrl_list = controllers.split(",")
+    for name in ctrl_list:
+        if name not in CONTROLLERS:
+            raise SmgError(f"--controllers: unknown controller {name!r}; "
+                           f"choose from {', '.join(CONTROLLERS)}")
+    target = out or Path("tables") / f"table-{datetime.now():%Y%m%d-%H%M%S}"
+    rows = []
+    with staged_folder(target) as folder:
+        with _progress() as bar:
+            task = bar.add_task("episodes", total=len(scens) * len(ctrl_list) * runs)
+            for scen in scens:
+                scen_rows, first = table_rows(
+                    scen, ctrl_list, runs, seed, backend or DEFAULT_BACKEND, oracle,
+                    progress=lambda c, s=scen: bar.update(task, advance=1,
+                                                          description=f"{s.name} / {c}"))
+                rows += scen_rows
+                for ctrl, episode in first.items():
+                    _episode_figures(folder, f"{scen.name}_{ctrl}", episode)
+        text = table_markdown(rows)
+        (folder / "table.md").write_text(
+            f"# Table 1 ({runs} runs per controller, seed {seed})\n{text}", encoding="utf-8")
+        write_json(folder / "table.json", {"runs": runs, "seed": seed,
+                                           "rows": [r.to_json() for r in rows]})
+    typer.echo(text)
+    console.print(f"table folder: {target}")
+
+
+@app.command("suite")
+@user_errors
+def suite_cmd(
+    suite: Annotated[str, typer.Argument(help="Suite name (see `smg scenarios`).")],
+    controller: Annotated[str, typer.Option(help="Controller name.")] = "smg-cbf",
+    params: Annotated[Path | None, typer.Option(
+        help="One parameter file, or a folder of <configuration>.json files.")] = None,
+    backend: Annotated[str | None, typer.Option(help="NLP back-end of the experts.")] = None,
+    oracle: Annotated[bool, typer.Option(help="Add each configuration's T*.")] = False,
+    out: Annotated[Path | None, typer.Option(help="Output folder.")] = None,
+) -> None:
+    """Run a controller on every configuration of a suite; one row each and a pass count."""
+    from mpc_smg.controllers import CONTROLLERS
+    from mpc_smg.reports.suite import suite_markdown, suite_rows
+    from mpc_smg.runio import staged_folder, write_json
+    from mpc_smg.scenarios import get_suite
+    from mpc_smg.solvers import DEFAULT_BACKEND
+
+    if controller not in CONTROLLERS:
+        raise SmgError(f"--controller: unknown controller {controller!r}")
+    n = len(get_suite(suite))
+    target = out or Path("tables") / f"{suite}-{controller}-{datetime.now():%Y%m%d-%H%M%S}"
+    with staged_folder(target) as folder:
+        with _progress() as bar:
+            task = bar.add_task(suite, total=n)
+            rows = suite_rows(suite, controller, params, backend or DEFAULT_BACKEND, oracle,
+                              progress=lambda label: bar.update(task, advance=1,
+                                                                description=label))
+        text = suite_markdown(suite, controller, rows)
+        (folder / "suite.md").write_text(text, encoding="utf-8")
+        write_json(folder / "suite.json", {"suite": suite, "controller": controller,
+                                           "passed": sum(r.outcome == "success" for r in rows),
+                                           "rows": [r.to_json() for r in rows]})
+    typer.echo(text)
+    console.print(f"suite folder: {target}")
+
+
 @bench_app.command("expert")
 @user_errors
 def bench_expert_cmd(

@@ -16,6 +16,7 @@ __all__ = [
     "NU",
     "NX",
     "braking_control",
+    "braking_distance",
     "clip_control",
     "euler_step",
     "euler_step_casadi",
@@ -60,6 +61,17 @@ def clip_control(u: np.ndarray, v: float, dt: float, a_max: float, omega_max: fl
     a_hi = min(a_max, (v_max - v) / dt)
     a = float(np.clip(u[1], a_lo, max(a_lo, a_hi)))
     return np.array([omega, a])
+
+
+def braking_distance(v: Any, dt: float, a_max: float) -> Any:
+    """Distance covered by :func:`braking_control` from speed ``v`` under forward Euler.
+
+    Braking takes ``n = v / (a dt)`` steps and the position moves by the speed *before* each
+    update, so the distance is ``dt (n v - a dt n (n - 1) / 2) = v^2 / (2 a) + v dt / 2`` for a
+    whole ``n``; the last, partial step adds less than ``a dt^2 / 8``, bounded here by
+    ``a dt^2 / 2``. Works on numbers and CasADi expressions.
+    """
+    return v**2 / (2 * a_max) + v * dt / 2 + a_max * dt**2 / 2
 
 
 def braking_control(v: float, dt: float, a_max: float) -> np.ndarray:

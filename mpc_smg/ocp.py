@@ -18,6 +18,9 @@ constraint row of stage ``k`` is a function of ``(x_k, u_k)`` and the stage para
 
     b_j(F(x_k, u_k)) \ge 0 \quad\text{(hard clearance, at the stages where it is switched on)}
 
+    b_o(p_{k+1} + \lambda\, s_{brake}(v_{k+1})\, h_{k+1}) \ge 0,\ \lambda \in \{\tfrac12, 1\}
+    \quad\text{(every stage: the braking line of every planned state is clear of walls)}
+
 Under forward Euler ``p_{k+1}`` depends on ``x_k`` only, so the state after the first step is
 fixed by the current one: its clearance cannot be a row (it would make a step infeasible that
 no input can change), and hard rows start at plan step 2 (stage ``k >= 1``). The decay condition
@@ -36,7 +39,7 @@ import casadi as ca
 import numpy as np
 
 from mpc_smg.barriers import capsule_barrier_casadi, robot_barrier_casadi
-from mpc_smg.dynamics import euler_step_casadi
+from mpc_smg.dynamics import braking_distance, euler_step_casadi
 from mpc_smg.scenario import Limits
 
 __all__ = ["NX_AUG", "WEIGHTS", "ExtraRows", "StageLayout", "StageOcp", "build_stage_ocp"]
@@ -145,14 +148,24 @@ def build_stage_ocp(horizon: int, dt: float, limits: Limits, layout: StageLayout
     lbg: list[float] = []
     ubg: list[float] = []
     obs = ca.reshape(theta[sl["obstacles"]], 5, layout.n_obstacles)
+    # Braking line from the next state: full braking along the heading covers
+    # braking_distance(v) (the forward-Euler distance, a little more than v^2 / (2 a_max)).
+    # Its middle and end must be clear of every static obstacle, at every stage including the
+    # first (x_1's line depends on u_0). So the state reached by an accepted plan is one from
+    # which the last-resort fallback, braking along the heading, cannot hit a wall; braking keeps
+    # the robot on that line, so the rows stay feasible while it brakes.
+    stop = braking_distance(pose_next[3], dt, limits.a_max) * ca.vertcat(
+        ca.cos(pose_next[2]), ca.sin(pose_next[2]))
+    stops = [p_next + 0.5 * stop, p_next + stop]
     for m in range(layout.n_obstacles):
         a, b, r = obs[0:2, m], obs[2:4, m], obs[4, m]
         reach = radius + r + w["obstacle_buffer"]
         b_now = capsule_barrier_casadi(x[:2], a, b, reach)
         b_next = capsule_barrier_casadi(p_next, a, b, reach)
         rows += [b_next - (1 - w["gamma_obstacle"]) * b_now + s_obs, _switch(hard_obs, b_next)]
-        lbg += [0.0, 0.0]
-        ubg += [ca.inf, ca.inf]
+        rows += [capsule_barrier_casadi(q, a, b, reach) for q in stops]
+        lbg += [0.0] * (2 + len(stops))
+        ubg += [ca.inf] * (2 + len(stops))
     oth = ca.reshape(theta[sl["others"]], len(OTHER_FIELDS), layout.n_others)
     for j in range(layout.n_others):
         q_now, q_next, r = oth[0:2, j], oth[2:4, j], oth[4, j]

@@ -20,9 +20,12 @@ class Fallback(IntEnum):
 
     NONE = 0
     """The controller's own solution."""
-    SAFETY_FILTER = 1
-    """The optimiser failed; a one-step CBF-QP safety filter chose the control."""
-    BRAKE = 2
+    RELAXED = 1
+    """The optimiser failed; its problem re-solved with hard robot clearance at the next
+    controllable plan step only (static obstacles stay hard) chose the control."""
+    SAFETY_FILTER = 2
+    """That failed too; a one-step CBF-QP safety filter chose the control."""
+    BRAKE = 3
     """The filter was infeasible too; braking along the heading."""
 
 

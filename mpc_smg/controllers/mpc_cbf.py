@@ -4,8 +4,10 @@ discrete-time CBF rows for every static obstacle and every other robot.
 Per step: build the stage parameters (reference along the preferred path, the nearest
 obstacles, the other robots predicted at constant velocity), solve the NLP that was built once at
 ``reset`` from the shifted previous solution, and check the solver status. When the solve fails,
-the documented fallback applies: the one-step CBF-QP safety filter around the shifted previous
-plan, then braking along the heading. Each fallback is reported in the step info.
+the documented fallback chain applies: the same NLP with the robot clearance rows made soft (the
+constant-velocity prediction of a robot that will itself react is what makes a step
+infeasible), then the one-step CBF-QP safety filter around the shifted previous plan, then
+braking along the heading. Each fallback is reported in the step info.
 """
 
 from __future__ import annotations
@@ -18,7 +20,15 @@ from mpc_smg.controllers.base import Fallback, Observation, RobotSetup, StepInfo
 from mpc_smg.controllers.params import MpcCbfParams
 from mpc_smg.dynamics import braking_control, clip_control
 from mpc_smg.geometry import Capsules, merge_circle_chains, point_distances
-from mpc_smg.ocp import NX_AUG, WEIGHTS, ExtraRows, StageLayout, StageOcp, build_stage_ocp
+from mpc_smg.ocp import (
+    NX_AUG,
+    OTHER_FIELDS,
+    WEIGHTS,
+    ExtraRows,
+    StageLayout,
+    StageOcp,
+    build_stage_ocp,
+)
 from mpc_smg.paths import polyline_length, project_on_polyline, resample_polyline
 from mpc_smg.safety_filter import safety_filter
 from mpc_smg.solvers import DEFAULT_BACKEND, NlpBackend, NlpResult, make_backend
@@ -103,6 +113,10 @@ class MpcCbfController:
         self.plan_x: np.ndarray | None = None
         self.plan_u: np.ndarray | None = None
         self._weights = np.array([getattr(p, name) for name in WEIGHTS])
+        start = self.layout.slices["others"].start
+        width = len(OTHER_FIELDS)
+        self._hard_robot_columns = [start + width * j + OTHER_FIELDS.index("hard_on")
+                                    for j in range(self.n_others)]
 
     def act(self, obs: Observation) -> tuple[np.ndarray, StepInfo]:
         p, setup = self.params, self.setup
@@ -114,11 +128,19 @@ class MpcCbfController:
         x0 = np.concatenate([state, self.u_prev, [0.0]])
         x_guess, u_guess = self._initial_guess(x0)
         result = self.backend.solve(x0, thetas, x_guess, u_guess)
-        if result.success and np.all(np.isfinite(result.u[0, :2])):
+        fallback = Fallback.NONE
+        if not self._usable(result):
+            # A robot predicted at constant velocity for a whole second can sweep through every
+            # place we could reach. Keep clearance hard at plan step 2 only (0.4 s ahead, where
+            # the prediction is good) and let the slacked decay rows do the rest.
+            thetas[2:, self._hard_robot_columns] = 0.0
+            result = self.backend.solve(x0, thetas, x_guess, u_guess)
+            fallback = Fallback.RELAXED
+        if self._usable(result):
             self.plan_x, self.plan_u = result.x, result.u
             u = result.u[0, :2]
-            extras["slack"] = float(np.max(result.u[:, 2:])) if result.u.shape[1] > 2 else 0.0
-            info = StepInfo(Fallback.NONE, result.status, result.iterations, extras)
+            extras["slack"] = float(np.max(result.u[:, 2:]))
+            info = StepInfo(fallback, result.status, result.iterations, extras)
         else:
             u, info = self._fallback(state, obs.others, result, extras)
         u = clip_control(u, float(state[3]), dt, lim.a_max, lim.omega_max, lim.v_max)
@@ -126,6 +148,10 @@ class MpcCbfController:
         return u, info
 
     # Pieces -------------------------------------------------------------------------------
+    @staticmethod
+    def _usable(result: NlpResult) -> bool:
+        return result.success and bool(np.all(np.isfinite(result.u[0, :2])))
+
     def _nearest_others(self, state: np.ndarray, others: np.ndarray) -> np.ndarray:
         """The ``n_others`` nearest observed robots; empty slots are parked far away.
 

@@ -40,9 +40,9 @@ class MpcCbfParams(BaseModel):
     rd_omega: float = Field(1.0, ge=0, allow_inf_nan=False)
     """Weight on the input rate (omega_k - omega_{k-1})^2, for smooth turning."""
     rd_accel: float = Field(10.0, ge=0, allow_inf_nan=False)
-    gamma_obstacle: float = Field(0.3, gt=0, le=1, allow_inf_nan=False)
+    gamma_obstacle: float = Field(0.6, gt=0, le=1, allow_inf_nan=False)
     """Discrete CBF decay rate for static obstacles: b(x_{k+1}) >= (1 - gamma) b(x_k)."""
-    gamma_robot: float = Field(0.2, gt=0, le=1, allow_inf_nan=False)
+    gamma_robot: float = Field(0.5, gt=0, le=1, allow_inf_nan=False)
     """Decay rate for the other robots (predicted at constant velocity)."""
     slack_l1: float = Field(1.0e3, gt=0, allow_inf_nan=False)
     """Linear penalty on the decay-condition slack (exact penalty: unused when feasible)."""

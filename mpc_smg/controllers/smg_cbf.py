@@ -21,8 +21,10 @@ swerve away from the yielder's constant-velocity projection.
 
 ``threshold`` (Chandra et al. 2024, the paper's SMG-CBF baseline). With the liveness value
 ``l = pi - arccos(dp . dv / (|dp| |dv|))`` below ``liveness_threshold`` and intersecting rays,
-the slower robot is held to ``v <= v_j / zeta`` and the faster one to ``v >= min(zeta v_j,
-v_max)``.
+the slower robot is held to ``v <= v_j / zeta``; the faster one is kept moving by the leader's
+rule above (it checks the slower robot only over its first ``leader_check_steps``), not by a
+speed floor: a floor fights the clearance rows when the way ahead is blocked by a third robot
+(it rear-ended a stopped robot in ``intersection-4``).
 
 Roles are decided from the observed pair by :func:`mpc_smg.liveness.decide_order` and kept
 while the conflict lasts (a role flip mid-approach deadlocks the pair).
@@ -53,7 +55,7 @@ class SmgCbfParams(MpcCbfParams):
 
     kind: Literal["smg-cbf"] = "smg-cbf"  # type: ignore[assignment]
     strategy: Literal["time_to_conflict", "threshold"] = "time_to_conflict"
-    time_margin: float = Field(1.0, ge=0, le=10, allow_inf_nan=False)
+    time_margin: float = Field(0.8, ge=0, le=10, allow_inf_nan=False)
     """s between the leader's and the yielder's arrival at the conflict point."""
     gamma_liveness: float = Field(0.5, gt=0, le=1, allow_inf_nan=False)
     """Discrete CBF decay rate of the liveness row."""
@@ -165,9 +167,7 @@ class SmgCbfController(MpcCbfController):
                 coef[active, slot] = np.column_stack([
                     np.full(active.sum(), conflict.d_ego), np.full(active.sum(), -1.0),
                     -remaining[active]])
-            elif leads:
-                coef[:, slot] = (-min(p.zeta * row[3], 0.999 * self.setup.limits.v_max), 0, 1)
-            else:
+            elif not leads:
                 yielding += 1
                 coef[:, slot] = (row[3] / p.zeta, 0.0, -1.0)
         info["yielding_to"] = float(yielding)

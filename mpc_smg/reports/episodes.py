@@ -1,0 +1,83 @@
+"""Run one controller on many scenarios and keep what the reports need: metrics and the run."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from pydantic import BaseModel
+
+from mpc_smg.controllers import make_controller, read_params_for
+from mpc_smg.errors import ParamsError
+from mpc_smg.metrics import EpisodeMetrics, compute_metrics
+from mpc_smg.reference import desired_paths
+from mpc_smg.scenario import Scenario
+from mpc_smg.sim import Rollout, simulate
+from mpc_smg.solvers import DEFAULT_BACKEND
+
+__all__ = ["PERTURBATION", "Episode", "outcome", "params_for", "perturb_starts", "run_episode"]
+
+PERTURBATION = {"position_m": 0.02, "heading_rad": 0.02}
+"""Half-widths of the uniform start perturbation of ``smg table``'s runs (run 0 is exact)."""
+
+
+@dataclass(frozen=True)
+class Episode:
+    label: str
+    controller: str
+    rollout: Rollout
+    metrics: EpisodeMetrics
+    desired: list[np.ndarray]
+
+
+def outcome(m: EpisodeMetrics) -> str:
+    for name in ("success", "collision", "deadlock", "timeout"):
+        if getattr(m, name):
+            return name
+    return "unknown"
+
+
+def run_episode(label: str, scenario: Scenario, controller: str, params: BaseModel | None = None,
+                backend: str = DEFAULT_BACKEND) -> Episode:
+    ctrls = [make_controller(controller, params, backend=backend) for _ in scenario.agents]
+    rollout = simulate(scenario, ctrls)
+    desired = desired_paths(scenario)
+    return Episode(label, controller, rollout, compute_metrics(rollout, desired), desired)
+
+
+def perturb_starts(scenario: Scenario, seed: int, run: int) -> Scenario:
+    """A copy with every start moved by U(-2, 2) cm in x and y and U(-0.02, 0.02) rad in
+    heading (``facing_goal`` resolved first); run 0 is the scenario itself."""
+    if run == 0:
+        return scenario
+    rng = np.random.default_rng([seed, run])
+    data = scenario.model_dump(mode="json")
+    starts = scenario.initial_states()
+    for agent, x0 in zip(data["agents"], starts, strict=True):
+        dx, dy = rng.uniform(-PERTURBATION["position_m"], PERTURBATION["position_m"], 2)
+        dth = rng.uniform(-PERTURBATION["heading_rad"], PERTURBATION["heading_rad"])
+        agent["start"].update(x=float(x0[0] + dx), y=float(x0[1] + dy), theta=float(x0[2] + dth))
+    data["name"] = f"{scenario.name}-run{run}"
+    return scenario.model_validate(data)
+
+
+def params_for(controller: str, source: Path | None, labels: Iterable[str]
+               ) -> Callable[[str], BaseModel | None]:
+    """Parameters per configuration: one file for all, or a folder of ``<label>.json`` files
+    (the tuner's output); a configuration without a file uses the defaults."""
+    if source is None:
+        return lambda label: None
+    if source.is_file():
+        params = read_params_for(controller, source)
+        return lambda label: params
+    if not source.is_dir():
+        raise ParamsError(f"--params: {source} is neither a file nor a folder")
+    found: dict[str, BaseModel] = {}
+    for label in labels:
+        for name in (f"{label}.json", f"{label}.yaml"):
+            if (source / name).is_file():
+                found[label] = read_params_for(controller, source / name)
+                break
+    return found.get
