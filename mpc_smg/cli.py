@@ -69,7 +69,8 @@ def run_cmd(
     controller: Annotated[str, typer.Option(help="Controller name.")] = "mpc-cbf",
     params: Annotated[Path | None, typer.Option(help="Parameter file (YAML/JSON).")] = None,
     backend: Annotated[str | None, typer.Option(help="NLP back-end of the experts.")] = None,
-    out: Annotated[Path | None, typer.Option(help="Run folder (default runs/NAME-TIME).")] = None,
+    out: Annotated[Path | None, typer.Option(
+        help="Run folder (default runs/SCENARIO-CONTROLLER-TIME).")] = None,
     animate: Annotated[bool, typer.Option(help="Also write an animated GIF.")] = False,
 ) -> None:
     """Run one closed-loop episode and write a run folder."""
@@ -81,11 +82,11 @@ def run_cmd(
     from mpc_smg.runio import staged_folder, write_rollout
     from mpc_smg.scenarios import get_scenario
     from mpc_smg.sim import simulate
-    from mpc_smg.solvers import DEFAULT_BACKEND
+    from mpc_smg.solvers import DEFAULT_BACKEND, check_backend
 
     scen = get_scenario(scenario)
     param_obj = read_params_for(controller, params) if params is not None else None
-    chosen_backend = backend or DEFAULT_BACKEND
+    chosen_backend = check_backend(backend or DEFAULT_BACKEND)
     ctrls = [make_controller(controller, param_obj, backend=chosen_backend)
              for _ in range(scen.n_agents)]
     target = out or Path("runs") / f"{scen.name}-{controller}-{datetime.now():%Y%m%d-%H%M%S}"

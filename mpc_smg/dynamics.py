@@ -66,12 +66,12 @@ def clip_control(u: np.ndarray, v: float, dt: float, a_max: float, omega_max: fl
 def braking_distance(v: Any, dt: float, a_max: float) -> Any:
     """Distance covered by :func:`braking_control` from speed ``v`` under forward Euler.
 
-    Braking takes ``n = v / (a dt)`` steps and the position moves by the speed *before* each
-    update, so the distance is ``dt (n v - a dt n (n - 1) / 2) = v^2 / (2 a) + v dt / 2`` for a
-    whole ``n``; the last, partial step adds less than ``a dt^2 / 8``, bounded here by
-    ``a dt^2 / 2``. Works on numbers and CasADi expressions.
+    The position moves by the speed *before* each update. With ``v = a dt (n + f)``
+    (``n`` whole steps, ``0 <= f < 1``) the distance is ``v^2 / (2 a) + v dt / 2 +
+    a dt^2 f (1 - f) / 2``; the last term is at most ``v dt / 2``, so ``v^2 / (2 a) + v dt`` is a
+    smooth upper bound that vanishes at rest. Works on numbers and CasADi expressions.
     """
-    return v**2 / (2 * a_max) + v * dt / 2 + a_max * dt**2 / 2
+    return v**2 / (2 * a_max) + v * dt
 
 
 def braking_control(v: float, dt: float, a_max: float) -> np.ndarray:

@@ -42,7 +42,21 @@ from mpc_smg.barriers import capsule_barrier_casadi, robot_barrier_casadi
 from mpc_smg.dynamics import braking_distance, euler_step_casadi
 from mpc_smg.scenario import Limits
 
-__all__ = ["NX_AUG", "WEIGHTS", "ExtraRows", "StageLayout", "StageOcp", "build_stage_ocp"]
+__all__ = [
+    "HARD_MARGIN",
+    "NX_AUG",
+    "OTHER_FIELDS",
+    "WEIGHTS",
+    "ExtraRows",
+    "StageLayout",
+    "StageOcp",
+    "build_stage_ocp",
+]
+
+HARD_MARGIN = 1e-3
+"""m; the hard rows (clearance, braking line) keep this much beyond contact, so a solver's
+tolerance never means contact. The buffers of the parameters shape only the slacked decay rows:
+a robot that a fallback left inside a buffer must not find every later problem infeasible."""
 
 NX_AUG = 7
 """Augmented state size: (px, py, theta, v, omega_prev, a_prev, sigma)."""
@@ -135,7 +149,7 @@ def build_stage_ocp(horizon: int, dt: float, limits: Limits, layout: StageLayout
     p_next = pose_next[:2]
     track = ca.sumsqr(p_next - ref[:2])
     s_obs, s_rob = u[2], u[3]
-    slacks = u[2:]
+    slacks = u[2:4]
     cost = (w["q_position"] * track + theta[sl["q_terminal"]][0] * track
             + w["q_speed"] * (pose_next[3] - ref[2]) ** 2
             + w["r_omega"] * u[0] ** 2 + w["r_accel"] * u[1] ** 2
@@ -162,8 +176,10 @@ def build_stage_ocp(horizon: int, dt: float, limits: Limits, layout: StageLayout
         reach = radius + r + w["obstacle_buffer"]
         b_now = capsule_barrier_casadi(x[:2], a, b, reach)
         b_next = capsule_barrier_casadi(p_next, a, b, reach)
-        rows += [b_next - (1 - w["gamma_obstacle"]) * b_now + s_obs, _switch(hard_obs, b_next)]
-        rows += [capsule_barrier_casadi(q, a, b, reach) for q in stops]
+        contact = radius + r + HARD_MARGIN
+        rows += [b_next - (1 - w["gamma_obstacle"]) * b_now + s_obs,
+                 _switch(hard_obs, capsule_barrier_casadi(p_next, a, b, contact))]
+        rows += [capsule_barrier_casadi(q, a, b, contact) for q in stops]
         lbg += [0.0] * (2 + len(stops))
         ubg += [ca.inf] * (2 + len(stops))
     oth = ca.reshape(theta[sl["others"]], len(OTHER_FIELDS), layout.n_others)
@@ -174,7 +190,7 @@ def build_stage_ocp(horizon: int, dt: float, limits: Limits, layout: StageLayout
         b_now = robot_barrier_casadi(x[:2], q_now, reach)
         b_next = robot_barrier_casadi(p_next, q_next, reach)
         rows += [_switch(decay_on, b_next - (1 - w["gamma_robot"]) * b_now + s_rob),
-                 _switch(hard_on, b_next)]
+                 _switch(hard_on, robot_barrier_casadi(p_next, q_next, radius + r + HARD_MARGIN))]
         lbg += [0.0, 0.0]
         ubg += [ca.inf, ca.inf]
     if extra_rows is not None:

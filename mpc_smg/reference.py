@@ -10,10 +10,15 @@ import numpy as np
 
 from mpc_smg.cache import cache_get, cache_key, cache_put
 from mpc_smg.controllers.mpc_cbf import MpcCbfController
+from mpc_smg.controllers.params import MpcCbfParams
 from mpc_smg.scenario import Scenario
 from mpc_smg.sim import simulate
 
-__all__ = ["desired_paths", "solo_scenario"]
+__all__ = ["REFERENCE_VERSION", "desired_paths", "solo_scenario"]
+
+REFERENCE_VERSION = 2
+"""Bump when the expert's behaviour changes without a change of its default parameters, so
+cached desired paths are recomputed. The parameters themselves are part of the cache key."""
 
 
 def solo_scenario(scenario: Scenario, index: int) -> Scenario:
@@ -25,11 +30,15 @@ def solo_scenario(scenario: Scenario, index: int) -> Scenario:
 
 
 def desired_paths(scenario: Scenario, backend: str = "ipopt") -> list[np.ndarray]:
-    """(T_i, 2) positions of each robot's solo MPC-CBF run, up to its arrival."""
+    """(T_i, 2) positions of each robot's solo MPC-CBF run, up to its arrival.
+
+    IPOPT, not the default back-end, drives the reference: the yardstick must not move when the
+    default back-end changes."""
     out = []
     for i in range(scenario.n_agents):
         solo = solo_scenario(scenario, i)
-        key = cache_key("desired-path", solo.model_dump(mode="json"), backend)
+        key = cache_key("desired-path", solo.model_dump(mode="json"), backend,
+                        MpcCbfParams().model_dump(mode="json"), REFERENCE_VERSION)
         hit = cache_get("desired-paths", key)
         if hit is None:
             rollout = simulate(solo, [MpcCbfController(backend=backend)])

@@ -7,6 +7,7 @@ end, so an interrupted or failed run leaves no half-written folder behind.
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import tempfile
 from collections.abc import Iterator
@@ -30,6 +31,9 @@ def staged_folder(target: Path) -> Iterator[Path]:
         raise FileExistsError(f"--out: {target} exists and is not empty")
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
+    umask = os.umask(0)
+    os.umask(umask)
+    tmp.chmod(0o777 & ~umask)  # mkdtemp makes it private; a run folder is an ordinary folder
     try:
         yield tmp
         if target.exists():
@@ -49,7 +53,7 @@ def write_json(path: Path, data: Any) -> Path:
 
 def write_rollout(folder: Path, rollout: Rollout, metrics: EpisodeMetrics) -> None:
     """Scenario as resolved, rollout arrays (npz), step infos and metrics."""
-    (folder / "scenario.yaml").write_text(rollout.scenario.to_yaml(), encoding="utf-8")
+    (folder / "scenario.yaml").write_text(rollout.scenario.resolved().to_yaml(), encoding="utf-8")
     arrays: dict[str, np.ndarray] = {
         "times": rollout.times, "states": rollout.states, "controls": rollout.controls,
         "solve_times": rollout.solve_times, "fallback": rollout.fallback,

@@ -190,6 +190,13 @@ class Scenario(_Strict):
     def radii(self) -> np.ndarray:
         return np.array([a.radius for a in self.agents], dtype=float)
 
+    def resolved(self) -> Scenario:
+        """A copy with every ``facing_goal`` heading replaced by its value in rad."""
+        data = self.model_dump(mode="json")
+        for agent, state in zip(data["agents"], self.initial_states(), strict=True):
+            agent["start"]["theta"] = float(state[2])
+        return scenario_from_dict(data)
+
     def with_overrides(self, **overrides: Any) -> Scenario:
         """A validated copy with top-level fields replaced (nested dicts are merged)."""
         return scenario_from_dict(_deep_merge(self.model_dump(mode="json"), overrides))

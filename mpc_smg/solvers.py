@@ -29,6 +29,7 @@ __all__ = [
     "NlpBackend",
     "NlpResult",
     "backend_availability",
+    "check_backend",
     "make_backend",
 ]
 
@@ -195,12 +196,17 @@ def backend_availability() -> dict[str, str | None]:
     return out
 
 
-def make_backend(name: str, ocp: StageOcp, max_iter: int = 100) -> NlpBackend:
-    """Build back-end ``name`` for ``ocp``; an unknown or unavailable one raises clearly."""
+def check_backend(name: str) -> str:
+    """``name`` if it is a registered back-end that loads here; else a clear error."""
     if name not in BACKENDS:
         raise SolverUnavailable(f"backend: unknown NLP back-end {name!r}; "
                                 f"choose one of {', '.join(BACKENDS)}")
     reason = backend_availability()[name]
     if reason is not None:
         raise SolverUnavailable(f"backend {name!r} is unavailable: {reason}")
-    return BACKENDS[name](ocp, max_iter)
+    return name
+
+
+def make_backend(name: str, ocp: StageOcp, max_iter: int = 100) -> NlpBackend:
+    """Build back-end ``name`` for ``ocp``; an unknown or unavailable one raises clearly."""
+    return BACKENDS[check_backend(name)](ocp, max_iter)

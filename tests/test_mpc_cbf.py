@@ -70,12 +70,12 @@ def test_two_robots_are_safe_but_deadlock(build):
 
 
 def test_fallback_keeps_clearance_on_an_infeasible_start():
-    """Two robots at rest 0.01 m apart, facing each other with goals behind one another: the
-    robot rows (0.02 m buffer) cannot hold at plan step 2, so every solve fails; the safety
-    filter takes over and the robots never touch."""
+    """Two robots at rest 0.5 mm apart, facing each other with goals behind one another: the
+    hard robot rows (1 mm margin) cannot hold at plan step 2, not even relaxed, so the NLP
+    fails; the safety filter takes over and the robots never touch."""
     scen = scenario_from_dict({"duration": 6.0, "agents": [
-        {"start": {"x": -0.105, "y": 0.0, "theta": 0.0, "v": 0.0}, "goal": [1.0, 0.0]},
-        {"start": {"x": 0.105, "y": 0.0, "theta": np.pi, "v": 0.0}, "goal": [-1.0, 0.0]}]})
+        {"start": {"x": -0.10025, "y": 0.0, "theta": 0.0, "v": 0.0}, "goal": [1.0, 0.0]},
+        {"start": {"x": 0.10025, "y": 0.0, "theta": np.pi, "v": 0.0}, "goal": [-1.0, 0.0]}]})
     rollout, m = _run(scen)
     assert m.fallback_steps > 0
     assert np.all(rollout.fallback[:5] != Fallback.NONE)
@@ -85,7 +85,7 @@ def test_fallback_keeps_clearance_on_an_infeasible_start():
 
 def test_fallback_keeps_clearance_to_a_wall():
     scen = scenario_from_dict({"duration": 6.0, "obstacles": [
-        {"segment": {"start": [0.105, -1.0], "end": [0.105, 1.0]}}], "agents": [
+        {"segment": {"start": [0.1005, -1.0], "end": [0.1005, 1.0]}}], "agents": [
         {"start": {"x": 0.0, "y": 0.0, "theta": 0.0, "v": 0.0}, "goal": [-1.0, 0.5]}]})
     _, m = _run(scen)
     assert not m.collision and m.per_agent[0].min_clearance > 0.0

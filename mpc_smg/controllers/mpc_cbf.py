@@ -112,6 +112,7 @@ class MpcCbfController:
         self.u_prev = np.zeros(2)
         self.plan_x: np.ndarray | None = None
         self.plan_u: np.ndarray | None = None
+        self._plan_age = 0
         self._weights = np.array([getattr(p, name) for name in WEIGHTS])
         start = self.layout.slices["others"].start
         width = len(OTHER_FIELDS)
@@ -137,7 +138,7 @@ class MpcCbfController:
             result = self.backend.solve(x0, thetas, x_guess, u_guess)
             fallback = Fallback.RELAXED
         if self._usable(result):
-            self.plan_x, self.plan_u = result.x, result.u
+            self.plan_x, self.plan_u, self._plan_age = result.x, result.u, 0
             u = result.u[0, :2]
             extras["slack"] = float(np.max(result.u[:, 2:]))
             info = StepInfo(fallback, result.status, result.iterations, extras)
@@ -202,11 +203,13 @@ class MpcCbfController:
         return thetas
 
     def _initial_guess(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The previous plan shifted by one step; at the start, a coast at constant speed."""
+        """The last accepted plan shifted to now (its last stage repeated); at the start, a coast
+        at constant speed."""
         N, nu = self.params.horizon, self.ocp.nu
         if self.plan_x is not None and self.plan_u is not None:
-            xs = np.vstack([self.plan_x[1:], self.plan_x[-1:]])
-            us = np.vstack([self.plan_u[1:], self.plan_u[-1:]])
+            shift = min(self._plan_age + 1, N)
+            xs = np.vstack([self.plan_x[shift:], np.repeat(self.plan_x[-1:], shift, axis=0)])
+            us = np.vstack([self.plan_u[shift:], np.repeat(self.plan_u[-1:], shift, axis=0)])
             xs[0] = x0
             return xs, us
         us = np.zeros((N, nu))
@@ -220,15 +223,14 @@ class MpcCbfController:
                   extras: dict[str, float]) -> tuple[np.ndarray, StepInfo]:
         """Safety filter around the shifted previous plan, else braking along the heading."""
         p, setup = self.params, self.setup
-        if self.plan_u is not None and len(self.plan_u) > 1:
-            nominal = self.plan_u[1, :2]
-            self.plan_x = np.vstack([self.plan_x[1:], self.plan_x[-1:]])  # type: ignore[index]
-            self.plan_u = np.vstack([self.plan_u[1:], self.plan_u[-1:]])
-        else:
-            nominal = braking_control(float(state[3]), setup.dt, setup.limits.a_max)
+        brake = braking_control(float(state[3]), setup.dt, setup.limits.a_max)
+        nominal = brake
+        if self.plan_x is not None and self.plan_u is not None:
+            self._plan_age += 1
+            if self._plan_age < len(self.plan_u):  # follow what is left of the last plan
+                nominal = self.plan_u[self._plan_age, :2]
         u = safety_filter(state, setup.radius, self.caps, others, nominal, setup.limits,
                           setup.dt, p.filter_p1, p.filter_p2)
         if u is not None:
             return u, StepInfo(Fallback.SAFETY_FILTER, result.status, result.iterations, extras)
-        brake = braking_control(float(state[3]), setup.dt, setup.limits.a_max)
         return brake, StepInfo(Fallback.BRAKE, result.status, result.iterations, extras)

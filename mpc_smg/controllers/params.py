@@ -24,7 +24,7 @@ P = TypeVar("P", bound=BaseModel)
 class MpcCbfParams(BaseModel):
     """MPC-CBF (Zeng et al. 2021) with a slacked decay condition and hard clearance rows."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     kind: Literal["mpc-cbf"] = "mpc-cbf"
     horizon: int = Field(10, ge=2, le=60)
@@ -48,9 +48,11 @@ class MpcCbfParams(BaseModel):
     """Linear penalty on the decay-condition slack (exact penalty: unused when feasible)."""
     slack_l2: float = Field(1.0e4, ge=0, allow_inf_nan=False)
     obstacle_buffer: float = Field(0.01, ge=0, le=0.2, allow_inf_nan=False)
-    """Extra clearance (m) in the hard obstacle rows, so solver tolerance never means contact."""
+    """Extra clearance (m) in the slacked obstacle decay rows: how far robots keep from walls
+    when nothing forces them closer (the hard rows keep only ``ocp.HARD_MARGIN``)."""
     robot_buffer: float = Field(0.02, ge=0, le=0.2, allow_inf_nan=False)
-    """Extra clearance (m) added to the robot-robot radius sum in every robot row."""
+    """Extra clearance (m) in the slacked robot decay rows (the hard rows keep
+    ``ocp.HARD_MARGIN``)."""
     hard_robot_steps: int = Field(5, ge=0, le=60)
     """Plan steps 2..1+n where robot clearance is a hard row; the decay row is always slacked."""
     max_obstacles: int = Field(12, ge=1, le=200)

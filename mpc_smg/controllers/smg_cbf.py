@@ -60,7 +60,8 @@ class SmgCbfParams(MpcCbfParams):
     gamma_liveness: float = Field(0.5, gt=0, le=1, allow_inf_nan=False)
     """Discrete CBF decay rate of the liveness row."""
     slack_liveness: float = Field(100.0, gt=0, allow_inf_nan=False)
-    """Linear penalty on the liveness slack."""
+    """Penalty on the liveness slack: ``w s + 10 w s^2`` (the obstacle and robot slacks have
+    their own weights, ``slack_l1`` and ``slack_l2``)."""
     leader_check_steps: int = Field(5, ge=1, le=60)
     """Plan steps over which the robot that goes first keeps robot rows for the yielder."""
     v_floor: float = Field(0.05, gt=0, le=1, allow_inf_nan=False)

@@ -1,0 +1,112 @@
+"""Liveness geometry and barrier: conflict point, who goes first, the guards, and the Lie
+derivatives checked against CasADi."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from mpc_smg.liveness import (
+    PARALLEL_TOLERANCE,
+    decide_order,
+    liveness_terms,
+    liveness_value,
+    ray_conflict,
+)
+
+V_FLOOR = 0.05
+
+
+def row(x, y, theta, v, r=0.1):
+    return np.array([x, y, theta, v, r], dtype=float)
+
+
+def test_conflict_point_of_crossing_rays():
+    ego = row(-1.0, 0.0, 0.0, 0.3)
+    other = row(0.0, -1.0, np.pi / 2, 0.2)
+    c = decide_order(ego, other, V_FLOOR)
+    assert c is not None
+    # critical points sit 0.1 m towards each other along the line between the centres
+    e = np.array([1.0, -1.0]) / np.sqrt(2)
+    crit_ego = ego[:2] + 0.1 * e
+    crit_other = other[:2] - 0.1 * e
+    assert c.point == pytest.approx([crit_other[0], crit_ego[1]])
+    assert c.d_ego == pytest.approx(c.point[0] - crit_ego[0])
+    assert c.t_ego == pytest.approx(c.d_ego / 0.3)  # t = d / v (the paper prints v / d)
+    assert c.t_other == pytest.approx(c.d_other / 0.2)
+    assert c.ego_first
+
+
+def test_rays_that_diverge_or_are_parallel_have_no_conflict():
+    ego = row(0.0, 0.0, 0.0, 0.3)
+    assert decide_order(ego, row(1.0, 1.0, np.pi / 2, 0.3), V_FLOOR) is None  # behind
+    assert decide_order(ego, row(0.0, 1.0, 0.0, 0.3), V_FLOOR) is None  # parallel
+    assert decide_order(ego, row(2.0, 0.0, np.pi, 0.3), V_FLOOR) is None  # anti-parallel
+    almost = row(0.0, 1.0, PARALLEL_TOLERANCE / 2, 0.3)
+    assert not ray_conflict(ego, almost)
+
+
+def test_both_robots_reach_complementary_decisions():
+    rng = np.random.default_rng(3)
+    decided = 0
+    for _ in range(500):
+        a = row(*rng.uniform(-1, 1, 2), rng.uniform(-np.pi, np.pi), rng.uniform(0, 0.3))
+        b = row(*rng.uniform(-1, 1, 2), rng.uniform(-np.pi, np.pi), rng.uniform(0, 0.3))
+        ca_, cb = decide_order(a, b, V_FLOOR), decide_order(b, a, V_FLOOR)
+        assert (ca_ is None) == (cb is None)
+        if ca_ is not None and cb is not None:
+            decided += 1
+            assert ca_.ego_first != cb.ego_first
+            assert ca_.t_ego == cb.t_other and ca_.d_ego == cb.d_other
+    assert decided > 50
+
+
+def test_an_exact_tie_goes_to_the_robot_with_the_larger_y():
+    upper = row(-1.0, 0.5, -0.4, 0.3)
+    lower = row(-1.0, -0.5, 0.4, 0.3)
+    cu, cl = decide_order(upper, lower, V_FLOOR), decide_order(lower, upper, V_FLOOR)
+    assert cu.t_ego == pytest.approx(cu.t_other)
+    assert cu.ego_first and not cl.ego_first
+
+
+def test_lie_derivatives_match_casadi():
+    """b = delta (d_j / v_j - d_i / v_i) with d' = -v along the rays and v_i' = a."""
+    d_i, d_j, v_i, v_j = (ca.SX.sym(n) for n in ("d_i", "d_j", "v_i", "v_j"))
+    z = ca.vertcat(d_i, d_j, v_i, v_j)
+    f = ca.vertcat(-v_i, -v_j, 0, 0)
+    g = ca.vertcat(0, 0, 1, 0)
+    rng = np.random.default_rng(0)
+    for delta in (1.0, -1.0):
+        b = delta * (d_j / v_j - d_i / v_i)
+        fun = ca.Function("lie", [z], [ca.jacobian(b, z) @ f, ca.jacobian(b, z) @ g])
+        for _ in range(200):
+            vals = [rng.uniform(0.05, 2.0), rng.uniform(0.05, 2.0), rng.uniform(0.06, 0.3),
+                    rng.uniform(0.06, 0.3)]
+            lf, lg = (float(x) for x in fun(vals))
+            conflict = _conflict(vals, delta)
+            terms = liveness_terms(conflict, vals[2], V_FLOOR)
+            assert terms.lf == pytest.approx(lf, abs=1e-12)
+            assert terms.lg[1] == pytest.approx(lg, rel=1e-12)
+            assert terms.lg[0] == 0.0  # the heading is never pushed
+            assert terms.b == pytest.approx(delta * (vals[1] / vals[3] - vals[0] / vals[2]))
+
+
+def _conflict(vals, delta):
+    from mpc_smg.liveness import Conflict
+
+    return Conflict(point=np.zeros(2), d_ego=vals[0], d_other=vals[1], t_ego=vals[0] / vals[2],
+                    t_other=vals[1] / vals[3], ego_first=delta > 0)
+
+
+def test_singularity_guard_at_zero_speed():
+    c = decide_order(row(-1.0, 0.0, 0.0, 0.0), row(0.0, -1.0, np.pi / 2, 0.0), V_FLOOR)
+    assert c is not None and np.isfinite(c.t_ego) and np.isfinite(c.t_other)
+    terms = liveness_terms(c, 0.0, V_FLOOR)
+    assert np.all(np.isfinite(terms.lg)) and np.isfinite(terms.b)
+    assert abs(terms.lg[1]) == pytest.approx(c.d_ego / V_FLOOR**2)
+
+
+def test_liveness_value_is_small_head_on_and_pi_without_relative_motion():
+    assert liveness_value(row(0, 0, 0, 0.3), row(1, 0, np.pi, 0.3)) == pytest.approx(0.0)
+    assert liveness_value(row(0, 0, 0, 0.3), row(1, 0, 0, 0.3)) == pytest.approx(np.pi)

@@ -1,0 +1,107 @@
+"""SMG-CBF in closed loop: safe and live where MPC-CBF deadlocks, with the paper's targets."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from mpc_smg.controllers import SmgCbfController, SmgCbfParams
+from mpc_smg.metrics import compute_metrics
+from mpc_smg.reports import suite as suite_module
+from mpc_smg.reports.suite import suite_rows
+from mpc_smg.scenarios import get_scenario, get_suite
+from mpc_smg.sim import simulate
+
+
+def _run(name, **params):
+    scen = get_scenario(name)
+    ctrls = [SmgCbfController(SmgCbfParams(**params)) for _ in scen.agents]
+    rollout = simulate(scen, ctrls)
+    return rollout, compute_metrics(rollout, None)
+
+
+@pytest.mark.parametrize(("name", "makespan", "delta_v"), [
+    ("doorway", 12.8, 1.5 * 0.0040), ("intersection", 11.0, 1.5 * 0.0084)])
+def test_time_to_conflict_is_safe_live_and_near_the_optimum(name, makespan, delta_v):
+    """Paper: SMG-CBF 13.8 s / 12.2 s. Goal here: 12.8 s / 11.0 s and delta V within 1.5x of
+    the centralised optimum's."""
+    _, m = _run(name)
+    assert m.success and not m.collision and not m.deadlock
+    assert m.fallback_steps == 0
+    assert m.makespan <= makespan + 1e-9
+    assert m.delta_v <= delta_v
+    assert min(a.min_clearance for a in m.per_agent) > 0.0
+
+
+def test_robots_yield_by_speed_and_keep_their_order():
+    rollout, m = _run("doorway")
+    assert m.success
+    yielding = np.array([[e.get("yielding_to", 0.0) for e in step] for step in rollout.extras])
+    leading = np.array([[e.get("leading", 0.0) for e in step] for step in rollout.extras])
+    # the perfectly symmetric doorway: the tie goes to the robot with the larger y (robot 0)
+    assert yielding[:, 0].max() == 0.0 and leading[:, 0].max() == 1.0
+    assert yielding[:, 1].max() == 1.0 and leading[:, 1].max() == 0.0
+    # the yielder slows down below the leader while it waits, and finishes later
+    assert rollout.states[:40, 1, 3].min() < rollout.states[:40, 0, 3].min()
+    assert m.per_agent[0].reached_time < m.per_agent[1].reached_time
+
+
+@pytest.mark.parametrize("name", ["doorway-3", "intersection-4"])
+def test_more_robots_finish_without_collision_or_deadlock(name):
+    _, m = _run(name)
+    assert m.success and not m.collision and not m.deadlock
+
+
+@pytest.mark.parametrize("name", ["doorway", "intersection"])
+def test_threshold_baseline_never_collides(name):
+    _, m = _run(name, strategy="threshold")
+    assert not m.collision
+    assert m.success
+
+
+def test_suite_rows_use_one_tuned_file_per_configuration(tmp_path, monkeypatch):
+    configs = get_suite("doorway-28")[:2]
+    monkeypatch.setattr(suite_module, "get_suite", lambda name: configs)
+    slow = SmgCbfParams(q_speed=0.0, q_position=1.0).model_dump(mode="json")
+    (tmp_path / f"{configs[0][0]}.json").write_text(json.dumps(slow))
+    rows = suite_rows("doorway-28", "smg-cbf", tmp_path, "fatrop", with_oracle=False)
+    assert [r.tuned for r in rows] == [True, False]
+    assert rows[1].outcome == "success"
+    assert rows[0].makespan is None or rows[0].makespan > rows[1].makespan
+
+
+def test_table_command_writes_markdown_json_and_figures(tmp_path):
+    out = tmp_path / "t"
+    res = subprocess.run([sys.executable, "-m", "mpc_smg.cli", "table", "--scenario", "doorway",
+                          "--controllers", "smg-cbf", "--runs", "2", "--no-oracle", "--out",
+                          str(out)], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    data = json.loads((out / "table.json").read_text())
+    (row,) = data["rows"]
+    assert row["runs"] == 2 and row["collisions"] == 0 and row["deadlocks"] == 0
+    assert row["makespan"]["mean"] <= 13.8
+    assert "| smg-cbf | 0 | 0 |" in (out / "table.md").read_text()
+    for kind in ("trajectories", "speed_profiles", "barrier_values"):
+        assert (out / f"doorway_smg-cbf_{kind}.png").stat().st_size > 0
+
+
+@pytest.mark.slow
+def test_doorway_28_with_one_default_parameter_set():
+    """Target: >= 22/28 and no collision anywhere (the paper: 16/28)."""
+    outcomes = []
+    for _, scen in get_suite("doorway-28"):
+        m = compute_metrics(simulate(scen, [SmgCbfController() for _ in scen.agents]), None)
+        outcomes.append(m)
+    assert not any(m.collision for m in outcomes)
+    assert sum(m.success for m in outcomes) >= 22
+
+
+@pytest.mark.slow
+def test_threshold_baseline_never_collides_on_doorway_28():
+    for _, scen in get_suite("doorway-28"):
+        ctrls = [SmgCbfController(SmgCbfParams(strategy="threshold")) for _ in scen.agents]
+        assert not compute_metrics(simulate(scen, ctrls), None).collision
