@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import sys
 from collections.abc import Callable
 from datetime import datetime
 from pathlib import Path
@@ -21,7 +22,7 @@ app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Safe and live multi-robot navigation in constrained spaces.")
 bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks: figures and ratios, side by side.")
 app.add_typer(bench_app, name="bench")
-console = Console()
+console = Console(width=None if sys.stdout.isatty() else 200)
 err_console = Console(stderr=True)
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -226,34 +227,49 @@ def suite_cmd(
 @bench_app.command("expert")
 @user_errors
 def bench_expert_cmd(
-    scenario: Annotated[str, typer.Option(help="Built-in name or YAML file.")] = "doorway",
-    controllers: Annotated[str, typer.Option(help="Comma-separated controllers.")] = "mpc-cbf",
+    scenarios: Annotated[str, typer.Option(help="Comma-separated built-ins or YAML files.")] = (
+        "doorway,doorway-3,intersection,intersection-4"),
+    controllers: Annotated[str, typer.Option(help="Comma-separated controllers.")] = (
+        "mpc-cbf,smg-cbf"),
     backends: Annotated[str, typer.Option(help="Comma-separated NLP back-ends.")] = (
         "fatrop,ipopt,do-mpc"),
-    horizon: Annotated[int, typer.Option(help="Plan steps.")] = 10,
+    horizon: Annotated[int, typer.Option(min=2, help="Plan steps.")] = 10,
 ) -> None:
-    """Per-step solve time of each expert back-end on one scenario (set-up apart)."""
+    """Per-step solve time of each expert back-end (set-up apart), side by side in one run.
+
+    "x fastest" compares back-ends on the same scenario and controller; "x per robot" compares
+    a scenario's median with the same controller and back-end on the first scenario, divided by
+    the ratio of robots: 1.0 means the per-robot time grows linearly with the number of robots.
+    """
     from mpc_smg.bench import bench_expert
     from mpc_smg.controllers import PARAMS
     from mpc_smg.scenarios import get_scenario
 
-    scen = get_scenario(scenario)
-    table = Table("controller", "back-end", "median ms", "p95 ms", "x fastest", "set-up s",
-                  "fallback share", "note", title=f"{scen.name}, horizon {horizon}")
+    scens = [get_scenario(s) for s in scenarios.split(",")]
     for name in controllers.split(","):
         if name not in PARAMS:
             raise SmgError(f"--controllers: unknown controller {name!r}")
-        params = PARAMS[name](horizon=horizon)
-        rows = bench_expert(scen, name, backends.split(","), params)
-        fastest = min((r.median_ms for r in rows if r.median_ms is not None), default=None)
-        for r in rows:
-            ratio = (f"{r.median_ms / fastest:.2f}" if r.median_ms is not None and fastest
-                     else "-")
-            table.add_row(r.controller, r.backend,
-                          f"{r.median_ms:.2f}" if r.median_ms is not None else "-",
-                          f"{r.p95_ms:.2f}" if r.p95_ms is not None else "-", ratio,
-                          f"{r.setup_s:.3f}" if r.setup_s is not None else "-",
-                          f"{r.failed_share:.3f}" if r.failed_share is not None else "-", r.note)
+    table = Table("scenario", "controller", "back-end", "median ms", "p95 ms", "x fastest",
+                  "x per robot", "set-up s", "fallback share", "note",
+                  title=f"per-step solve time, one robot, horizon {horizon}")
+    base: dict[tuple[str, str], tuple[float, int]] = {}
+    for scen in scens:
+        for name in controllers.split(","):
+            rows = bench_expert(scen, name, backends.split(","), PARAMS[name](horizon=horizon))
+            fastest = min((r.median_ms for r in rows if r.median_ms is not None), default=None)
+            for r in rows:
+                ratio = per_robot = "-"
+                if r.median_ms is not None and fastest:
+                    ratio = f"{r.median_ms / fastest:.2f}"
+                    ref = base.setdefault((name, r.backend), (r.median_ms, scen.n_agents))
+                    grow = (r.median_ms / ref[0]) / (scen.n_agents / ref[1])
+                    per_robot = f"{grow:.2f}" if scen.n_agents != ref[1] else "1 (base)"
+                table.add_row(scen.name, r.controller, r.backend,
+                              f"{r.median_ms:.2f}" if r.median_ms is not None else "-",
+                              f"{r.p95_ms:.2f}" if r.p95_ms is not None else "-", ratio,
+                              per_robot, f"{r.setup_s:.3f}" if r.setup_s is not None else "-",
+                              f"{r.failed_share:.3f}" if r.failed_share is not None else "-",
+                              r.note)
     console.print(table)
 
 
