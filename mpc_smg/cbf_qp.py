@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import qpsolvers
@@ -60,17 +61,19 @@ def build_cbf_qp(u_ref: np.ndarray, terms: BarrierTerms, p1: float | np.ndarray,
                              h=h if has_rows else None, lb=lb, ub=ub)
 
 
-def solve_cbf_qp(problem: qpsolvers.Problem, solver: str, **options: float) -> np.ndarray | None:
-    """The QP's solution, or ``None`` if the solver finds none or it violates a row."""
+def solve_cbf_qp(problem: qpsolvers.Problem, solver: str, **options: Any) -> np.ndarray | None:
+    """The QP's solution, or ``None`` if the solver finds none or it violates a row.
+
+    ``options`` pass through to the back-end untouched (e.g. ProxQP's tolerances).
+    """
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        solution = qpsolvers.solve_problem(problem, solver=solver, **options)
+        solution = qpsolvers.solve_problem(problem, solver, **options)
     u = solution.x
     if not solution.found or u is None or not np.all(np.isfinite(u)):
         return None
-    tol = 1e-6
-    if problem.G is not None and np.max(problem.G @ u - problem.h) > tol * (
-            1.0 + np.max(np.abs(problem.h))):
+    G, h = problem.G, problem.h
+    if G is not None and h is not None and np.max(G @ u - h) > 1e-6 * (
+            1.0 + np.max(np.abs(h))):
         return None
-    assert problem.lb is not None and problem.ub is not None
     return np.clip(u, problem.lb, problem.ub)

@@ -171,10 +171,11 @@ def table_cmd(
         with _progress() as bar:
             task = bar.add_task("episodes", total=len(scens) * len(ctrl_list) * runs)
             for scen in scens:
-                scen_rows, first = table_rows(
-                    scen, ctrl_list, runs, seed, backend or DEFAULT_BACKEND, oracle,
-                    progress=lambda c, s=scen: bar.update(task, advance=1,
-                                                          description=f"{s.name} / {c}"))
+                def tick(ctrl: str, name: str = scen.name) -> None:
+                    bar.update(task, advance=1, description=f"{name} / {ctrl}")
+
+                scen_rows, first = table_rows(scen, ctrl_list, runs, seed,
+                                              backend or DEFAULT_BACKEND, oracle, progress=tick)
                 rows += scen_rows
                 for ctrl, episode in first.items():
                     _episode_figures(folder, f"{scen.name}_{ctrl}", episode)
