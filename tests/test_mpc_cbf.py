@@ -110,8 +110,8 @@ def test_a_non_finite_solution_never_reaches_the_simulator():
 
 
 def test_backends_agree_on_the_same_problem():
-    """FATROP and IPOPT solve the identical NLP: the same optimum up to their tolerances (the
-    cost here is ~3e-3, so IPOPT's default tol of 1e-6 leaves about 1 % of it)."""
+    """FATROP and IPOPT solve the identical NLP: the same optimum up to their stopping tolerances
+    (FATROP stops at 1e-4 for speed, IPOPT at 1e-6; on a cost of ~3e-3 that leaves a few %)."""
     scen = doorway()
     ctrl = MpcCbfController(backend="fatrop")
     ctrl.reset(robot_setups(scen)[0])
@@ -123,8 +123,8 @@ def test_backends_agree_on_the_same_problem():
     results = [make_backend(name, ctrl.ocp).solve(x0, thetas, *guess)
                for name in ("fatrop", "ipopt")]
     assert all(r.success for r in results)
-    assert results[0].cost == pytest.approx(results[1].cost, rel=2e-2)
-    assert np.allclose(results[0].u[0, :2], results[1].u[0, :2], atol=1e-3)
+    assert results[0].cost == pytest.approx(results[1].cost, rel=0.1)
+    assert np.allclose(results[0].u[0, :2], results[1].u[0, :2], atol=2e-3)
 
 
 def test_parameters_change_the_nlp_without_rebuilding_it():
