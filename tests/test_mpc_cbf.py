@@ -134,3 +134,11 @@ def test_parameters_change_the_nlp_without_rebuilding_it():
     _, slow_m = _run(scen, params=slow)
     assert fast_m.success
     assert slow_m.makespan is None or slow_m.makespan > fast_m.makespan
+
+
+def test_simulation_is_deterministic():
+    scen = doorway()
+    first, _ = _run(scen)
+    second, _ = _run(scen)
+    assert np.array_equal(first.states, second.states)
+    assert np.array_equal(first.controls, second.controls)
