@@ -85,6 +85,11 @@ class EpisodeMetrics:
     """Robot-steps with a fallback action (any non-zero code), summed over the robots."""
     per_agent: list[AgentMetrics]
 
+    @property
+    def outcome(self) -> str:
+        """The episode's one outcome: success, collision, deadlock or timeout."""
+        return next(k for k in ("success", "collision", "deadlock", "timeout") if getattr(self, k))
+
     def to_json_dict(self) -> dict[str, Any]:
         """Plain Python values only (no numpy scalars, no NaN or inf), ready for ``json.dump``."""
         return {

@@ -26,7 +26,14 @@ from matplotlib.patches import Circle, Polygon
 from mpc_smg.geometry import Capsules, point_distances
 from mpc_smg.sim import Rollout
 
-__all__ = ["animate", "plot_barrier_values", "plot_speed_profiles", "plot_trajectories"]
+__all__ = [
+    "animate",
+    "new_figure",
+    "plot_barrier_values",
+    "plot_speed_profiles",
+    "plot_trajectories",
+    "save_png",
+]
 
 SNAPSHOTS = 5
 """Robot discs drawn along each trajectory (including start and end) to show timing."""
@@ -39,7 +46,7 @@ def _colors(n: int) -> list[str]:
     return [f"C{i % 10}" for i in range(n)]
 
 
-def _new_figure(width: float, height: float,
+def new_figure(width: float, height: float,
                 layout: Literal["constrained"] | None = "constrained") -> Figure:
     fig = Figure(figsize=(width, height), layout=layout)
     FigureCanvasAgg(fig)
@@ -62,7 +69,7 @@ def _atomic_path(path: Path, suffix: str) -> Iterator[Path]:
         tmp.unlink(missing_ok=True)
 
 
-def _save_png(fig: Figure, path: str | os.PathLike[str]) -> Path:
+def save_png(fig: Figure, path: str | os.PathLike[str]) -> Path:
     path = Path(path)
     with _atomic_path(path, ".tmp.png") as tmp:
         fig.savefig(tmp, format="png", dpi=_DPI)
@@ -107,7 +114,7 @@ def plot_trajectories(rollout: Rollout, path: str | os.PathLike[str],
     """
     scenario = rollout.scenario
     states, radii, goals = rollout.states, scenario.radii(), scenario.goals()
-    fig = _new_figure(7.0, 5.5)
+    fig = new_figure(7.0, 5.5)
     ax = fig.add_subplot()
     _draw_obstacles(ax, scenario.capsules())
     snapshots = _snapshot_indices(states.shape[0], SNAPSHOTS)
@@ -146,13 +153,13 @@ def plot_trajectories(rollout: Rollout, path: str | os.PathLike[str],
     ax.set_ylabel("y [m]")
     ax.set_title(f"{scenario.name}: {rollout.controller}")
     ax.legend(handles=handles, fontsize=7, loc="best")
-    return _save_png(fig, path)
+    return save_png(fig, path)
 
 
 def plot_speed_profiles(rollout: Rollout, path: str | os.PathLike[str]) -> Path:
     """Speed of every robot over time against ``v_max`` (who slows down to yield, and when)."""
     scenario = rollout.scenario
-    fig = _new_figure(7.0, 3.5)
+    fig = new_figure(7.0, 3.5)
     ax = fig.add_subplot()
     for i, color in enumerate(_colors(scenario.n_agents)):
         ax.plot(rollout.times, rollout.states[:, i, 3], color=color, label=f"robot {i}")
@@ -163,7 +170,7 @@ def plot_speed_profiles(rollout: Rollout, path: str | os.PathLike[str]) -> Path:
     ax.set_title(f"{scenario.name}: {rollout.controller}")
     ax.legend(fontsize=8, loc="best")
     ax.grid(alpha=0.3)
-    return _save_png(fig, path)
+    return save_png(fig, path)
 
 
 def _clearances(rollout: Rollout) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -191,7 +198,7 @@ def plot_barrier_values(rollout: Rollout, path: str | os.PathLike[str]) -> Path:
     scenario = rollout.scenario
     n = scenario.n_agents
     to_obstacles, to_robots = _clearances(rollout)
-    fig = _new_figure(7.0, 1.0 + 2.0 * n)
+    fig = new_figure(7.0, 1.0 + 2.0 * n)
     axes = fig.subplots(n, 1, sharex=True, squeeze=False)[:, 0]
     for i, ax in enumerate(axes):
         if to_obstacles is not None:
@@ -204,7 +211,7 @@ def plot_barrier_values(rollout: Rollout, path: str | os.PathLike[str]) -> Path:
         ax.legend(fontsize=7, loc="upper right")
     axes[-1].set_xlabel("time [s]")
     axes[0].set_title(f"{scenario.name}: {rollout.controller}")
-    return _save_png(fig, path)
+    return save_png(fig, path)
 
 
 def _view_bounds(rollout: Rollout, margin: float = 0.2) -> tuple[float, float, float, float]:
@@ -235,7 +242,7 @@ def animate(rollout: Rollout, path: str | os.PathLike[str], fps: int = 10,
     scenario = rollout.scenario
     states, radii = rollout.states, scenario.radii()
     frames = _snapshot_indices(states.shape[0], max_frames)
-    fig = _new_figure(5.0, 4.0, layout=None)
+    fig = new_figure(5.0, 4.0, layout=None)
     ax = fig.add_subplot()
     _draw_obstacles(ax, scenario.capsules())
     x0, x1, y0, y1 = _view_bounds(rollout)

@@ -17,7 +17,7 @@ from mpc_smg.scenario import Scenario
 from mpc_smg.sim import Rollout, simulate
 from mpc_smg.solvers import DEFAULT_BACKEND
 
-__all__ = ["PERTURBATION", "Episode", "outcome", "params_for", "perturb_starts", "run_episode"]
+__all__ = ["PERTURBATION", "Episode", "params_for", "perturb_starts", "run_episode"]
 
 PERTURBATION = {"position_m": 0.02, "heading_rad": 0.02}
 """Half-widths of the uniform start perturbation of ``smg table``'s runs (run 0 is exact)."""
@@ -30,13 +30,6 @@ class Episode:
     rollout: Rollout
     metrics: EpisodeMetrics
     desired: list[np.ndarray]
-
-
-def outcome(m: EpisodeMetrics) -> str:
-    for name in ("success", "collision", "deadlock", "timeout"):
-        if getattr(m, name):
-            return name
-    return "unknown"
 
 
 def run_episode(label: str, scenario: Scenario, controller: str, params: BaseModel | None = None,

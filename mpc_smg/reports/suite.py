@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from mpc_smg.oracle import oracle_row
-from mpc_smg.reports.episodes import outcome, params_for, run_episode
+from mpc_smg.reports.episodes import params_for, run_episode
 from mpc_smg.scenarios import get_suite
 
 __all__ = ["SuiteRow", "suite_markdown", "suite_rows"]
@@ -41,7 +41,7 @@ def suite_rows(suite: str, controller: str, params: Path | None, backend: str,
         m = run_episode(label, scenario, controller, chosen, backend).metrics
         clear = [a.min_clearance for a in m.per_agent if a.min_clearance is not None]
         t_star = oracle_row(scenario).T_star_s if with_oracle else None
-        rows.append(SuiteRow(label, outcome(m), m.makespan, m.delta_v, m.delta_path,
+        rows.append(SuiteRow(label, m.outcome, m.makespan, m.delta_v, m.delta_path,
                              min(clear) if clear else None, m.fallback_steps,
                              chosen is not None, t_star))
         if progress is not None:
