@@ -278,7 +278,8 @@ def _mount_optional() -> None:
     """Sub-commands of other modules, mounted lazily so a missing part never breaks ``smg``."""
     from importlib import import_module
 
-    for module in ("mpc_smg.oracle_cli", "tuning.cli", "distill.cli"):
+    for module in ("mpc_smg.oracle_cli", "mpc_smg.reports.solvers_cli", "tuning.cli",
+                   "distill.cli"):
         try:
             import_module(module).register(app)
         except ModuleNotFoundError:

@@ -149,5 +149,5 @@ def test_state_bounds_hold_on_the_last_plan_state_too(ocp, backends):
     thetas[:, LAYOUT.slices["ref"].start + 2] = 0.5
     _assert_same_solution(ocp, dm, ip, x0, thetas)
     plan = dm.solve(x0, thetas, *_coast(ocp, x0))
-    assert plan.x[-1, 3] == pytest.approx(0.3, abs=1e-5)
+    assert plan.x[-1, 3] == pytest.approx(0.3, abs=1e-4)  # IPOPT stops at tol 1e-4
     assert np.all(plan.x[1:] <= ocp.ubx + 1e-8) and np.all(plan.x[1:] >= ocp.lbx - 1e-8)
