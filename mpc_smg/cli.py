@@ -73,9 +73,11 @@ def run_cmd(
     out: Annotated[Path | None, typer.Option(
         help="Run folder (default runs/SCENARIO-CONTROLLER-TIME).")] = None,
     animate: Annotated[bool, typer.Option(help="Also write an animated GIF.")] = False,
+    model: Annotated[Path | None, typer.Option(
+        help="Model file of a distilled controller (default: the shipped one).")] = None,
 ) -> None:
     """Run one closed-loop episode and write a run folder."""
-    from mpc_smg.controllers import make_controller, read_params_for
+    from mpc_smg.controllers import EXPERTS, make_controller, read_params_for
     from mpc_smg.metrics import compute_metrics
     from mpc_smg.plots import animate as write_gif
     from mpc_smg.plots import plot_barrier_values, plot_speed_profiles, plot_trajectories
@@ -87,8 +89,11 @@ def run_cmd(
 
     scen = get_scenario(scenario)
     param_obj = read_params_for(controller, params) if params is not None else None
-    chosen_backend = check_backend(backend or DEFAULT_BACKEND)
-    ctrls = [make_controller(controller, param_obj, backend=chosen_backend)
+    options = {"model": model} if model is not None else {}
+    # an expert's NLP back-end is checked here; a distilled controller checks its QP solver
+    chosen_backend = (check_backend(backend or DEFAULT_BACKEND) if controller in EXPERTS
+                      else backend)
+    ctrls = [make_controller(controller, param_obj, backend=chosen_backend, **options)
              for _ in range(scen.n_agents)]
     target = out or Path("runs") / f"{scen.name}-{controller}-{datetime.now():%Y%m%d-%H%M%S}"
     with staged_folder(target) as folder:

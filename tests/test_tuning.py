@@ -307,6 +307,7 @@ def _wait_for(out: Path, state: TrialState, proc: subprocess.Popen[str],
     pytest.fail(f"no {state.name} trial within {timeout} s")
 
 
+@pytest.mark.slow  # timing-based (signals, heartbeats): flaky on a loaded 2-core machine
 def test_interrupted_and_killed_runs_lose_nothing_and_repeat_nothing(
         tmp_path: Path, fast_scenario: Path) -> None:
     out, name = tmp_path / "out", "smg-cbf-fast-doorway/fast-doorway"

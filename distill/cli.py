@@ -1,0 +1,171 @@
+"""``smg dataset``, ``smg train`` and ``smg bench distilled``, mounted by :mod:`mpc_smg.cli`."""
+
+from __future__ import annotations
+
+import shlex
+import sys
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+__all__ = ["register"]
+
+
+def _command_line() -> str:
+    return "smg " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+
+
+def register(app: typer.Typer) -> None:
+    """Add the distillation commands to the ``smg`` app (and its ``bench`` group)."""
+    from mpc_smg.cli import bench_app, console, err_console, user_errors
+
+    @app.command("dataset")
+    @user_errors
+    def dataset_cmd(
+        suite: Annotated[str | None, typer.Option(help="Record a suite's configurations.")] = None,
+        random: Annotated[int | None, typer.Option(
+            help="Record N seeded random perturbations (see distill.perturb).")] = None,
+        families: Annotated[str, typer.Option(
+            help="Comma-separated families for --random.")] = "doorway,intersection",
+        params: Annotated[Path | None, typer.Option(
+            help="Folder of tuned <configuration>.json files (defaults when absent).")] = None,
+        seed: Annotated[int, typer.Option(help="Seed of the perturbations.")] = 0,
+        out: Annotated[Path, typer.Option(help="Dataset folder.")] = Path("data/distill"),
+        scheduler: Annotated[str | None, typer.Option(
+            help="Address of an existing Dask scheduler (default: a local cluster).")] = None,
+        workers: Annotated[int, typer.Option(min=1, help="Local cluster workers.")] = 2,
+        exclude_suite: Annotated[str | None, typer.Option(
+            help="Redraw perturbations near this suite's configurations (hold-out).")] = None,
+    ) -> None:
+        """Run the expert over perturbations; one Parquet shard per successful episode."""
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+
+        from distill.dataset import generate, make_tasks
+        from distill.errors import DatasetError
+        from distill.features import FeatureSpec
+
+        fams = tuple(f.strip() for f in families.split(",") if f.strip())
+        from distill.perturb import FAMILIES
+
+        bad = [f for f in fams if f not in FAMILIES]
+        if bad:
+            raise DatasetError(f"--families: unknown {bad}; choose from {', '.join(FAMILIES)}")
+        tasks = make_tasks(out, FeatureSpec(), seed, suite=suite, random=random, families=fams,
+                           params_dir=params, exclude_suite=exclude_suite)
+        stats = {"ok": 0, "failed": 0, "rows": 0}
+        with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                      TimeElapsedColumn(), TimeRemainingColumn(), console=err_console,
+                      transient=True) as bar:
+            task = bar.add_task("perturbations", total=len(tasks))
+
+            def progress(done: int, total: int, summary: dict[str, Any]) -> None:
+                if summary:
+                    stats["ok" if summary.get("success") else "failed"] += 1
+                    stats["rows"] += int(summary.get("rows", 0))
+                bar.update(task, completed=done, description=(
+                    f"perturbations ({stats['rows']} samples, {stats['failed']} failed)"))
+
+            manifest = generate(tasks, out, scheduler=scheduler, workers=workers,
+                                progress=progress, command=_command_line())
+        console.print(f"{manifest['succeeded']}/{manifest['perturbations']} episodes succeeded, "
+                      f"{manifest['failed']} failed {manifest['failures_by_outcome'] or ''}; "
+                      f"{manifest['samples']} samples; "
+                      f"{manifest['wall_seconds_this_run']:.0f} s this run")
+        console.print(f"dataset folder: {out} (manifest.json)")
+
+    @app.command("train")
+    @user_errors
+    def train_cmd(
+        data: Annotated[list[Path], typer.Argument(
+            help="Dataset folder(s) from `smg dataset`.")],
+        model: Annotated[str, typer.Option(help="livenet or barriernet.")] = "livenet",
+        out: Annotated[Path, typer.Option(help="Model file (.npz).")] = Path("livenet.npz"),
+        epochs: Annotated[int, typer.Option(min=1, help="At most this many epochs.")] = 30,
+        batch_size: Annotated[int, typer.Option(min=1, help="Samples per batch.")] = 256,
+        lr: Annotated[float, typer.Option(help="Adam learning rate.")] = 1e-3,
+        patience: Annotated[int, typer.Option(min=1, help="Early-stopping patience.")] = 5,
+        seed: Annotated[int, typer.Option(help="Seed of init, shuffling and split.")] = 0,
+        threads: Annotated[int, typer.Option(min=1, help="Torch threads.")] = 2,
+        penalty_floor: Annotated[float, typer.Option(
+            min=0.0, help="Lower bound of every CBF penalty.")] = 0.2,
+        penalty_max: Annotated[float, typer.Option(
+            min=0.0, help="Upper bound of every CBF penalty (0: unbounded softplus).")] = 0.0,
+        resume: Annotated[bool, typer.Option(help="Continue from OUT.ckpt.pt.")] = True,
+        saturate_liveness: Annotated[bool, typer.Option(
+            help="Clip liveness rows to what the actuator box allows.")] = False,
+    ) -> None:
+        """Train LiveNet/BarrierNet through the QP layer and export the best epoch."""
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+        from distill.errors import TrainingError
+
+        try:
+            from distill.train import TrainConfig, train
+        except ModuleNotFoundError as exc:
+            raise TrainingError(f"training needs PyTorch and scikit-learn ({exc}); install "
+                                f"the 'train' extra") from exc
+        config = TrainConfig(model=model, epochs=epochs, batch_size=batch_size, lr=lr,
+                             patience=patience, seed=seed, threads=threads,
+                             penalty_floor=penalty_floor,
+                             penalty_max=penalty_max if penalty_max > 0 else None,
+                             saturate_liveness=saturate_liveness)
+        with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                      console=err_console, transient=True) as bar:
+            task = bar.add_task("training", total=1)
+
+            def progress(desc: str, done: int, total: int) -> None:
+                bar.update(task, description=desc, completed=done, total=total)
+
+            result = train(data, out, config, progress=progress, resume=resume,
+                           command=_command_line())
+        last = result.history[-1] if result.history else {}
+        console.print(f"{model}: best epoch {result.best_epoch}/{result.epochs_run} "
+                      f"({result.stopped}), validation MSE {result.best_val_loss:.4g}, "
+                      f"train MSE {last.get('train_mse', float('nan')):.4g}; "
+                      f"{result.n_train} training / {result.n_val} validation samples; "
+                      f"{result.seconds:.0f} s")
+        console.print(f"model file: {result.path}")
+
+    @bench_app.command("distilled")
+    @user_errors
+    def bench_distilled_cmd(
+        scenario: Annotated[str, typer.Option(help="Built-in name or YAML file.")] = "doorway",
+        model: Annotated[Path | None, typer.Option(help="Model file (default: shipped).")] = None,
+        kind: Annotated[str, typer.Option(help="livenet or barriernet.")] = "livenet",
+        backends: Annotated[str, typer.Option(
+            help="Comma-separated expert NLP back-ends to compare.")] = "fatrop,ipopt",
+        qp_solvers: Annotated[str, typer.Option(
+            help="Comma-separated QP solvers (piqp, clarabel).")] = "piqp",
+        repeats: Annotated[int, typer.Option(min=1, help="Replays of the recorded steps.")] = 3,
+    ) -> None:
+        """Per-step time of the distilled controller beside the expert's, with the ratio."""
+        from rich.table import Table
+
+        from distill.bench import bench_distilled
+        from mpc_smg.scenarios import get_scenario
+
+        scen = get_scenario(scenario)
+        report = bench_distilled(scen, kind, model, backends.split(","), qp_solvers.split(","),
+                                 repeats)
+        def f(x: float | None, unit: str = "") -> str:
+            return "-" if x is None else f"{x:.1f}{unit}"
+
+        table = Table("controller", "path", "median µs", "p95 µs", "CPU µs", "steps",
+                      "expert / this (wall)", "expert / this (CPU)", "note",
+                      title=f"{scen.name}: per-step time (one robot, one step)")
+        for r in report.rows:
+            table.add_row(r.controller, r.path, f(r.median_us), f(r.p95_us), f(r.cpu_us),
+                          str(r.steps), f(r.ratio, "x"), f(r.cpu_ratio, "x"), r.note)
+        console.print(table)
+        if report.breakdown:
+            parts = ", ".join(f"{k} {v:.1f} µs" for k, v in report.breakdown.items())
+            console.print(f"{kind} median breakdown: {parts}")
+        console.print(f"episode outcome with {kind}: {report.outcome}")

@@ -1,0 +1,349 @@
+r"""LiveNet's input ``z`` and the data of its per-step QP, from one robot's observation.
+
+Everything is expressed in the **robot's own frame** (origin at its centre, x along its heading),
+so one network serves every perturbation, every map orientation and any number of robots.
+
+Feature vector (``FeatureSpec.names()`` lists every entry; the spec is saved with the model):
+
+===================  ======  ==============================================================
+group                size    entries
+===================  ======  ==============================================================
+own                  3       ``v`` (m/s); previous applied control ``omega`` (rad/s), ``a``
+goal                 3       goal ``x, y`` (m, own frame); remaining preferred-path length (m)
+path                 2 P     points of the preferred path at ``path_lookahead`` m beyond the
+                             robot's projection on it (``x, y`` each, own frame)
+capsules             4 K     per nearest static capsule (by surface distance): closest point of
+                             its core segment ``x, y``; clearance ``|d| - r_o - r``; mask
+robots               12 M    per nearest other robot (by centre distance): ``x, y``;
+                             ``cos, sin`` of the relative heading; speed; radius; clearance
+                             ``|d| - r_j - r``; conflict flag; role ``delta`` (+1 goes first,
+                             -1 yields); times to the conflict point ``t_ego, t_other`` (s,
+                             capped at ``time_cap``); mask
+===================  ======  ==============================================================
+
+Absent capsules or robots are padded with zeros and mask 0. The previous control is part of the
+robot's own state as it knows it: the expert's cost penalises input rates, so its ``u*`` depends
+on it. The conflict entries are the ones :mod:`mpc_smg.liveness` computes from the same
+observation (no message): they also feed the liveness rows of the QP.
+
+QP data (:class:`StepTerms`): the obstacle barrier terms of
+:func:`mpc_smg.barriers.obstacle_barrier_terms` for the same ``K`` capsules and ``M`` robots (in
+that order), the liveness terms of :func:`mpc_smg.liveness.liveness_terms` for every robot slot
+in conflict (with the role kept for the whole conflict, as the expert does), and the actuator
+box of :func:`mpc_smg.cbf_qp.control_bounds`. :func:`pad_terms` turns them into fixed-size arrays
+for the dataset and the training QP layer (mask 0 rows are inactive).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from distill.errors import ModelFileError
+from mpc_smg.barriers import BarrierTerms, obstacle_barrier_terms
+from mpc_smg.cbf_qp import control_bounds
+from mpc_smg.controllers.base import Observation, RobotSetup
+from mpc_smg.geometry import Capsules, merge_circle_chains
+from mpc_smg.liveness import LivenessTerms, decide_order, liveness_terms
+
+__all__ = [
+    "FeatureExtractor",
+    "FeatureSpec",
+    "PaddedTerms",
+    "StepTerms",
+    "pad_terms",
+    "unpad_terms",
+]
+
+OWN = ("v", "omega_prev", "a_prev")
+GOAL = ("goal_x", "goal_y", "path_remaining")
+CAPSULE = ("x", "y", "clearance", "mask")
+ROBOT = ("x", "y", "cos_dtheta", "sin_dtheta", "v", "radius", "clearance", "conflict",
+         "delta", "t_ego", "t_other", "mask")
+
+
+@dataclass(frozen=True)
+class FeatureSpec:
+    """Sizes and constants of the feature vector; saved with every model and dataset."""
+
+    n_capsules: int = 4
+    """K: nearest static capsules (after :func:`mpc_smg.geometry.merge_circle_chains`)."""
+    n_robots: int = 3
+    """M: nearest other robots (more robots in the scene are ignored by features and QP)."""
+    path_lookahead: tuple[float, ...] = (0.2, 0.5, 1.0)
+    """m beyond the robot's projection on its preferred path."""
+    v_floor: float = 0.05
+    """m/s; the liveness guard of :mod:`mpc_smg.liveness` (the expert's default)."""
+    time_cap: float = 10.0
+    """s; arrival times beyond this are fed as this."""
+    version: int = 1
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "path_lookahead", tuple(float(x) for x in self.path_lookahead))
+        if self.n_capsules < 0 or self.n_robots < 0:
+            raise ValueError("feature spec: n_capsules and n_robots must be >= 0")
+        if self.v_floor <= 0 or self.time_cap <= 0:
+            raise ValueError("feature spec: v_floor and time_cap must be > 0")
+
+    # Layout ------------------------------------------------------------------------------
+    def names(self) -> list[str]:
+        out = [f"own.{n}" for n in OWN] + [f"goal.{n}" for n in GOAL]
+        for k, s in enumerate(self.path_lookahead):
+            out += [f"path[{k}]@{s:g}m.x", f"path[{k}]@{s:g}m.y"]
+        for k in range(self.n_capsules):
+            out += [f"capsule[{k}].{n}" for n in CAPSULE]
+        for k in range(self.n_robots):
+            out += [f"robot[{k}].{n}" for n in ROBOT]
+        return out
+
+    @property
+    def size(self) -> int:
+        return (len(OWN) + len(GOAL) + 2 * len(self.path_lookahead)
+                + len(CAPSULE) * self.n_capsules + len(ROBOT) * self.n_robots)
+
+    @property
+    def n_obstacle_rows(self) -> int:
+        return self.n_capsules + self.n_robots
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"n_capsules": self.n_capsules, "n_robots": self.n_robots,
+                "path_lookahead": list(self.path_lookahead), "v_floor": self.v_floor,
+                "time_cap": self.time_cap, "version": self.version}
+
+    @classmethod
+    def from_dict(cls, data: Any) -> FeatureSpec:
+        try:
+            spec = cls(n_capsules=int(data["n_capsules"]), n_robots=int(data["n_robots"]),
+                       path_lookahead=tuple(data["path_lookahead"]),
+                       v_floor=float(data["v_floor"]), time_cap=float(data["time_cap"]),
+                       version=int(data["version"]))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ModelFileError(f"feature spec: invalid ({exc})") from exc
+        if spec.version != 1:
+            raise ModelFileError(f"feature spec: version {spec.version} is not supported (1)")
+        return spec
+
+
+@dataclass
+class StepTerms:
+    """The QP data of one step (real rows only, as the runtime QP takes them)."""
+
+    obstacle: BarrierTerms
+    """Rows: the ``n_caps`` nearest capsules, then the ``n_others`` nearest robots."""
+    n_caps: int
+    liveness: list[LivenessTerms]
+    live_slots: list[int]
+    """Robot slot (0..M-1) of each liveness term."""
+    bounds: tuple[np.ndarray, np.ndarray]
+
+
+@dataclass
+class PaddedTerms:
+    """:class:`StepTerms` as fixed-size arrays (K + M obstacle rows, M liveness rows)."""
+
+    obs_b: np.ndarray
+    obs_lf: np.ndarray
+    obs_lf2: np.ndarray
+    obs_lglf: np.ndarray
+    """(K + M, 2)."""
+    obs_mask: np.ndarray
+    live_b: np.ndarray
+    live_lf: np.ndarray
+    live_lg: np.ndarray
+    """(M, 2)."""
+    live_delta: np.ndarray
+    live_mask: np.ndarray
+    lb: np.ndarray
+    ub: np.ndarray
+
+    def as_dict(self) -> dict[str, np.ndarray]:
+        return dict(self.__dict__)
+
+
+def pad_terms(terms: StepTerms, spec: FeatureSpec) -> PaddedTerms:
+    """Fixed-size arrays: capsule rows in slots ``0..K-1``, robot rows in ``K..K+M-1``."""
+    K, M = spec.n_capsules, spec.n_robots
+    n_rob = len(terms.obstacle) - terms.n_caps
+    idx = np.concatenate([np.arange(terms.n_caps), K + np.arange(n_rob)]).astype(int)
+    ob = terms.obstacle
+
+    def put(values: np.ndarray, width: int | None = None) -> np.ndarray:
+        out = np.zeros((K + M,) if width is None else (K + M, width))
+        out[idx] = values
+        return out
+
+    mask = np.zeros(K + M)
+    mask[idx] = 1.0
+    live = [np.zeros(M), np.zeros(M), np.zeros((M, 2)), np.zeros(M), np.zeros(M)]
+    for slot, lt in zip(terms.live_slots, terms.liveness, strict=True):
+        live[0][slot], live[1][slot], live[2][slot] = lt.b, lt.lf, lt.lg
+        live[3][slot], live[4][slot] = lt.delta, 1.0
+    return PaddedTerms(put(ob.b), put(ob.lf), put(ob.lf2), put(ob.lglf, 2), mask,
+                       live[0], live[1], live[2], live[3], live[4],
+                       np.array(terms.bounds[0], float), np.array(terms.bounds[1], float))
+
+
+@dataclass
+class _Memory:
+    progress: float = 0.0
+    roles: dict[int, bool] = field(default_factory=dict)
+
+
+class FeatureExtractor:
+    """One robot's features and QP terms, step by step (it keeps the path progress and the
+    liveness roles, as the expert does). Used by the dataset recorder and by the runtime.
+
+    The map and the preferred path are fixed for the episode, so their segment data is computed
+    once here; per step the work is a few vectorised numpy calls plus the shared functions of
+    :mod:`mpc_smg` (barrier terms, conflict order, liveness terms, control bounds).
+    """
+
+    def __init__(self, spec: FeatureSpec, setup: RobotSetup) -> None:
+        self.spec = spec
+        self.setup = setup
+        self.caps: Capsules = merge_circle_chains(setup.obstacles)
+        c = self.caps
+        self._cap_seg = c.end - c.start
+        len2 = np.einsum("ij,ij->i", self._cap_seg, self._cap_seg)
+        self._cap_inv = np.where(len2 > 0, 1.0 / np.where(len2 > 0, len2, 1.0), 0.0)
+        self._subsets: dict[tuple[int, ...], Capsules] = {}
+        path = np.asarray(setup.preferred_path, float)
+        self.path = path
+        self._pa = path[:-1]
+        self._pseg = np.diff(path, axis=0)
+        self._plen = np.linalg.norm(self._pseg, axis=1)
+        self._pinv = np.where(self._plen > 0, 1.0 / np.where(self._plen > 0, self._plen, 1.0)
+                              ** 2, 0.0)
+        self._pcum = np.concatenate([[0.0], np.cumsum(self._plen)])
+        self.path_length = float(self._pcum[-1])
+        self.goal = np.asarray(setup.goal, float)
+        self.lookahead = np.asarray(spec.path_lookahead, float)
+        self.memory = _Memory()
+        self.z = np.zeros(spec.size)
+        self._o_path = len(OWN) + len(GOAL)
+        self._o_caps = self._o_path + 2 * len(spec.path_lookahead)
+        self._o_rob = self._o_caps + len(CAPSULE) * spec.n_capsules
+        self._K = min(spec.n_capsules, len(self.caps))
+        self._ego = np.zeros(5)
+        self._ego[4] = setup.radius
+
+    def reset(self) -> None:
+        self.memory = _Memory()
+
+    def _at(self, s: np.ndarray) -> np.ndarray:
+        """Points of the preferred path at arc lengths ``s`` (clipped), as
+        :func:`mpc_smg.paths.resample_polyline`."""
+        s = np.clip(s, 0.0, self.path_length)
+        return np.stack([np.interp(s, self._pcum, self.path[:, 0]),
+                         np.interp(s, self._pcum, self.path[:, 1])], axis=-1)
+
+    def _progress(self, p: np.ndarray) -> float:
+        """:func:`mpc_smg.paths.project_on_polyline` with ``s_min`` = progress - 0.05 m, and
+        the monotone progress update of the expert's reference."""
+        mem = self.memory
+        s_min = max(0.0, mem.progress - 0.05)
+        t = np.clip(np.einsum("ij,ij->i", p - self._pa, self._pseg) * self._pinv, 0.0, 1.0)
+        s = np.maximum(self._pcum[:-1] + t * self._plen, s_min)
+        pts = self._at(s)
+        d = pts - p
+        k = int(np.argmin(np.einsum("ij,ij->i", d, d)))
+        s_now = float(s[k])
+        mem.progress = max(mem.progress, s_now)
+        return s_now
+
+    def __call__(self, obs: Observation, u_prev: np.ndarray) -> tuple[np.ndarray, StepTerms]:
+        spec, setup, z = self.spec, self.setup, self.z
+        z[:] = 0.0
+        state = np.asarray(obs.state, float)
+        p = state[:2]
+        c, s = math.cos(state[2]), math.sin(state[2])
+        rot = np.array([[c, s], [-s, c]])  # world -> own frame
+        v = float(state[3])
+        z[0], z[1], z[2] = v, u_prev[0], u_prev[1]
+        z[3:5] = rot @ (self.goal - p)
+        s_now = self._progress(p)
+        z[5] = max(self.path_length - s_now, 0.0)
+        pts = self._at(s_now + self.lookahead)
+        z[self._o_path:self._o_caps] = ((pts - p) @ rot.T).ravel()
+        # nearest capsules (by surface distance, as mpc_smg.geometry.point_distances)
+        K = self._K
+        if K:
+            caps_all = self.caps
+            t = np.clip(np.einsum("ij,ij->i", p - caps_all.start, self._cap_seg)
+                        * self._cap_inv, 0.0, 1.0)
+            rel = caps_all.start + t[:, None] * self._cap_seg - p
+            dist = np.sqrt(np.einsum("ij,ij->i", rel, rel)) - caps_all.radius
+            order = np.argsort(dist, kind="stable")[:K]
+            key = tuple(order.tolist())
+            caps = self._subsets.get(key)
+            if caps is None:
+                caps = self._subsets[key] = caps_all.subset(order)
+            block = np.zeros((K, len(CAPSULE)))
+            block[:, :2] = rel[order] @ rot.T
+            block[:, 2] = dist[order] - setup.radius
+            block[:, 3] = 1.0
+            z[self._o_caps:self._o_caps + block.size] = block.ravel()
+        else:
+            caps = Capsules.empty()
+        # nearest robots (by centre distance, as the expert's slots)
+        others = np.asarray(obs.others, float).reshape(-1, 5)
+        if len(others):
+            d_rob = np.sqrt(np.einsum("ij,ij->i", others[:, :2] - p, others[:, :2] - p))
+            order_r = np.argsort(d_rob, kind="stable")[: spec.n_robots]
+        else:
+            d_rob = np.zeros(0)
+            order_r = np.zeros(0, dtype=int)
+        chosen = others[order_r]
+        ego = self._ego
+        ego[:4] = state
+        mem = self.memory
+        live: list[LivenessTerms] = []
+        slots: list[int] = []
+        seen: set[int] = set()
+        rel_r = (chosen[:, :2] - p) @ rot.T
+        for slot, index in enumerate(order_r.tolist()):
+            row = chosen[slot]
+            o = self._o_rob + len(ROBOT) * slot
+            dth = row[2] - state[2]
+            z[o:o + 7] = (rel_r[slot, 0], rel_r[slot, 1], math.cos(dth), math.sin(dth),
+                          row[3], row[4], d_rob[index] - row[4] - setup.radius)
+            z[o + 11] = 1.0
+            conflict = decide_order(ego, row, spec.v_floor)
+            if conflict is None:
+                continue
+            seen.add(index)
+            first = mem.roles.setdefault(index, conflict.ego_first)
+            if first != conflict.ego_first:
+                conflict = dataclasses.replace(conflict, ego_first=first)
+            lt = liveness_terms(conflict, v, spec.v_floor)
+            live.append(lt)
+            slots.append(slot)
+            z[o + 7] = 1.0
+            z[o + 8] = lt.delta
+            z[o + 9] = min(conflict.t_ego, spec.time_cap)
+            z[o + 10] = min(conflict.t_other, spec.time_cap)
+        if len(mem.roles) != len(seen):
+            for index in [i for i in mem.roles if i not in seen]:
+                del mem.roles[index]
+        terms = obstacle_barrier_terms(state, setup.radius, caps, chosen)
+        bounds = control_bounds(v, setup.dt, setup.limits)
+        return z.copy(), StepTerms(terms, K, live, slots, bounds)
+
+
+def unpad_terms(row: dict[str, np.ndarray], spec: FeatureSpec) -> StepTerms:
+    """The inverse of :func:`pad_terms` for one sample (arrays of one dataset row)."""
+    K, M = spec.n_capsules, spec.n_robots
+    mask = np.asarray(row["obs_mask"]).reshape(K + M) > 0
+    lglf = np.asarray(row["obs_lglf"]).reshape(K + M, 2)
+    ob = BarrierTerms(np.asarray(row["obs_b"])[mask], np.asarray(row["obs_lf"])[mask],
+                      np.asarray(row["obs_lf2"])[mask], lglf[mask])
+    lg = np.asarray(row["live_lg"]).reshape(M, 2)
+    slots = np.flatnonzero(np.asarray(row["live_mask"]) > 0).tolist()
+    live = [LivenessTerms(float(row["live_b"][j]), float(row["live_lf"][j]), lg[j].copy(),
+                          float(row["live_delta"][j])) for j in slots]
+    return StepTerms(ob, int(mask[:K].sum()), live, slots,
+                     (np.asarray(row["lb"], float), np.asarray(row["ub"], float)))

@@ -1,0 +1,117 @@
+"""Figures and numbers of docs/distillation.md: training curves and closed-loop runs.
+
+``python -m distill.figures MODEL [MODEL ...] --out docs/figures`` writes, per model,
+``<kind>_training.png`` (train / validation MSE per epoch, from the file's metadata) and
+``<kind>_<scenario>_trajectories.png`` / ``..._speeds.png`` for the doorway, the intersection,
+doorway-3 and intersection-4 (matplotlib's Agg canvas; no pyplot), and prints a Markdown table of
+the closed-loop results (those four scenarios and the doorway-28 and intersection-9 suites).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from distill.export import ModelFile, load_model
+from distill.runtime import BarrierNetController, LiveNetController
+from mpc_smg.metrics import EpisodeMetrics, compute_metrics
+from mpc_smg.plots import plot_speed_profiles, plot_trajectories
+from mpc_smg.scenario import Scenario
+from mpc_smg.scenarios import get_scenario, get_suite
+from mpc_smg.sim import simulate
+
+__all__ = ["evaluate", "plot_training", "write_figures"]
+
+SCENARIOS = ("doorway", "intersection", "doorway-3", "intersection-4")
+
+
+def plot_training(model: ModelFile, path: Path) -> Path:
+    history = model.training.get("history", [])
+    fig = Figure(figsize=(5.0, 3.2), dpi=120)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    epochs = [h["epoch"] for h in history]
+    ax.plot(epochs, [h["train_mse"] for h in history], "o-", label="training")
+    ax.plot(epochs, [h["val_mse"] for h in history], "s-", label="validation (held-out episodes)")
+    best = model.training.get("best_epoch")
+    if best:
+        ax.axvline(best, color="0.6", ls="--", lw=1, label=f"best epoch {best}")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("MSE of u after the QP (scaled)")
+    ax.set_yscale("log")
+    ax.set_title(f"{model.kind}: {model.training.get('n_train_samples')} training samples")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp)
+    tmp.replace(path)
+    return path
+
+
+def write_figures(model_path: Path, out: Path) -> list[Path]:
+    model = load_model(model_path)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [plot_training(model, out / f"{model.kind}_training.png")]
+    ctrl = LiveNetController if model.kind == "livenet" else BarrierNetController
+    for name in SCENARIOS:
+        scen = get_scenario(name)
+        rollout = simulate(scen, [ctrl(model=model) for _ in scen.agents])
+        paths.append(plot_trajectories(rollout, out / f"{model.kind}_{name}_trajectories.png"))
+        paths.append(plot_speed_profiles(rollout, out / f"{model.kind}_{name}_speeds.png"))
+    return paths
+
+
+def _outcome(m: EpisodeMetrics) -> str:
+    return next(k for k in ("success", "collision", "deadlock", "timeout") if getattr(m, k))
+
+
+def _run(model: ModelFile, scen: Scenario) -> EpisodeMetrics:
+    ctrl = LiveNetController if model.kind == "livenet" else BarrierNetController
+    return compute_metrics(simulate(scen, [ctrl(model=model) for _ in scen.agents]), None)
+
+
+def evaluate(model_path: Path) -> str:
+    """Markdown rows: the four scenarios, then the two suites (counts and worst clearance)."""
+    model = load_model(model_path)
+    lines = [f"| {model.kind} | scenario | outcome | makespan (s) | ΔV (m/s per step) | "
+             "min clearance (m) | fallback steps |", "|---|---|---|---|---|---|---|"]
+    for name in SCENARIOS:
+        m = _run(model, get_scenario(name))
+        clear = min(a.min_clearance for a in m.per_agent if a.min_clearance is not None)
+        lines.append(f"| | {name} | {_outcome(m)} | "
+                     f"{'-' if m.makespan is None else f'{m.makespan:.1f}'} | "
+                     f"{m.delta_v:.4f} | {clear:.3f} | {m.fallback_steps} |")
+    for suite in ("doorway-28", "intersection-9"):
+        ms = [(label, _run(model, scen)) for label, scen in get_suite(suite)]
+        outs = [_outcome(m) for _, m in ms]
+        solved = outs.count("success")
+        clear = min(a.min_clearance for _, m in ms for a in m.per_agent
+                    if a.min_clearance is not None)
+        spans = [m.makespan for _, m in ms if m.makespan is not None]
+        failed = ", ".join(f"{label}: {o}" for (label, _), o in zip(ms, outs, strict=True)
+                           if o != "success")
+        lines.append(f"| | {suite} | {solved}/{len(ms)} solved, "
+                     f"{outs.count('collision')} collisions{'; ' + failed if failed else ''} | "
+                     f"{'-' if not spans else f'mean {sum(spans) / len(spans):.1f}'} | | "
+                     f"{clear:.3f} | {sum(m.fallback_steps for _, m in ms)} |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("models", nargs="+", type=Path)
+    parser.add_argument("--out", type=Path, default=Path("docs/figures"))
+    parser.add_argument("--no-figures", action="store_true")
+    args = parser.parse_args()
+    for m in args.models:
+        if not args.no_figures:
+            for p in write_figures(m, args.out):
+                print(p)
+        print(evaluate(m))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,121 @@
+"""Model files: round trip, no pickle, and a clear error for every kind of damage."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from distill.errors import ModelFileError
+from distill.export import ARRAY_KEYS, load_model, save_model
+from distill.features import FeatureSpec
+from distill.qp_spec import QpSpec
+
+
+def random_arrays(spec: FeatureSpec, heads: int, seed: int = 0, hidden: int = 16,
+                  width: int = 8) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    n = spec.size
+    W2 = np.zeros((width * heads, 2 * heads))
+    for k in range(heads):
+        W2[k * width:(k + 1) * width, 2 * k:2 * k + 2] = rng.normal(size=(width, 2))
+    return {"shared.W": rng.normal(size=(n, hidden)) / np.sqrt(n),
+            "shared.b": rng.normal(size=hidden) * 0.1,
+            "heads.W1": rng.normal(size=(hidden, width * heads)) / np.sqrt(hidden),
+            "heads.b1": rng.normal(size=width * heads) * 0.1,
+            "heads.W2": W2, "heads.b2": rng.normal(size=2 * heads) * 0.1,
+            "scaler.mean": rng.normal(size=n), "scaler.scale": rng.uniform(0.5, 2.0, size=n),
+            "u_scale": np.array([0.5, 0.1])}
+
+
+def write_random_model(path: Path, kind: str = "livenet", seed: int = 0) -> Path:
+    spec = FeatureSpec()
+    heads = ["ref", "obstacle", "liveness"] if kind == "livenet" else ["ref", "obstacle"]
+    return save_model(path, kind, random_arrays(spec, len(heads), seed), spec,
+                      QpSpec(liveness=kind == "livenet"), heads, {"note": "random test model"})
+
+
+@pytest.mark.parametrize("kind", ["livenet", "barriernet"])
+def test_round_trip(tmp_path: Path, kind: str) -> None:
+    path = write_random_model(tmp_path / f"{kind}.npz", kind)
+    mf = load_model(path)
+    assert mf.kind == kind and mf.features == FeatureSpec()
+    assert mf.qp == QpSpec(liveness=kind == "livenet")
+    assert mf.training == {"note": "random test model"}
+    spec = FeatureSpec()
+    expect = random_arrays(spec, len(mf.heads), 0)
+    for k in ARRAY_KEYS:
+        np.testing.assert_array_equal(mf.arrays[k], expect[k])
+    # plain arrays and one JSON text: loadable with pickling disabled
+    with np.load(path, allow_pickle=False) as data:
+        assert set(data.files) == {*ARRAY_KEYS, "meta"}
+        assert all(data[k].dtype != object for k in data.files)
+        assert json.loads(str(data["meta"]))["format"] == "mpc-smg-livenet"
+    assert not list(tmp_path.glob(".*tmp*"))  # written atomically
+
+
+def test_truncated_file_is_a_clear_error(tmp_path: Path) -> None:
+    path = write_random_model(tmp_path / "m.npz")
+    raw = path.read_bytes()
+    for cut in (10, len(raw) // 2, len(raw) - 30):
+        bad = tmp_path / f"cut{cut}.npz"
+        bad.write_bytes(raw[:cut])
+        with pytest.raises(ModelFileError, match=r"truncated or corrupted|corrupted"):
+            load_model(bad)
+
+
+def test_flipped_bytes_are_a_clear_error(tmp_path: Path) -> None:
+    path = write_random_model(tmp_path / "m.npz")
+    raw = bytearray(path.read_bytes())
+    raw[len(raw) // 3] ^= 0xFF
+    bad = tmp_path / "flip.npz"
+    bad.write_bytes(bytes(raw))
+    with pytest.raises(ModelFileError):
+        load_model(bad)
+
+
+def test_tampered_array_fails_its_checksum(tmp_path: Path) -> None:
+    path = write_random_model(tmp_path / "m.npz")
+    with np.load(path, allow_pickle=False) as data:
+        content = {k: data[k] for k in data.files}
+    content["shared.b"] = content["shared.b"] + 1e-3
+    bad = tmp_path / "tampered.npz"
+    np.savez(bad, **content)
+    with pytest.raises(ModelFileError, match="checksum mismatch"):
+        load_model(bad)
+
+
+def test_other_files_are_rejected(tmp_path: Path) -> None:
+    missing = tmp_path / "missing.npz"
+    with pytest.raises(ModelFileError, match="not found"):
+        load_model(missing)
+    text = tmp_path / "text.npz"
+    text.write_text("not a model", encoding="utf-8")
+    with pytest.raises(ModelFileError, match="truncated or corrupted"):
+        load_model(text)
+    plain = tmp_path / "plain.npz"
+    np.savez(plain, x=np.zeros(3))
+    with pytest.raises(ModelFileError, match="no 'meta'"):
+        load_model(plain)
+    pickled = tmp_path / "pickled.npz"
+    np.savez(pickled, meta=np.array([{"format": "x"}], dtype=object))
+    with pytest.raises(ModelFileError):
+        load_model(pickled)
+    zipped = tmp_path / "zip.npz"
+    with zipfile.ZipFile(zipped, "w") as zf:
+        zf.writestr("meta.npy", b"garbage")
+    with pytest.raises(ModelFileError):
+        load_model(zipped)
+
+
+def test_shape_mismatch_names_the_array(tmp_path: Path) -> None:
+    spec = FeatureSpec()
+    arrays = random_arrays(spec, 3)
+    arrays["scaler.mean"] = arrays["scaler.mean"][:-1]
+    path = save_model(tmp_path / "m.npz", "livenet", arrays, spec, QpSpec(),
+                      ["ref", "obstacle", "liveness"], {})
+    with pytest.raises(ModelFileError, match=r"scaler\.mean"):
+        load_model(path)

@@ -1,0 +1,185 @@
+"""The distilled controller at run time: numpy only, the documented fallback, features."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from distill.export import load_model, save_model
+from distill.features import FeatureExtractor, FeatureSpec, StepTerms, pad_terms, unpad_terms
+from distill.qp_spec import QpSpec
+from distill.runtime import LiveNetController, Policy
+from mpc_smg.barriers import BarrierTerms
+from mpc_smg.controllers import Fallback, Observation
+from mpc_smg.liveness import LivenessTerms
+from mpc_smg.scenarios import doorway
+from mpc_smg.sim import robot_setups, simulate
+
+
+def random_arrays(spec: FeatureSpec, heads: int, seed: int = 0, hidden: int = 16,
+                  width: int = 8) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    n = spec.size
+    W2 = np.zeros((width * heads, 2 * heads))
+    for k in range(heads):
+        W2[k * width:(k + 1) * width, 2 * k:2 * k + 2] = rng.normal(size=(width, 2))
+    return {"shared.W": rng.normal(size=(n, hidden)) / np.sqrt(n),
+            "shared.b": rng.normal(size=hidden) * 0.1,
+            "heads.W1": rng.normal(size=(hidden, width * heads)) / np.sqrt(hidden),
+            "heads.b1": rng.normal(size=width * heads) * 0.1,
+            "heads.W2": W2, "heads.b2": rng.normal(size=2 * heads) * 0.1,
+            "scaler.mean": rng.normal(size=n), "scaler.scale": rng.uniform(0.5, 2.0, size=n),
+            "u_scale": np.array([0.5, 0.1])}
+
+
+def write_random_model(path: Path, kind: str = "livenet", seed: int = 0) -> Path:
+    spec = FeatureSpec()
+    heads = ["ref", "obstacle", "liveness"] if kind == "livenet" else ["ref", "obstacle"]
+    return save_model(path, kind, random_arrays(spec, len(heads), seed), spec,
+                      QpSpec(liveness=kind == "livenet"), heads, {"note": "random test model"})
+
+
+def test_runtime_imports_and_runs_without_torch(tmp_path: Path) -> None:
+    model = write_random_model(tmp_path / "m.npz")
+    code = textwrap.dedent(f"""
+        import sys
+        class Block:
+            def find_spec(self, name, path=None, target=None):
+                if name == "torch" or name.startswith("torch."):
+                    raise ImportError("torch is blocked in this test")
+                return None
+        sys.meta_path.insert(0, Block())
+        import numpy as np
+        from distill.runtime import LiveNetController, LiveNetParams
+        from mpc_smg.scenarios import doorway
+        from mpc_smg.sim import simulate
+        scen = doorway(duration=4.0)
+        ctrls = [LiveNetController(LiveNetParams(model={str(model)!r})) for _ in scen.agents]
+        r = simulate(scen, ctrls)
+        assert np.all(np.isfinite(r.controls))
+        assert "torch" not in sys.modules and "sklearn" not in sys.modules
+        print("ok", r.n_steps)
+    """)
+    root = Path(__file__).resolve().parents[1]
+    env = {"PYTHONPATH": str(root), "PATH": "/usr/bin:/bin"}
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                         timeout=300, cwd=root)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.startswith("ok 20")
+
+
+def _terms(live_b: float) -> StepTerms:
+    ob = BarrierTerms(np.array([0.5]), np.array([0.0]), np.array([0.0]), np.array([[0.0, 1.0]]))
+    live = [LivenessTerms(b=live_b, lf=0.0, lg=np.array([0.0, -1.0]), delta=-1.0)]
+    return StepTerms(ob, 1, live, [0], (np.array([-0.5, -0.1]), np.array([0.5, 0.1])))
+
+
+def test_infeasible_liveness_row_is_dropped_then_brake(tmp_path: Path) -> None:
+    policy = Policy(load_model(write_random_model(tmp_path / "m.npz")))
+    z = np.zeros(FeatureSpec().size)
+    _, p = policy.outputs(z)
+    ok = policy.step(z, _terms(live_b=5.0))
+    assert ok.fallback == Fallback.NONE
+    # yielding row u_a <= p_slow (b - margin) with b very negative: a < -0.1 is impossible
+    dropped = policy.step(z, _terms(live_b=-1e3))
+    assert dropped.fallback == Fallback.SAFETY_FILTER
+    assert -0.1 - 1e-9 <= dropped.u[1] <= 0.1 + 1e-9
+    # obstacle row -u_a <= lf2 + (p1+p2) lf + p1 p2 b with b << 0: a >= 1 is impossible too
+    t = _terms(live_b=-1e3)
+    t.obstacle = BarrierTerms(np.array([-1e3]), np.array([0.0]), np.array([0.0]),
+                              np.array([[0.0, 1.0]]))
+    brake = policy.step(z, t)
+    assert brake.fallback == Fallback.BRAKE
+    assert brake.u.tolist() == [0.0, -0.1]
+    assert np.all(np.isfinite(p))
+
+
+def _rigid(obs: Observation, angle: float, shift: np.ndarray) -> Observation:
+    c, s = math.cos(angle), math.sin(angle)
+    R = np.array([[c, -s], [s, c]])
+    st = obs.state.copy()
+    st[:2] = R @ st[:2] + shift
+    st[2] += angle
+    oth = obs.others.copy()
+    oth[:, :2] = oth[:, :2] @ R.T + shift
+    oth[:, 2] += angle
+    return Observation(st, oth)
+
+
+def test_features_are_in_the_robots_own_frame() -> None:
+    """Rotating and shifting the whole scene (map, path, goal, robots) leaves z unchanged."""
+    from dataclasses import replace
+
+    from mpc_smg.geometry import Capsules
+
+    scen = doorway()
+    setup = robot_setups(scen)[0]
+    angle, shift = 0.7, np.array([0.3, -1.2])
+    c, s = math.cos(angle), math.sin(angle)
+    R = np.array([[c, -s], [s, c]])
+    caps = setup.obstacles
+    moved = replace(setup, goal=R @ setup.goal + shift,
+                    preferred_path=setup.preferred_path @ R.T + shift,
+                    obstacles=Capsules(caps.start @ R.T + shift, caps.end @ R.T + shift,
+                                       caps.radius))
+    spec = FeatureSpec()
+    a, b = FeatureExtractor(spec, setup), FeatureExtractor(spec, moved)
+    obs = Observation(np.array([-0.2, 0.3, -0.3, 0.25]),
+                      np.array([[-0.1, -0.35, 0.4, 0.2, 0.1]]))
+    za, ta = a(obs, np.array([0.1, -0.02]))
+    zb, tb = b(_rigid(obs, angle, shift), np.array([0.1, -0.02]))
+    np.testing.assert_allclose(za, zb, atol=1e-9)
+    np.testing.assert_allclose(ta.obstacle.b, tb.obstacle.b, atol=1e-9)
+    assert len(za) == spec.size == len(spec.names())
+    assert len(ta.liveness) == 1  # the paths cross at the door: one conflict
+    # padding round trip
+    back = unpad_terms(pad_terms(ta, spec).as_dict(), spec)
+    np.testing.assert_array_equal(back.obstacle.lglf, ta.obstacle.lglf)
+    assert back.live_slots == ta.live_slots and back.n_caps == ta.n_caps
+
+
+def test_controller_never_returns_outside_the_limits(tmp_path: Path) -> None:
+    scen = doorway(duration=6.0)
+    model = load_model(write_random_model(tmp_path / "m.npz", seed=3))
+    r = simulate(scen, [LiveNetController(model=model) for _ in scen.agents])
+    lim = scen.limits
+    assert np.all(np.abs(r.controls[..., 0]) <= lim.omega_max + 1e-9)
+    assert np.all(np.abs(r.controls[..., 1]) <= lim.a_max + 1e-9)
+    assert set(np.unique(r.fallback)) <= {0, 1, 2}
+
+
+def test_shipped_models_drive_the_doorway() -> None:
+    from distill.runtime import BarrierNetController, default_model_path
+    from mpc_smg.metrics import compute_metrics
+
+    if not default_model_path("livenet").is_file():
+        pytest.skip("no shipped model in this checkout")
+    scen = doorway()
+    m = compute_metrics(simulate(scen, [LiveNetController() for _ in scen.agents]), None)
+    assert m.success and not m.collision
+    assert BarrierNetController().policy.model.kind == "barriernet"
+
+
+def test_registry_entry_point(tmp_path: Path) -> None:
+    from distill.runtime import BarrierNetParams, LiveNetParams, make_distilled
+    from mpc_smg.errors import ParamsError
+
+    path = write_random_model(tmp_path / "b.npz", kind="barriernet")
+    ctrl = make_distilled("barriernet", None, backend="fatrop", model=path)
+    assert ctrl.name == "barriernet" and ctrl.policy.qp_solver == "piqp"
+    ctrl = make_distilled("barriernet", BarrierNetParams(model=str(path), qp_solver="clarabel"))
+    assert ctrl.policy.qp_solver == "clarabel"
+    with pytest.raises(ParamsError):
+        make_distilled("barriernet", LiveNetParams())
+    with pytest.raises(ParamsError):
+        make_distilled("nope")
+    from distill.errors import ModelFileError
+
+    with pytest.raises(ModelFileError, match="a barriernet model, not livenet"):
+        make_distilled("livenet", model=path)
