@@ -114,16 +114,26 @@ def _intersection(rng: np.random.Generator) -> Scenario:
         direction = 1.0 if rng.random() < 0.5 else -1.0
         ds, dg = rng.uniform(0.6, 1.3), rng.uniform(0.6, 1.3)
         lat0, latg = rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05)
-        along = math.atan2(direction, 0.0) if axis == 1 else (0.0 if direction > 0 else math.pi)
-        theta = along + rng.uniform(-0.15, 0.15)
+        theta = _along(axis, direction) + rng.uniform(-0.15, 0.15)
         v0 = 0.0 if rng.random() < 0.5 else rng.uniform(0.0, 0.3)
-        if axis == 1:
-            start, goal = (lat0, -direction * ds), [latg, direction * dg]
-        else:
-            start, goal = (-direction * ds, lat0), [direction * dg, latg]
-        agents.append({"start": {"x": start[0], "y": start[1], "theta": theta, "v": v0},
-                       "goal": goal, "radius": 0.1})
+        agents.append(_arm_agent(axis, direction, ds, dg, lat0, latg, theta, v0))
     return base.with_overrides(agents=agents)
+
+
+def _along(axis: int, direction: float) -> float:
+    """Heading along an intersection arm (axis 1: y, axis 0: x) in ``direction`` (+1 or -1)."""
+    return math.atan2(direction, 0.0) if axis == 1 else (0.0 if direction > 0 else math.pi)
+
+
+def _arm_agent(axis: int, direction: float, ds: float, dg: float, lat0: float, latg: float,
+               theta: float, v0: float) -> dict[str, Any]:
+    """A robot ``ds`` before the centre on one arm, its goal ``dg`` past it (lateral offsets)."""
+    if axis == 1:
+        start, goal = (lat0, -direction * ds), [latg, direction * dg]
+    else:
+        start, goal = (-direction * ds, lat0), [direction * dg, latg]
+    return {"start": {"x": start[0], "y": start[1], "theta": theta, "v": v0},
+            "goal": goal, "radius": 0.1}
 
 
 def _intersection4(rng: np.random.Generator) -> Scenario:
@@ -135,15 +145,9 @@ def _intersection4(rng: np.random.Generator) -> Scenario:
         for ds, dg in ((lead, rng.uniform(1.2, 1.6)), (lead + rng.uniform(0.45, 0.6),
                                                         rng.uniform(0.7, 1.0))):
             lat0, latg = rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05)
-            along = (math.atan2(direction, 0.0) if axis == 1
-                     else (0.0 if direction > 0 else math.pi))
             v0 = 0.0 if rng.random() < 0.5 else rng.uniform(0.0, 0.3)
-            if axis == 1:
-                start, goal = (lat0, -direction * ds), [latg, direction * dg]
-            else:
-                start, goal = (-direction * ds, lat0), [direction * dg, latg]
-            agents.append({"start": {"x": start[0], "y": start[1], "theta": along, "v": v0},
-                           "goal": goal, "radius": 0.1})
+            agents.append(_arm_agent(axis, direction, ds, dg, lat0, latg,
+                                     _along(axis, direction), v0))
     return base.with_overrides(agents=agents)
 
 
