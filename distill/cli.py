@@ -100,7 +100,8 @@ def register(app: typer.Typer) -> None:
             min=0.0, help="Upper bound of every CBF penalty (0: unbounded softplus).")] = 0.0,
         resume: Annotated[bool, typer.Option(help="Continue from OUT.ckpt.pt.")] = True,
         saturate_liveness: Annotated[bool, typer.Option(
-            help="Clip liveness rows to what the actuator box allows.")] = False,
+            help="Clip liveness rows to what the actuator box allows (a no-op wherever the QP "
+                 "is feasible).")] = True,
     ) -> None:
         """Train LiveNet/BarrierNet through the QP layer and export the best epoch."""
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn

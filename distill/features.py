@@ -30,7 +30,9 @@ QP data (:class:`StepTerms`): the obstacle barrier terms of
 :func:`mpc_smg.barriers.obstacle_barrier_terms` for the same ``K`` capsules and ``M`` robots (in
 that order), the liveness terms of :func:`mpc_smg.liveness.liveness_terms` for every robot slot
 in conflict (with the role kept for the whole conflict, as the expert does), and the actuator
-box of :func:`mpc_smg.cbf_qp.control_bounds`. :func:`pad_terms` turns them into fixed-size arrays
+box of :func:`mpc_smg.cbf_qp.control_bounds` (with the braking cap of
+:func:`mpc_smg.cbf_qp.free_distance_ahead` over every static capsule and the stopped robots among
+the ``M`` nearest, when ``FeatureSpec.braking_cap``). :func:`pad_terms` turns them into fixed-size arrays
 for the dataset and the training QP layer (mask 0 rows are inactive).
 """
 
@@ -45,7 +47,7 @@ import numpy as np
 
 from distill.errors import ModelFileError
 from mpc_smg.barriers import BarrierTerms, obstacle_barrier_terms
-from mpc_smg.cbf_qp import control_bounds
+from mpc_smg.cbf_qp import control_bounds, free_distance_ahead
 from mpc_smg.controllers.base import Observation, RobotSetup
 from mpc_smg.geometry import Capsules, merge_circle_chains
 from mpc_smg.liveness import LivenessTerms, decide_order, liveness_terms
@@ -80,6 +82,18 @@ class FeatureSpec:
     """m/s; the liveness guard of :mod:`mpc_smg.liveness` (the expert's default)."""
     time_cap: float = 10.0
     """s; arrival times beyond this are fed as this."""
+    skip_queues: bool = True
+    """A robot driving in another's lane ahead of it is no liveness conflict
+    (:func:`mpc_smg.liveness.queued`): with the leader's row, which forbids slowing down, a
+    follower that "leads" a robot queued ahead of it would be pushed into it. Model files
+    written before this field existed read as False."""
+    braking_cap: bool = True
+    """Cap the next speed so that braking along the heading still stops short of every wall
+    and every stopped robot (speed <= ``v_floor``; :func:`mpc_smg.cbf_qp.free_distance_ahead`).
+    The QP's HOCBF rows are continuous-time conditions checked every 0.2 s; with large learned
+    penalties they let a robot close in on a stopped one faster than it can brake. (Against
+    walls this is the expert's own braking-line invariant.) Model files written before read as
+    False."""
     version: int = 1
 
     def __post_init__(self) -> None:
@@ -112,7 +126,8 @@ class FeatureSpec:
     def to_dict(self) -> dict[str, Any]:
         return {"n_capsules": self.n_capsules, "n_robots": self.n_robots,
                 "path_lookahead": list(self.path_lookahead), "v_floor": self.v_floor,
-                "time_cap": self.time_cap, "version": self.version}
+                "time_cap": self.time_cap, "skip_queues": self.skip_queues,
+                "braking_cap": self.braking_cap, "version": self.version}
 
     @classmethod
     def from_dict(cls, data: Any) -> FeatureSpec:
@@ -120,6 +135,8 @@ class FeatureSpec:
             spec = cls(n_capsules=int(data["n_capsules"]), n_robots=int(data["n_robots"]),
                        path_lookahead=tuple(data["path_lookahead"]),
                        v_floor=float(data["v_floor"]), time_cap=float(data["time_cap"]),
+                       skip_queues=bool(data.get("skip_queues", False)),
+                       braking_cap=bool(data.get("braking_cap", False)),
                        version=int(data["version"]))
         except (KeyError, TypeError, ValueError) as exc:
             raise ModelFileError(f"feature spec: invalid ({exc})") from exc
@@ -312,7 +329,7 @@ class FeatureExtractor:
             z[o:o + 7] = (rel_r[slot, 0], rel_r[slot, 1], math.cos(dth), math.sin(dth),
                           row[3], row[4], d_rob[index] - row[4] - setup.radius)
             z[o + 11] = 1.0
-            conflict = decide_order(ego, row, spec.v_floor)
+            conflict = decide_order(ego, row, spec.v_floor, spec.skip_queues)
             if conflict is None:
                 continue
             seen.add(index)
@@ -330,7 +347,9 @@ class FeatureExtractor:
             for index in [i for i in mem.roles if i not in seen]:
                 del mem.roles[index]
         terms = obstacle_barrier_terms(state, setup.radius, caps, chosen)
-        bounds = control_bounds(v, setup.dt, setup.limits)
+        free = (free_distance_ahead(state, setup.radius, self.caps, chosen, spec.v_floor)
+                if spec.braking_cap else math.inf)
+        bounds = control_bounds(v, setup.dt, setup.limits, free)
         return z.copy(), StepTerms(terms, K, live, slots, bounds)
 
 

@@ -49,11 +49,13 @@ class QpSpec:
     (about ``1 / dt``) made the doorway worse (the network then drives to where the capped rows
     and the actuator box leave no feasible input, and braking comes too late): 24/28 instead of
     28/28 on doorway-28 (docs/distillation.md)."""
-    saturate_liveness: bool = False
+    saturate_liveness: bool = True
     """Never let a liveness row ask for more than the actuator box allows: ``h`` is raised to
     ``min over the box of G u`` (:func:`saturate_rows`), so a yielding robot that cannot slow
-    down as much as its row asks brakes as hard as it can instead of losing the row. Off by
-    default: models trained with it did no better (docs/distillation.md)."""
+    down as much as its row asks brakes as hard as it can instead of losing the row (and a
+    leader that cannot speed up enough accelerates fully). Wherever the QP is feasible this is
+    a no-op (every row then has a point of the box that satisfies it); it only changes what
+    happens where the full QP is infeasible, before the documented fallback drops rows."""
     version: int = 1
 
     def penalty_numpy(self, raw: Any) -> Any:

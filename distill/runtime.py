@@ -12,6 +12,11 @@ Per step and robot (:meth:`LiveNetController.act`):
 
 Safety when the QP is infeasible (documented fallback, recorded in the step info):
 
+* a liveness row that asks for more than the actuator box allows (a yielding robot asked to slow
+  down faster than it can, a leader asked to speed up faster than it can) is saturated to the
+  box (:func:`distill.qp_spec.saturate_rows`, ``QpSpec.saturate_liveness``): the robot brakes
+  or accelerates as hard as it can and keeps its role (``Fallback.RELAXED``, status
+  ``liveness rows saturated``). This changes nothing wherever the full QP is feasible;
 * with several conflicts, some led and some yielded: drop the rows of the conflicts this robot
   leads (they only forbid slowing down) and solve again (``Fallback.SAFETY_FILTER``, status
   ``leader liveness rows dropped``);
@@ -153,6 +158,7 @@ class Policy:
         self._h0 = np.empty(self.W0.shape[1])
         self._h1 = np.empty(self.W1.shape[1])
         self._y = np.empty(self.W2.shape[1])
+        self.saturated = False
 
     def outputs(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``u_ref`` (2,) and the penalties ``(p1, p2[, p_slow, p_fast])``."""
@@ -169,8 +175,11 @@ class Policy:
 
     def liveness_rows(self, terms: StepTerms, p: np.ndarray, leaders: bool = True
                       ) -> tuple[np.ndarray, np.ndarray] | None:
-        """The liveness rows through :func:`mpc_smg.cbf_qp.liveness_rows` (shifted barrier);
-        ``leaders=False`` leaves out the rows of the conflicts this robot goes first in."""
+        """The liveness rows through :func:`mpc_smg.cbf_qp.liveness_rows` (shifted barrier),
+        saturated to the box if the model says so (:attr:`saturated` tells whether that changed
+        a row); ``leaders=False`` leaves out the rows of the conflicts this robot goes first
+        in."""
+        self.saturated = False
         if not self.liveness or not terms.liveness:
             return None
         shifted, p_live = [], []
@@ -184,7 +193,9 @@ class Policy:
             return None
         G, h = liveness_rows(shifted, np.array(p_live))
         if self.saturate:
-            h = saturate_rows(G, h, terms.bounds[0], terms.bounds[1])
+            h_box = saturate_rows(G, h, terms.bounds[0], terms.bounds[1])
+            self.saturated = bool(np.any(h_box > h))
+            h = h_box
         return G, h
 
     def _solve(self, u_ref: np.ndarray, terms: StepTerms, p: np.ndarray,
@@ -204,6 +215,8 @@ class Policy:
         live = self.liveness_rows(terms, p)
         u = self._solve(u_ref, terms, p, live)
         if u is not None:
+            if self.saturated:
+                return PolicyOutput(u, u_ref, p, Fallback.RELAXED, "liveness rows saturated")
             return PolicyOutput(u, u_ref, p, Fallback.NONE, "ok")
         if live is not None:
             deltas = [lt.delta for lt in terms.liveness]

@@ -62,7 +62,7 @@ class TrainConfig:
     liveness_margin: float = 1.0
     penalty_floor: float = 0.2
     penalty_max: float | None = None
-    saturate_liveness: bool = False
+    saturate_liveness: bool = True
     max_samples: int | None = None
     """Use at most this many training samples (whole episodes, in seeded order); None: all."""
 

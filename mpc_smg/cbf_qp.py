@@ -8,12 +8,14 @@ r"""The one-step CBF-QP, built in one place for the safety filter, LiveNet and t
 ``G_o, h_o``: the HOCBF rows of :func:`mpc_smg.barriers.hocbf_rows` (every static capsule and
 every other robot); ``G_l, h_l``: the liveness rows ``-L_g b . u <= L_f b + p_l b`` of
 :mod:`mpc_smg.liveness`; ``lb, ub``: the actuator box tightened so that the next speed stays in
-``[0, v_max]``. Building is split from solving (as in *pink*): :func:`build_cbf_qp` returns a
+``[0, v_max]`` (and, with a free distance ahead, so that braking from the next speed still
+stops in time: :func:`free_distance_ahead`). Building is split from solving (as in *pink*): :func:`build_cbf_qp` returns a
 ``qpsolvers.Problem`` that can be inspected, logged and solved by any back-end.
 """
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections.abc import Sequence
 from typing import Any
@@ -22,18 +24,52 @@ import numpy as np
 import qpsolvers
 
 from mpc_smg.barriers import BarrierTerms, hocbf_rows
+from mpc_smg.dynamics import braking_speed_cap
+from mpc_smg.geometry import Capsules, ray_free_distance
 from mpc_smg.liveness import LivenessTerms
 from mpc_smg.scenario import Limits
 
-__all__ = ["build_cbf_qp", "control_bounds", "liveness_rows", "solve_cbf_qp"]
+__all__ = [
+    "build_cbf_qp",
+    "control_bounds",
+    "free_distance_ahead",
+    "liveness_rows",
+    "solve_cbf_qp",
+]
 
 
-def control_bounds(v: float, dt: float, limits: Limits) -> tuple[np.ndarray, np.ndarray]:
-    """Box on ``(omega, a)`` that also keeps the next speed within ``[0, v_max]``."""
+def control_bounds(v: float, dt: float, limits: Limits, free_distance: float = math.inf
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Box on ``(omega, a)`` that keeps the next speed within ``[0, v_max]`` and, given the free
+    distance along the heading (:func:`free_distance_ahead`), at or below the speed from which
+    braking still stops within it (:func:`mpc_smg.dynamics.braking_speed_cap`). When even full
+    braking does not fit, the box leaves full braking only."""
     v = max(float(v), 0.0)
     a_lo = max(-limits.a_max, -v / dt)
-    a_hi = max(min(limits.a_max, (limits.v_max - v) / dt), a_lo)
+    v_next = min(limits.v_max, braking_speed_cap(free_distance, v, dt, limits.a_max))
+    a_hi = max(min(limits.a_max, (v_next - v) / dt), a_lo)
     return np.array([-limits.omega_max, a_lo]), np.array([limits.omega_max, a_hi])
+
+
+def free_distance_ahead(state: np.ndarray, radius: float, caps: Capsules, others: np.ndarray,
+                        v_stopped: float) -> float:
+    """How far the robot can drive along its heading before it touches a static capsule or a
+    stopped robot.
+
+    ``others``: rows ``(x, y, theta, v, r)``; those with ``v <= v_stopped`` count as discs where
+    they stand (a robot parked at its goal, or waiting). Moving robots are left to the HOCBF and
+    liveness rows: counting them too (at the point where each would stop if it braked now) made
+    a follower keep a braking distance behind its leader and cost 2-4 s in the doorway.
+    """
+    heading = np.array([math.cos(state[2]), math.sin(state[2])])
+    if len(others):
+        o = np.asarray(others, dtype=float).reshape(-1, 5)
+        o = o[o[:, 3] <= v_stopped]
+        if len(o):
+            caps = Capsules(np.concatenate([caps.start, o[:, :2]]),
+                            np.concatenate([caps.end, o[:, :2]]),
+                            np.concatenate([caps.radius, o[:, 4]]))
+    return ray_free_distance(state[:2], heading, radius, caps)
 
 
 def liveness_rows(terms: Sequence[LivenessTerms], p_live: np.ndarray | float

@@ -7,6 +7,7 @@ once and evaluated with either numpy or CasADi, so the simulator and the optimis
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import casadi as ca
@@ -17,6 +18,7 @@ __all__ = [
     "NX",
     "braking_control",
     "braking_distance",
+    "braking_speed_cap",
     "clip_control",
     "euler_step",
     "euler_step_casadi",
@@ -72,6 +74,19 @@ def braking_distance(v: Any, dt: float, a_max: float) -> Any:
     smooth upper bound that vanishes at rest. Works on numbers and CasADi expressions.
     """
     return v**2 / (2 * a_max) + v * dt
+
+
+def braking_speed_cap(free: float, v: float, dt: float, a_max: float) -> float:
+    """The largest next speed from which the robot, now at speed ``v``, still stops within
+    ``free`` m: this step moves it ``v dt`` (forward Euler), and braking from the next speed
+    ``v'`` covers at most :func:`braking_distance` ``(v')``, so
+    ``v dt + v'^2 / (2 a_max) + v' dt <= free``. 0 if even ``v' = 0`` does not fit."""
+    room = free - max(float(v), 0.0) * dt
+    if room <= 0.0:
+        return 0.0
+    if not math.isfinite(room):
+        return math.inf
+    return a_max * (math.sqrt(dt * dt + 2.0 * room / a_max) - dt)
 
 
 def braking_control(v: float, dt: float, a_max: float) -> np.ndarray:

@@ -11,7 +11,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Capsules", "closest_points", "merge_circle_chains", "point_distances"]
+__all__ = [
+    "Capsules",
+    "closest_points",
+    "merge_circle_chains",
+    "point_distances",
+    "ray_free_distance",
+]
 
 
 @dataclass(frozen=True)
@@ -59,6 +65,55 @@ def point_distances(p: np.ndarray, caps: Capsules) -> np.ndarray:
     c = closest_points(p, caps)
     p = np.asarray(p, dtype=float)
     return np.linalg.norm(p[..., None, :] - c, axis=-1) - caps.radius
+
+
+def _ray_discs(origin: np.ndarray, heading: np.ndarray, centers: np.ndarray,
+               radius: np.ndarray) -> np.ndarray:
+    """First ``t >= 0`` at which the point ``origin + t heading`` enters each disc (inf: never)."""
+    w = centers - origin
+    along = w @ heading
+    miss2 = np.einsum("ij,ij->i", w, w) - along**2
+    gap = radius**2 - miss2
+    t = along - np.sqrt(np.maximum(gap, 0.0))
+    return np.where((gap >= 0.0) & (t >= 0.0), t, np.inf)
+
+
+def ray_free_distance(origin: np.ndarray, heading: np.ndarray, radius: float,
+                      caps: Capsules) -> float:
+    """How far a disc of ``radius`` at ``origin`` can move along the unit ``heading`` before it
+    touches a capsule: 0 if it touches one already, ``inf`` if it never does.
+
+    Exact: the disc touches capsule ``k`` when its centre enters the capsule grown by
+    ``radius``, whose boundary is two discs (the end points) and two segments (the core
+    segment shifted by ``+-(r_k + radius)`` along its normal).
+    """
+    if not len(caps):
+        return float("inf")
+    origin = np.asarray(origin, dtype=float)
+    heading = np.asarray(heading, dtype=float)
+    if float(np.min(point_distances(origin, caps))) <= radius:
+        return 0.0
+    grown = caps.radius + radius
+    best = min(float(np.min(_ray_discs(origin, heading, caps.start, grown))),
+               float(np.min(_ray_discs(origin, heading, caps.end, grown))))
+    seg = caps.end - caps.start
+    length = np.sqrt(np.einsum("ij,ij->i", seg, seg))
+    sides = length > 0.0
+    if np.any(sides):
+        u = seg[sides] / length[sides, None]
+        normal = np.stack([-u[:, 1], u[:, 0]], axis=1)
+        # origin + t heading = q + lam u  (cross products with u and with heading)
+        cross_hu = heading[0] * u[:, 1] - heading[1] * u[:, 0]
+        parallel = np.abs(cross_hu) < 1e-12
+        denom = np.where(parallel, 1.0, cross_hu)
+        for sign in (1.0, -1.0):
+            w = caps.start[sides] + sign * grown[sides, None] * normal - origin
+            t = (w[:, 0] * u[:, 1] - w[:, 1] * u[:, 0]) / denom
+            lam = (w[:, 0] * heading[1] - w[:, 1] * heading[0]) / denom
+            hit = ~parallel & (t >= 0.0) & (lam >= 0.0) & (lam <= length[sides])
+            if np.any(hit):
+                best = min(best, float(np.min(t[hit])))
+    return best
 
 
 def merge_circle_chains(caps: Capsules, tol: float = 1e-9) -> Capsules:

@@ -24,6 +24,14 @@ see the same two states, so :func:`decide_order` sorts the pair canonically and 
 arrival times with identical floating-point operations; the earlier arrival goes first and an
 exact tie (within ``TIE_TOLERANCE``) goes to the robot with the larger ``y``, then the larger
 ``x``.
+
+Queues. Two robots driving the same way, one behind the other, have nearly parallel headings;
+unless they are exactly parallel their rays still cross somewhere ahead, and the pair would get
+a "conflict" whose order is decided by arrival times at a meaningless point. With
+``skip_queues=True`` a pair is no conflict when either robot is *in the other's lane ahead*:
+its centre lies within ``r_i + r_j`` of the other's heading ray, ahead of the other and before
+the other's conflict point (:func:`queued`). Who is in front of whom is then settled by the
+collision-avoidance rows, not by an ordering. Symmetric in the pair, so both robots still agree.
 """
 
 from __future__ import annotations
@@ -41,6 +49,7 @@ __all__ = [
     "decide_order",
     "liveness_terms",
     "liveness_value",
+    "queued",
     "ray_conflict",
 ]
 
@@ -97,8 +106,28 @@ def _canonical(a: np.ndarray, b: np.ndarray) -> bool:
     return tuple(a.tolist()) <= tuple(b.tolist())
 
 
-def decide_order(ego: np.ndarray, other: np.ndarray, v_floor: float) -> Conflict | None:
-    """The ego's conflict with ``other`` (both rows ``x, y, theta, v, r``), or ``None``."""
+def _in_lane_ahead(a: np.ndarray, b: np.ndarray, reach: float) -> bool:
+    """Whether ``b``'s centre lies in ``a``'s lane (within ``r_a + r_b`` of its heading ray),
+    ahead of ``a`` and less than ``reach`` m along the ray."""
+    ha = _heading(a[2])
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    along = dx * ha[0] + dy * ha[1]
+    return 0.0 < along < reach and abs(dy * ha[0] - dx * ha[1]) < a[4] + b[4]
+
+
+def queued(a: np.ndarray, b: np.ndarray, d_a: float, d_b: float) -> bool:
+    """Whether one robot of the pair drives in the other's lane ahead of it, before the
+    other's conflict point (``d_a``, ``d_b``: ray distances from the critical points)."""
+    return _in_lane_ahead(a, b, d_a + a[4]) or _in_lane_ahead(b, a, d_b + b[4])
+
+
+def decide_order(ego: np.ndarray, other: np.ndarray, v_floor: float,
+                 skip_queues: bool = False) -> Conflict | None:
+    """The ego's conflict with ``other`` (both rows ``x, y, theta, v, r``), or ``None``.
+
+    ``skip_queues``: a pair in which one robot drives in the other's lane ahead of it is no
+    conflict (:func:`queued`; see the module docstring).
+    """
     ego = np.asarray(ego, dtype=float)
     other = np.asarray(other, dtype=float)
     ego_is_a = _canonical(ego, other)
@@ -107,6 +136,8 @@ def decide_order(ego: np.ndarray, other: np.ndarray, v_floor: float) -> Conflict
     if geo is None:
         return None
     point, d_a, d_b = geo
+    if skip_queues and queued(a, b, d_a, d_b):
+        return None
     t_a = d_a / max(float(a[3]), v_floor)
     t_b = d_b / max(float(b[3]), v_floor)
     tie = abs(t_a - t_b) <= TIE_TOLERANCE

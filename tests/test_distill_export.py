@@ -97,3 +97,12 @@ def test_shape_mismatch_names_the_array(tmp_path: Path) -> None:
                       ["ref", "obstacle", "liveness"], {})
     with pytest.raises(ModelFileError, match=r"scaler\.mean"):
         load_model(path)
+
+
+def test_feature_specs_written_before_the_queue_and_braking_fields_keep_their_meaning() -> None:
+    new = FeatureSpec()
+    assert new.skip_queues and new.braking_cap
+    assert FeatureSpec.from_dict(new.to_dict()) == new
+    old = {k: v for k, v in new.to_dict().items() if k not in ("skip_queues", "braking_cap")}
+    legacy = FeatureSpec.from_dict(old)
+    assert not legacy.skip_queues and not legacy.braking_cap

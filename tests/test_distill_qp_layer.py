@@ -107,8 +107,14 @@ def test_fallback_stages_drop_liveness_then_brake() -> None:
     }
     t = {k: torch.tensor(v, dtype=torch.float64) for k, v in base.items()}
     one = torch.ones(1, dtype=torch.float64)
-    spec = QpSpec(liveness_margin=0.0)
-    # yielding row: u_a <= p * b = -5: infeasible with a >= -0.1 -> liveness dropped (stage 2)
+    # yielding row: u_a <= p * b = -5, infeasible with a >= -0.1: saturated to the box, the
+    # robot brakes as hard as it can (stage 0, the row kept) ...
+    u, code = policy_qp(torch.zeros(1, 2, dtype=torch.float64), one, one, one, one, t,
+                        QpSpec(liveness_margin=0.0))
+    assert int(code[0]) == 0
+    assert torch.allclose(u, torch.tensor([[0.0, -0.1]], dtype=torch.float64), atol=1e-12)
+    # ... without saturation the liveness row is dropped (stage 2)
+    spec = QpSpec(liveness_margin=0.0, saturate_liveness=False)
     u, code = policy_qp(torch.zeros(1, 2, dtype=torch.float64), one, one, one, one, t, spec)
     assert int(code[0]) == 2 and torch.allclose(u, torch.zeros(1, 2, dtype=torch.float64))
     # obstacle row -u_a <= -1 (a >= 1) is infeasible too -> brake (0, lb_a)

@@ -57,13 +57,20 @@ def _terms(live_b: float) -> StepTerms:
     return StepTerms(ob, 1, live, [0], (np.array([-0.5, -0.1]), np.array([0.5, 0.1])))
 
 
-def test_infeasible_liveness_row_is_dropped_then_brake(tmp_path: Path) -> None:
+def test_infeasible_liveness_row_is_saturated_or_dropped_then_brake(tmp_path: Path) -> None:
     policy = Policy(load_model(write_random_model(tmp_path / "m.npz")))
     z = np.zeros(FeatureSpec().size)
     _, p = policy.outputs(z)
     ok = policy.step(z, _terms(live_b=5.0))
     assert ok.fallback == Fallback.NONE
-    # yielding row u_a <= p_slow (b - margin) with b very negative: a < -0.1 is impossible
+    # yielding row u_a <= p_slow (b - margin) with b very negative: a < -0.1 is impossible;
+    # saturated, the robot brakes as hard as the box allows and keeps yielding
+    saturated = policy.step(z, _terms(live_b=-1e3))
+    assert saturated.fallback == Fallback.RELAXED
+    assert saturated.status == "liveness rows saturated"
+    assert saturated.u[1] == pytest.approx(-0.1, abs=1e-6)
+    # a model trained without saturation drops the row instead
+    policy.saturate = False
     dropped = policy.step(z, _terms(live_b=-1e3))
     assert dropped.fallback == Fallback.SAFETY_FILTER
     assert -0.1 - 1e-9 <= dropped.u[1] <= 0.1 + 1e-9
@@ -129,6 +136,20 @@ def test_controller_never_returns_outside_the_limits(tmp_path: Path) -> None:
     assert np.all(np.abs(r.controls[..., 0]) <= lim.omega_max + 1e-9)
     assert np.all(np.abs(r.controls[..., 1]) <= lim.a_max + 1e-9)
     assert set(np.unique(r.fallback)) <= {0, 1, 2}
+
+
+@pytest.mark.parametrize("name", ["doorway-3", "intersection-4"])
+def test_shipped_livenet_finishes_more_robots(name: str) -> None:
+    """Issue 5's more-robots target, with the shipped model (trained on 2-robot episodes)."""
+    from distill.runtime import default_model_path
+    from mpc_smg.metrics import compute_metrics
+    from mpc_smg.scenarios import get_scenario
+
+    if not default_model_path("livenet").is_file():
+        pytest.skip("no shipped model in this checkout")
+    scen = get_scenario(name)
+    m = compute_metrics(simulate(scen, [LiveNetController() for _ in scen.agents]), None)
+    assert m.success and not m.collision, m.outcome
 
 
 def test_shipped_models_drive_the_doorway() -> None:

@@ -21,10 +21,12 @@ class Fallback(IntEnum):
     NONE = 0
     """The controller's own solution."""
     RELAXED = 1
-    """The optimiser failed; its problem re-solved with hard robot clearance at the next
-    controllable plan step only (static obstacles stay hard) chose the control."""
+    """The controller's problem was infeasible and a relaxed version chose the control. Experts:
+    the NLP re-solved with hard robot clearance at the next controllable plan step only (static
+    obstacles stay hard). Distilled controllers: liveness rows saturated to the actuator box."""
     SAFETY_FILTER = 2
-    """That failed too; a one-step CBF-QP safety filter chose the control."""
+    """That failed too; a one-step CBF-QP safety filter chose the control (distilled
+    controllers: the QP without some or all liveness rows)."""
     BRAKE = 3
     """The filter was infeasible too; braking along the heading."""
 

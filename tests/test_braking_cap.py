@@ -1,0 +1,97 @@
+"""The braking cap of the distilled controllers' QP box: free distance along the heading (exact
+ray cast against grown capsules), the largest next speed that still stops in time, and the box."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from mpc_smg.cbf_qp import control_bounds, free_distance_ahead
+from mpc_smg.dynamics import braking_control, braking_speed_cap, euler_step
+from mpc_smg.geometry import Capsules, point_distances, ray_free_distance
+from mpc_smg.scenario import Limits
+
+LIMITS = Limits(v_max=0.3, a_max=0.1, omega_max=0.5)
+
+
+def _marched(origin: np.ndarray, heading: np.ndarray, radius: float, caps: Capsules,
+             step: float) -> float:
+    """The first sample ``t`` (spacing ``step``) at which the disc touches a capsule."""
+    t = np.arange(0.0, 6.0, step)
+    hit = np.flatnonzero(np.min(point_distances(origin + t[:, None] * heading, caps), axis=1)
+                         <= radius)
+    return float(t[hit[0]]) if len(hit) else math.inf
+
+
+def test_ray_free_distance_matches_a_fine_march() -> None:
+    rng = np.random.default_rng(0)
+    step, hits = 5e-4, 0
+    for _ in range(300):
+        n = int(rng.integers(1, 5))
+        start = rng.uniform(-2.0, 2.0, (n, 2))
+        end = np.where(rng.random((n, 1)) < 0.3, start, start + rng.uniform(-1.0, 1.0, (n, 2)))
+        caps = Capsules(start, end, rng.uniform(0.0, 0.2, n))
+        origin, angle = rng.uniform(-2.0, 2.0, 2), rng.uniform(-np.pi, np.pi)
+        heading = np.array([math.cos(angle), math.sin(angle)])
+        exact = ray_free_distance(origin, heading, 0.1, caps)
+        marched = _marched(origin, heading, 0.1, caps, step)
+        if math.isinf(marched):
+            assert exact >= 6.0 - step
+            continue
+        hits += 1
+        assert marched - step <= exact <= marched + 1e-12
+    assert hits > 50
+
+
+def test_ray_free_distance_edge_cases() -> None:
+    wall = Capsules(np.array([[1.0, -1.0]]), np.array([[1.0, 1.0]]), np.array([0.0]))
+    ahead = np.array([1.0, 0.0])
+    assert ray_free_distance(np.zeros(2), ahead, 0.1, wall) == pytest.approx(0.9)
+    assert ray_free_distance(np.zeros(2), -ahead, 0.1, wall) == math.inf
+    assert ray_free_distance(np.array([0.95, 0.0]), ahead, 0.1, wall) == 0.0  # touching now
+    assert ray_free_distance(np.zeros(2), ahead, 0.1, Capsules.empty()) == math.inf
+    # parallel to the wall, passing its end disc
+    assert ray_free_distance(np.array([0.95, -2.0]), np.array([0.0, 1.0]), 0.1,
+                             wall) == pytest.approx(1.0 - math.sqrt(0.1**2 - 0.05**2))
+
+
+@pytest.mark.parametrize("v", [0.0, 0.05, 0.17, 0.3])
+def test_braking_from_the_capped_speed_stops_within_the_free_distance(v: float) -> None:
+    dt, a_max = 0.2, 0.1
+    for free in (0.0, 0.02, 0.1, 0.35, 0.7, 2.0):
+        cap = braking_speed_cap(free, v, dt, a_max)
+        assert cap >= 0.0
+        x = euler_step(np.array([0.0, 0.0, 0.0, v]), np.array([0.0, (cap - v) / dt]), dt)
+        while x[3] > 0.0:  # brake along the heading, as the last resort does
+            x = euler_step(x, braking_control(x[3], dt, a_max), dt)
+        if cap > 0.0:
+            assert x[0] <= free + 1e-12
+            # the cap is the largest such speed of the bound it solves
+            bound = v * dt + cap**2 / (2 * a_max) + cap * dt
+            assert bound == pytest.approx(free)
+    assert braking_speed_cap(math.inf, v, dt, a_max) == math.inf
+
+
+def test_control_bounds_with_a_free_distance() -> None:
+    lb, ub = control_bounds(0.3, 0.2, LIMITS)
+    assert ub[1] == pytest.approx(0.0)  # at v_max
+    lb, ub = control_bounds(0.2, 0.2, LIMITS)
+    assert ub[1] == pytest.approx(0.1)
+    _, ub_far = control_bounds(0.2, 0.2, LIMITS, free_distance=5.0)
+    assert ub_far[1] == pytest.approx(0.1)
+    _, ub_near = control_bounds(0.2, 0.2, LIMITS, free_distance=0.25)
+    assert lb[1] < ub_near[1] < 0.0
+    lb_wall, ub_wall = control_bounds(0.2, 0.2, LIMITS, free_distance=0.01)
+    assert ub_wall[1] == lb_wall[1] == pytest.approx(-0.1)  # only full braking is left
+
+
+def test_free_distance_ahead_counts_walls_and_stopped_robots_only() -> None:
+    wall = Capsules(np.array([[2.0, -1.0]]), np.array([[2.0, 1.0]]), np.array([0.0]))
+    state = np.array([0.0, 0.0, 0.0, 0.2])
+    assert free_distance_ahead(state, 0.1, wall, np.zeros((0, 5)), 0.05) == pytest.approx(1.9)
+    parked = np.array([[1.0, 0.0, 0.0, 0.0, 0.1]])
+    moving = np.array([[1.0, 0.0, 0.0, 0.2, 0.1]])
+    assert free_distance_ahead(state, 0.1, wall, parked, 0.05) == pytest.approx(0.8)
+    assert free_distance_ahead(state, 0.1, wall, moving, 0.05) == pytest.approx(1.9)
