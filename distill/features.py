@@ -31,9 +31,9 @@ QP data (:class:`StepTerms`): the obstacle barrier terms of
 that order), the liveness terms of :func:`mpc_smg.liveness.liveness_terms` for every robot slot
 in conflict (with the role kept for the whole conflict, as the expert does), and the actuator
 box of :func:`mpc_smg.cbf_qp.control_bounds` (with the braking cap of
-:func:`mpc_smg.cbf_qp.free_distance_ahead` over every static capsule and the stopped robots among
-the ``M`` nearest, when ``FeatureSpec.braking_cap``). :func:`pad_terms` turns them into fixed-size arrays
-for the dataset and the training QP layer (mask 0 rows are inactive).
+:func:`mpc_smg.cbf_qp.free_distance_ahead` over every static capsule and the stopped robots
+among the ``M`` nearest, when ``FeatureSpec.braking_cap``). :func:`pad_terms` turns them into
+fixed-size arrays for the dataset and the training QP layer (mask 0 rows are inactive).
 """
 
 from __future__ import annotations

@@ -9,8 +9,9 @@ r"""The one-step CBF-QP, built in one place for the safety filter, LiveNet and t
 every other robot); ``G_l, h_l``: the liveness rows ``-L_g b . u <= L_f b + p_l b`` of
 :mod:`mpc_smg.liveness`; ``lb, ub``: the actuator box tightened so that the next speed stays in
 ``[0, v_max]`` (and, with a free distance ahead, so that braking from the next speed still
-stops in time: :func:`free_distance_ahead`). Building is split from solving (as in *pink*): :func:`build_cbf_qp` returns a
-``qpsolvers.Problem`` that can be inspected, logged and solved by any back-end.
+stops in time: :func:`free_distance_ahead`). Building is split from solving (as in *pink*):
+:func:`build_cbf_qp` returns a ``qpsolvers.Problem`` that can be inspected, logged and solved by
+any back-end.
 """
 
 from __future__ import annotations
