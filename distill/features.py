@@ -51,6 +51,7 @@ from mpc_smg.cbf_qp import control_bounds, free_distance_ahead
 from mpc_smg.controllers.base import Observation, RobotSetup
 from mpc_smg.geometry import Capsules, merge_circle_chains
 from mpc_smg.liveness import LivenessTerms, decide_order, liveness_terms
+from mpc_smg.ocp import HARD_MARGIN
 
 __all__ = [
     "FeatureExtractor",
@@ -89,7 +90,8 @@ class FeatureSpec:
     written before this field existed read as False."""
     braking_cap: bool = True
     """Cap the next speed so that braking along the heading still stops short of every wall
-    and every stopped robot (speed <= ``v_floor``; :func:`mpc_smg.cbf_qp.free_distance_ahead`).
+    and every stopped robot (speed <= ``v_floor``) by the experts' 1 mm ``HARD_MARGIN``
+    (:func:`mpc_smg.cbf_qp.free_distance_ahead`).
     The QP's HOCBF rows are continuous-time conditions checked every 0.2 s; with large learned
     penalties they let a robot close in on a stopped one faster than it can brake. (Against
     walls this is the expert's own braking-line invariant.) Model files written before read as
@@ -347,8 +349,8 @@ class FeatureExtractor:
             for index in [i for i in mem.roles if i not in seen]:
                 del mem.roles[index]
         terms = obstacle_barrier_terms(state, setup.radius, caps, chosen)
-        free = (free_distance_ahead(state, setup.radius, self.caps, chosen, spec.v_floor)
-                if spec.braking_cap else math.inf)
+        free = (free_distance_ahead(state, setup.radius + HARD_MARGIN, self.caps, chosen,
+                                    spec.v_floor) if spec.braking_cap else math.inf)
         bounds = control_bounds(v, setup.dt, setup.limits, free)
         return z.copy(), StepTerms(terms, K, live, slots, bounds)
 

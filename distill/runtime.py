@@ -27,11 +27,23 @@ Safety when the QP is infeasible (documented fallback, recorded in the step info
 
 The bare ``u_ref`` is never returned (the released code does, and loses the guarantee).
 
+Braking-line guard (:meth:`LiveNetController.act`, outside the learned QP). The braking cap in
+the box keeps the braking line along the *current* heading clear; a turn can still point the
+next state's braking line into a wall (a yielding robot creeping beside a door edge while it
+turns towards the door). The controller therefore keeps the expert's invariant: the state the
+control leads to must have a braking line clear of every wall by the experts' 1 mm
+``HARD_MARGIN`` (:func:`mpc_smg.safety_filter.braking_line_clear`, the check of the experts'
+safety filter). If it
+has not, the same policy step runs again with the turn rate pinned to 0, where the cap guarantees
+that invariant (``Fallback.SAFETY_FILTER``, status ``turn held for the braking line``, or
+whatever that step's own fallback was if worse).
+
 This module imports no deep-learning framework (a test runs it with ``import torch`` blocked).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from importlib import resources
 from pathlib import Path
@@ -46,9 +58,11 @@ from distill.features import FeatureExtractor, StepTerms
 from distill.qp_spec import liveness_row_terms, saturate_rows
 from mpc_smg.cbf_qp import build_cbf_qp, liveness_rows, solve_cbf_qp
 from mpc_smg.controllers.base import Fallback, Observation, RobotSetup, StepInfo
-from mpc_smg.dynamics import braking_control
+from mpc_smg.dynamics import braking_control, euler_step
 from mpc_smg.errors import ParamsError
 from mpc_smg.liveness import LivenessTerms
+from mpc_smg.ocp import HARD_MARGIN
+from mpc_smg.safety_filter import braking_line_clear
 
 __all__ = [
     "KINDS",
@@ -275,6 +289,8 @@ class LiveNetController:
             raise RuntimeError(f"{self.name}: act() before reset()")
         z, terms = self.extractor(obs, self.u_prev)
         out = self.policy.step(z, terms)
+        if out.u[0] != 0.0 and not self._braking_line_clear(obs.state, out.u):
+            out = self._heading_held(z, terms)
         u = out.u
         if not np.all(np.isfinite(u)):  # never happens with a valid model; never pass NaN on
             u = braking_control(float(obs.state[3]), self.setup.dt, self.setup.limits.a_max)
@@ -283,6 +299,23 @@ class LiveNetController:
         extras: dict[str, Any] = {"p1": float(out.p[0]), "p2": float(out.p[1]),
                                   "liveness_rows": float(len(terms.liveness))}
         return u, StepInfo(out.fallback, out.status, 0, extras)
+
+
+    def _braking_line_clear(self, state: np.ndarray, u: np.ndarray) -> bool:
+        setup = self.setup
+        return braking_line_clear(euler_step(state, u, setup.dt), setup.radius + HARD_MARGIN,
+                                  self.extractor.caps if self.extractor else setup.obstacles,
+                                  setup.dt, setup.limits)
+
+    def _heading_held(self, z: np.ndarray, terms: StepTerms) -> PolicyOutput:
+        """The policy step again with ``omega`` pinned to 0 (see the module docstring)."""
+        lb, ub = terms.bounds
+        held = dataclasses.replace(terms, bounds=(np.array([0.0, lb[1]]),
+                                                  np.array([0.0, ub[1]])))
+        out = self.policy.step(z, held)
+        if out.fallback < Fallback.SAFETY_FILTER:
+            out.fallback, out.status = Fallback.SAFETY_FILTER, "turn held for the braking line"
+        return out
 
 
 class BarrierNetController(LiveNetController):

@@ -155,9 +155,12 @@ def table_cmd(
     backend: Annotated[str | None, typer.Option(help="NLP back-end of the experts.")] = None,
     oracle: Annotated[bool, typer.Option(help="Add the centralised optimum row.")] = True,
     out: Annotated[Path | None, typer.Option(help="Output folder.")] = None,
+    model: Annotated[Path | None, typer.Option(
+        help="Model file for the distilled controller of its kind (default: shipped).")] = None,
 ) -> None:
     """The paper's Table 1 over seeded perturbed runs (Markdown + JSON + figures)."""
     from mpc_smg.controllers import CONTROLLERS
+    from mpc_smg.reports.episodes import model_for
     from mpc_smg.reports.table import table_markdown, table_rows
     from mpc_smg.runio import staged_folder, write_json
     from mpc_smg.scenarios import get_scenario
@@ -170,6 +173,7 @@ def table_cmd(
         if name not in CONTROLLERS:
             raise SmgError(f"--controllers: unknown controller {name!r}; "
                            f"choose from {', '.join(CONTROLLERS)}")
+    models = model_for(model, ctrl_list)
     target = out or Path("tables") / f"table-{datetime.now():%Y%m%d-%H%M%S}"
     rows = []
     with staged_folder(target) as folder:
@@ -180,7 +184,8 @@ def table_cmd(
                     bar.update(task, advance=1, description=f"{name} / {ctrl}")
 
                 scen_rows, first = table_rows(scen, ctrl_list, runs, seed,
-                                              backend or DEFAULT_BACKEND, oracle, progress=tick)
+                                              backend or DEFAULT_BACKEND, oracle, progress=tick,
+                                              models=models)
                 rows += scen_rows
                 for ctrl, episode in first.items():
                     _episode_figures(folder, f"{scen.name}_{ctrl}", episode)
@@ -203,9 +208,12 @@ def suite_cmd(
     backend: Annotated[str | None, typer.Option(help="NLP back-end of the experts.")] = None,
     oracle: Annotated[bool, typer.Option(help="Add each configuration's T*.")] = False,
     out: Annotated[Path | None, typer.Option(help="Output folder.")] = None,
+    model: Annotated[Path | None, typer.Option(
+        help="Model file of a distilled controller (default: the shipped one).")] = None,
 ) -> None:
     """Run a controller on every configuration of a suite; one row each and a pass count."""
     from mpc_smg.controllers import CONTROLLERS
+    from mpc_smg.reports.episodes import model_for
     from mpc_smg.reports.suite import suite_markdown, suite_rows
     from mpc_smg.runio import staged_folder, write_json
     from mpc_smg.scenarios import get_suite
@@ -213,6 +221,7 @@ def suite_cmd(
 
     if controller not in CONTROLLERS:
         raise SmgError(f"--controller: unknown controller {controller!r}")
+    chosen_model = model_for(model, [controller]).get(controller)
     n = len(get_suite(suite))
     target = out or Path("tables") / f"{suite}-{controller}-{datetime.now():%Y%m%d-%H%M%S}"
     with staged_folder(target) as folder:
@@ -220,7 +229,8 @@ def suite_cmd(
             task = bar.add_task(suite, total=n)
             rows = suite_rows(suite, controller, params, backend or DEFAULT_BACKEND, oracle,
                               progress=lambda label: bar.update(task, advance=1,
-                                                                description=label))
+                                                                description=label),
+                              model=chosen_model)
         text = suite_markdown(suite, controller, rows)
         (folder / "suite.md").write_text(text, encoding="utf-8")
         write_json(folder / "suite.json", {"suite": suite, "controller": controller,

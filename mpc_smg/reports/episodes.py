@@ -17,7 +17,7 @@ from mpc_smg.scenario import Scenario
 from mpc_smg.sim import Rollout, simulate
 from mpc_smg.solvers import DEFAULT_BACKEND
 
-__all__ = ["PERTURBATION", "Episode", "params_for", "perturb_starts", "run_episode"]
+__all__ = ["PERTURBATION", "Episode", "model_for", "params_for", "perturb_starts", "run_episode"]
 
 PERTURBATION = {"position_m": 0.02, "heading_rad": 0.02}
 """Half-widths of the uniform start perturbation of ``smg table``'s runs (run 0 is exact)."""
@@ -33,11 +33,28 @@ class Episode:
 
 
 def run_episode(label: str, scenario: Scenario, controller: str, params: BaseModel | None = None,
-                backend: str = DEFAULT_BACKEND) -> Episode:
-    ctrls = [make_controller(controller, params, backend=backend) for _ in scenario.agents]
+                backend: str = DEFAULT_BACKEND, model: Path | None = None) -> Episode:
+    """One closed-loop episode; ``model``: a distilled controller's model file (None: shipped)."""
+    options = {"model": model} if model is not None else {}
+    ctrls = [make_controller(controller, params, backend=backend, **options)
+             for _ in scenario.agents]
     rollout = simulate(scenario, ctrls)
     desired = desired_paths(scenario)
     return Episode(label, controller, rollout, compute_metrics(rollout, desired), desired)
+
+
+def model_for(model: Path | None, controllers: Iterable[str]) -> dict[str, Path]:
+    """Which of ``controllers`` runs the model file ``model``: the distilled controller of the
+    file's kind (``livenet`` or ``barriernet``), which must be among them."""
+    if model is None:
+        return {}
+    from distill.runtime import get_model  # the distilled runtime: numpy + qpsolvers only
+
+    kind = get_model(model).kind
+    if kind not in controllers:
+        raise ParamsError(f"--model: {model} is a {kind} model, but {kind} is not among the "
+                          f"controllers ({', '.join(controllers)})")
+    return {kind: model}
 
 
 def perturb_starts(scenario: Scenario, seed: int, run: int) -> Scenario:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -84,16 +85,22 @@ def oracle_table_row(scenario: str, oracle: OracleResult) -> TableRow:
 
 def table_rows(scenario: Scenario, controllers: list[str], runs: int, seed: int,
                backend: str, with_oracle: bool,
-               progress: Callable[[str], None] | None = None
+               progress: Callable[[str], None] | None = None,
+               models: dict[str, Path] | None = None
                ) -> tuple[list[TableRow], dict[str, Episode]]:
-    """Rows for one scenario, and each controller's unperturbed episode (for the figures)."""
+    """Rows for one scenario, and each controller's unperturbed episode (for the figures).
+
+    ``models``: model files of distilled controllers by name
+    (:func:`mpc_smg.reports.episodes.model_for`)."""
+    models = models or {}
     oracle = oracle_row(scenario) if with_oracle else None
     rows, first = [], {}
     for controller in controllers:
         episodes = []
         for run in range(runs):
             scen = perturb_starts(scenario, seed, run)
-            episodes.append(run_episode(f"run{run}", scen, controller, backend=backend))
+            episodes.append(run_episode(f"run{run}", scen, controller, backend=backend,
+                                        model=models.get(controller)))
             if progress is not None:
                 progress(controller)
         first[controller] = episodes[0]
