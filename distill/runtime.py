@@ -33,10 +33,12 @@ next state's braking line into a wall (a yielding robot creeping beside a door e
 turns towards the door). The controller therefore keeps the expert's invariant: the state the
 control leads to must have a braking line clear of every wall by the experts' 1 mm
 ``HARD_MARGIN`` (:func:`mpc_smg.safety_filter.braking_line_clear`, the check of the experts'
-safety filter). If it
-has not, the same policy step runs again with the turn rate pinned to 0, where the cap guarantees
-that invariant (``Fallback.SAFETY_FILTER``, status ``turn held for the braking line``, or
-whatever that step's own fallback was if worse).
+safety filter). If it has not, the same policy step runs again twice: with the turn rate pinned
+to 0 (where the cap guarantees the invariant) and with the acceleration pinned to its lowest
+value (a slow robot then turns on the spot, with an empty braking line); of the answers that keep
+the invariant, the one closest to the blocked control is applied (``Fallback.SAFETY_FILTER``,
+status ``braking line kept``, or that step's own fallback if worse); if neither does, the robot
+brakes (``Fallback.BRAKE``, status ``braking line blocked``).
 
 This module imports no deep-learning framework (a test runs it with ``import torch`` blocked).
 """
@@ -290,7 +292,7 @@ class LiveNetController:
         z, terms = self.extractor(obs, self.u_prev)
         out = self.policy.step(z, terms)
         if out.u[0] != 0.0 and not self._braking_line_clear(obs.state, out.u):
-            out = self._heading_held(z, terms)
+            out = self._braking_line_kept(obs.state, z, terms, out.u)
         u = out.u
         if not np.all(np.isfinite(u)):  # never happens with a valid model; never pass NaN on
             u = braking_control(float(obs.state[3]), self.setup.dt, self.setup.limits.a_max)
@@ -307,15 +309,30 @@ class LiveNetController:
                                   self.extractor.caps if self.extractor else setup.obstacles,
                                   setup.dt, setup.limits)
 
-    def _heading_held(self, z: np.ndarray, terms: StepTerms) -> PolicyOutput:
-        """The policy step again with ``omega`` pinned to 0 (see the module docstring)."""
+    def _braking_line_kept(self, state: np.ndarray, z: np.ndarray, terms: StepTerms,
+                           u_blocked: np.ndarray) -> PolicyOutput:
+        """The policy step again, with the turn held (``omega = 0``) or at the lowest next
+        speed (a turn on the spot when the robot is slow): of those whose next braking line is
+        clear, the one closest to the blocked answer, in units of the actuator limits."""
         lb, ub = terms.bounds
-        held = dataclasses.replace(terms, bounds=(np.array([0.0, lb[1]]),
-                                                  np.array([0.0, ub[1]])))
-        out = self.policy.step(z, held)
-        if out.fallback < Fallback.SAFETY_FILTER:
-            out.fallback, out.status = Fallback.SAFETY_FILTER, "turn held for the braking line"
-        return out
+        limits = self.setup.limits
+        scale = np.array([limits.omega_max, limits.a_max])
+        best: PolicyOutput | None = None
+        for box in (((0.0, lb[1]), (0.0, ub[1])), ((lb[0], lb[1]), (ub[0], lb[1]))):
+            out = self.policy.step(z, dataclasses.replace(
+                terms, bounds=(np.array(box[0]), np.array(box[1]))))
+            if out.fallback == Fallback.BRAKE or not self._braking_line_clear(state, out.u):
+                continue
+            if best is None or (np.sum(((out.u - u_blocked) / scale) ** 2)
+                                < np.sum(((best.u - u_blocked) / scale) ** 2)):
+                best = out
+        if best is None:
+            lb_a = float(lb[1])
+            return PolicyOutput(np.array([0.0, lb_a]), u_blocked, np.zeros(2), Fallback.BRAKE,
+                                "braking line blocked")
+        if best.fallback < Fallback.SAFETY_FILTER:
+            best.fallback, best.status = Fallback.SAFETY_FILTER, "braking line kept"
+        return best
 
 
 class BarrierNetController(LiveNetController):

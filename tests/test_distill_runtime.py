@@ -213,3 +213,58 @@ def test_table_and_suite_take_a_model_file(tmp_path: Path) -> None:
     bad = smg("suite", "doorway-28", "--controller", "livenet", "--model", str(model),
               "--out", str(tmp_path / "s"))
     assert bad.returncode == 2 and not (tmp_path / "s").exists()
+
+
+def test_a_turn_that_blocks_the_braking_line_is_replaced(tmp_path: Path) -> None:
+    """Beside a wall: a policy answer that turns the braking line into the wall is replaced by
+    the same step with the turn held or at the lowest speed, whichever keeps the line clear."""
+    from mpc_smg.dynamics import euler_step
+    from mpc_smg.ocp import HARD_MARGIN
+    from mpc_smg.safety_filter import braking_line_clear
+
+    scen = doorway()
+    ctrl = LiveNetController(model=load_model(write_random_model(tmp_path / "m.npz")))
+    ctrl.reset(robot_setups(scen)[0])
+    policy_step = ctrl.policy.step
+
+    def turn_right(z: np.ndarray, terms: StepTerms):  # towards the wall
+        out = policy_step(z, terms)
+        out.u = np.clip(np.array([-0.5, 0.0]), *terms.bounds)
+        return out
+
+    ctrl.policy.step = turn_right  # type: ignore[method-assign]
+    # the door's wall: circles of radius 0.1 on x = 1.0 from y = 0.25 up; the robot 0.16 m left
+    # of its surface, heading up and 0.2 rad towards it, at 0.3 m/s
+    state = np.array([0.64, 0.4, np.pi / 2 - 0.2, 0.3])
+    u, info = ctrl.act(Observation(state, np.zeros((0, 5))))
+    caps = ctrl.extractor.caps
+    assert not braking_line_clear(euler_step(state, np.array([-0.5, 0.0]), 0.2),
+                                  0.1 + HARD_MARGIN, caps, 0.2, scen.limits)
+    assert info.fallback == Fallback.SAFETY_FILTER and info.solver_status == "braking line kept"
+    assert u[0] == 0.0 or u[1] == pytest.approx(-0.1)  # turn held, or turned at the lowest speed
+    assert braking_line_clear(euler_step(state, u, 0.2), 0.1 + HARD_MARGIN, caps, 0.2,
+                              scen.limits)
+
+
+@pytest.mark.parametrize("omega", [-0.1, 0.1])
+def test_a_reckless_network_never_touches_a_wall(tmp_path: Path, omega: float) -> None:
+    """A network that always asks for full acceleration and a slow turn, with penalties of ~20 /s
+    (HOCBF rows that act late): the braking cap and the braking-line guard keep both robots
+    off the walls. Without them (cap off, guard off) the same model drives 0.18 m into a wall."""
+    from _distill_models import random_arrays
+
+    from distill.export import save_model
+    from distill.qp_spec import QpSpec
+    from mpc_smg.geometry import point_distances
+
+    spec = FeatureSpec()
+    arrays = random_arrays(spec, 3, 0)
+    arrays["heads.W2"] = np.zeros_like(arrays["heads.W2"])  # constant outputs: the biases
+    arrays["heads.b2"] = np.array([omega / 0.5, 1.0, 20.0, 20.0, 20.0, 20.0])
+    path = save_model(tmp_path / "reckless.npz", "livenet", arrays, spec, QpSpec(),
+                      ["ref", "obstacle", "liveness"], {"note": "reckless test model"})
+    scen = doorway(duration=12.0)
+    r = simulate(scen, [LiveNetController(model=load_model(path)) for _ in scen.agents])
+    caps = robot_setups(scen)[0].obstacles
+    clear = np.min(point_distances(r.states[..., :2].reshape(-1, 2), caps), axis=1) - 0.1
+    assert 0.0 < clear.min() < 0.05  # it does drive up to a wall
