@@ -62,6 +62,7 @@ from mpc_smg.cbf_qp import build_cbf_qp, liveness_rows, solve_cbf_qp
 from mpc_smg.controllers.base import Fallback, Observation, RobotSetup, StepInfo
 from mpc_smg.dynamics import braking_control, euler_step
 from mpc_smg.errors import ParamsError
+from mpc_smg.geometry import Capsules
 from mpc_smg.liveness import LivenessTerms
 from mpc_smg.ocp import HARD_MARGIN
 from mpc_smg.safety_filter import braking_line_clear
@@ -291,8 +292,9 @@ class LiveNetController:
             raise RuntimeError(f"{self.name}: act() before reset()")
         z, terms = self.extractor(obs, self.u_prev)
         out = self.policy.step(z, terms)
-        if out.u[0] != 0.0 and not self._braking_line_clear(obs.state, out.u):
-            out = self._braking_line_kept(obs.state, z, terms, out.u)
+        caps = self.extractor.caps
+        if out.u[0] != 0.0 and not self._braking_line_clear(obs.state, out.u, caps):
+            out = self._braking_line_kept(obs.state, z, terms, out, caps)
         u = out.u
         if not np.all(np.isfinite(u)):  # never happens with a valid model; never pass NaN on
             u = braking_control(float(obs.state[3]), self.setup.dt, self.setup.limits.a_max)
@@ -302,33 +304,30 @@ class LiveNetController:
                                   "liveness_rows": float(len(terms.liveness))}
         return u, StepInfo(out.fallback, out.status, 0, extras)
 
-
-    def _braking_line_clear(self, state: np.ndarray, u: np.ndarray) -> bool:
+    def _braking_line_clear(self, state: np.ndarray, u: np.ndarray, caps: Capsules) -> bool:
         setup = self.setup
         return braking_line_clear(euler_step(state, u, setup.dt), setup.radius + HARD_MARGIN,
-                                  self.extractor.caps if self.extractor else setup.obstacles,
-                                  setup.dt, setup.limits)
+                                  caps, setup.dt, setup.limits)
 
     def _braking_line_kept(self, state: np.ndarray, z: np.ndarray, terms: StepTerms,
-                           u_blocked: np.ndarray) -> PolicyOutput:
+                           blocked: PolicyOutput, caps: Capsules) -> PolicyOutput:
         """The policy step again, with the turn held (``omega = 0``) or at the lowest next
         speed (a turn on the spot when the robot is slow): of those whose next braking line is
         clear, the one closest to the blocked answer, in units of the actuator limits."""
         lb, ub = terms.bounds
-        limits = self.setup.limits
-        scale = np.array([limits.omega_max, limits.a_max])
+        scale = np.array([self.setup.limits.omega_max, self.setup.limits.a_max])
         best: PolicyOutput | None = None
-        for box in (((0.0, lb[1]), (0.0, ub[1])), ((lb[0], lb[1]), (ub[0], lb[1]))):
-            out = self.policy.step(z, dataclasses.replace(
-                terms, bounds=(np.array(box[0]), np.array(box[1]))))
-            if out.fallback == Fallback.BRAKE or not self._braking_line_clear(state, out.u):
+        best_distance = np.inf
+        for box in ((np.array([0.0, lb[1]]), np.array([0.0, ub[1]])),
+                    (lb.copy(), np.array([ub[0], lb[1]]))):
+            out = self.policy.step(z, dataclasses.replace(terms, bounds=box))
+            if out.fallback == Fallback.BRAKE or not self._braking_line_clear(state, out.u, caps):
                 continue
-            if best is None or (np.sum(((out.u - u_blocked) / scale) ** 2)
-                                < np.sum(((best.u - u_blocked) / scale) ** 2)):
-                best = out
+            distance = float(np.sum(((out.u - blocked.u) / scale) ** 2))
+            if distance < best_distance:
+                best, best_distance = out, distance
         if best is None:
-            lb_a = float(lb[1])
-            return PolicyOutput(np.array([0.0, lb_a]), u_blocked, np.zeros(2), Fallback.BRAKE,
+            return PolicyOutput(np.array([0.0, lb[1]]), blocked.u_ref, blocked.p, Fallback.BRAKE,
                                 "braking line blocked")
         if best.fallback < Fallback.SAFETY_FILTER:
             best.fallback, best.status = Fallback.SAFETY_FILTER, "braking line kept"
