@@ -37,6 +37,7 @@ collision-avoidance rows, not by an ordering. Symmetric in the pair, so both rob
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -75,81 +76,90 @@ class Conflict:
     """The ego arrives first (or wins the tie) and does not yield."""
 
 
+Row = tuple[float, ...]
+"""A robot row ``(x, y, theta, v, r)`` as plain floats: the pair geometry below is a few dozen
+scalar operations, on which numpy's per-call overhead would cost more than the arithmetic."""
+
+
+def _row(x: np.ndarray | Sequence[float]) -> Row:
+    return tuple(np.asarray(x, dtype=float).tolist())
+
+
 def _heading(theta: float) -> np.ndarray:
     return np.array([math.cos(theta), math.sin(theta)])
 
 
-def _geometry(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float, float] | None:
-    """Conflict point and ray distances of robots ``a`` and ``b`` (rows ``x, y, theta, v, r``)."""
-    dp = b[:2] - a[:2]
-    dist = math.hypot(dp[0], dp[1])
+def _geometry(a: Row, b: Row) -> tuple[tuple[float, float], float, float] | None:
+    """Conflict point and ray distances of robots ``a`` and ``b``."""
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    dist = math.hypot(dx, dy)
     if dist <= 0.0:
         return None
-    e = dp / dist
-    crit_a = a[:2] + a[4] * e
-    crit_b = b[:2] - b[4] * e
-    ha, hb = _heading(a[2]), _heading(b[2])
-    det = hb[0] * ha[1] - hb[1] * ha[0]  # ha x hb, up to sign
+    ex, ey = dx / dist, dy / dist
+    crit_ax, crit_ay = a[0] + a[4] * ex, a[1] + a[4] * ey
+    crit_bx, crit_by = b[0] - b[4] * ex, b[1] - b[4] * ey
+    hax, hay = math.cos(a[2]), math.sin(a[2])
+    hbx, hby = math.cos(b[2]), math.sin(b[2])
+    det = hbx * hay - hby * hax  # ha x hb, up to sign
     if abs(det) < PARALLEL_TOLERANCE:
         return None  # parallel (or anti-parallel) rays: no single conflict point
-    rhs = crit_b - crit_a
+    rhs_x, rhs_y = crit_bx - crit_ax, crit_by - crit_ay
     # crit_a + s ha = crit_b + u hb  ->  [ha, -hb] [s, u]^T = rhs
-    s = (rhs[1] * hb[0] - rhs[0] * hb[1]) / det
-    u = (ha[0] * rhs[1] - ha[1] * rhs[0]) / det
+    s = (rhs_y * hbx - rhs_x * hby) / det
+    u = (hax * rhs_y - hay * rhs_x) / det
     if s <= 0.0 or u <= 0.0:
         return None
-    return crit_a + s * ha, float(s), float(u)
+    return (crit_ax + s * hax, crit_ay + s * hay), s, u
 
 
-def _canonical(a: np.ndarray, b: np.ndarray) -> bool:
-    """True if ``a`` sorts before ``b`` (lexicographically on x, y, theta, v, r)."""
-    return tuple(a.tolist()) <= tuple(b.tolist())
-
-
-def _in_lane_ahead(a: np.ndarray, b: np.ndarray, reach: float) -> bool:
+def _in_lane_ahead(a: Row, b: Row, reach: float) -> bool:
     """Whether ``b``'s centre lies in ``a``'s lane (within ``r_a + r_b`` of its heading ray),
     ahead of ``a`` and less than ``reach`` m along the ray."""
-    ha = _heading(a[2])
+    hx, hy = math.cos(a[2]), math.sin(a[2])
     dx, dy = b[0] - a[0], b[1] - a[1]
-    along = dx * ha[0] + dy * ha[1]
-    return 0.0 < along < reach and abs(dy * ha[0] - dx * ha[1]) < a[4] + b[4]
+    along = dx * hx + dy * hy
+    return 0.0 < along < reach and abs(dy * hx - dx * hy) < a[4] + b[4]
 
 
-def queued(a: np.ndarray, b: np.ndarray, d_a: float, d_b: float) -> bool:
+def queued(a: np.ndarray | Sequence[float], b: np.ndarray | Sequence[float], d_a: float,
+           d_b: float) -> bool:
     """Whether one robot of the pair drives in the other's lane ahead of it, before the
     other's conflict point (``d_a``, ``d_b``: ray distances from the critical points)."""
+    return _queued(_row(a), _row(b), d_a, d_b)
+
+
+def _queued(a: Row, b: Row, d_a: float, d_b: float) -> bool:
     return _in_lane_ahead(a, b, d_a + a[4]) or _in_lane_ahead(b, a, d_b + b[4])
 
 
-def decide_order(ego: np.ndarray, other: np.ndarray, v_floor: float,
-                 skip_queues: bool = False) -> Conflict | None:
+def decide_order(ego: np.ndarray | Sequence[float], other: np.ndarray | Sequence[float],
+                 v_floor: float, skip_queues: bool = False) -> Conflict | None:
     """The ego's conflict with ``other`` (both rows ``x, y, theta, v, r``), or ``None``.
 
     ``skip_queues``: a pair in which one robot drives in the other's lane ahead of it is no
     conflict (:func:`queued`; see the module docstring).
     """
-    ego = np.asarray(ego, dtype=float)
-    other = np.asarray(other, dtype=float)
-    ego_is_a = _canonical(ego, other)
-    a, b = (ego, other) if ego_is_a else (other, ego)
+    e, o = _row(ego), _row(other)
+    ego_is_a = e <= o  # canonical order: lexicographic on (x, y, theta, v, r)
+    a, b = (e, o) if ego_is_a else (o, e)
     geo = _geometry(a, b)
     if geo is None:
         return None
     point, d_a, d_b = geo
-    if skip_queues and queued(a, b, d_a, d_b):
+    if skip_queues and _queued(a, b, d_a, d_b):
         return None
-    t_a = d_a / max(float(a[3]), v_floor)
-    t_b = d_b / max(float(b[3]), v_floor)
+    t_a = d_a / max(a[3], v_floor)
+    t_b = d_b / max(b[3], v_floor)
     tie = abs(t_a - t_b) <= TIE_TOLERANCE
     a_first = (a[1], a[0]) > (b[1], b[0]) if tie else t_a < t_b
     if ego_is_a:
-        return Conflict(point, d_a, d_b, t_a, t_b, bool(a_first))
-    return Conflict(point, d_b, d_a, t_b, t_a, not a_first)
+        return Conflict(np.array(point), d_a, d_b, t_a, t_b, a_first)
+    return Conflict(np.array(point), d_b, d_a, t_b, t_a, not a_first)
 
 
 def ray_conflict(ego: np.ndarray, other: np.ndarray) -> bool:
     """Whether the two heading rays (from the critical points) intersect ahead of both."""
-    return _geometry(np.asarray(ego, float), np.asarray(other, float)) is not None
+    return _geometry(_row(ego), _row(other)) is not None
 
 
 @dataclass(frozen=True)
