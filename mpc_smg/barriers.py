@@ -27,13 +27,14 @@ The HOCBF row of relative degree two with class-K gains ``p1, p2`` reads
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
-from mpc_smg.geometry import Capsules, closest_points
+from mpc_smg.geometry import Capsules, Segment, segment_contacts
 
 __all__ = [
     "BarrierTerms",
@@ -60,33 +61,73 @@ class BarrierTerms:
     def __len__(self) -> int:
         return int(self.b.shape[0])
 
-    @staticmethod
-    def concat(parts: list[BarrierTerms]) -> BarrierTerms:
-        return BarrierTerms(
-            b=np.concatenate([p.b for p in parts]),
-            lf=np.concatenate([p.lf for p in parts]),
-            lf2=np.concatenate([p.lf2 for p in parts]),
-            lglf=np.concatenate([p.lglf for p in parts]).reshape(-1, 2),
-        )
+
+Pair = tuple[float, float]
+
+
+class _Rows:
+    """Barrier rows of one robot, accumulated block by block in plain floats (a handful of rows
+    per call: numpy's per-call overhead would cost more than the arithmetic)."""
+
+    def __init__(self, state: np.ndarray) -> None:
+        self.px, self.py, theta, self.v = (float(s) for s in state)
+        self.heading = (math.cos(theta), math.sin(theta))
+        self.b: list[float] = []
+        self.lf: list[float] = []
+        self.lf2: list[float] = []
+        self.lglf: list[Pair] = []
+
+    def add(self, points: list[Pair], velocities: list[Pair], radius_sum: list[float],
+            tangents: list[Pair] | None = None) -> None:
+        """Rows against ``points`` moving at ``velocities`` (see the module docstring).
+
+        The two ``L_g L_f b`` columns stay matrix-vector products over the block: BLAS rounds
+        them differently from plain arithmetic, and recorded data depend on the last bit."""
+        px, py, v = self.px, self.py, self.v
+        hx, hy = self.heading
+        d = [(px - x, py - y) for x, y in points]
+        d_arr = np.array(d).reshape(-1, 2)
+        d_normal = (d_arr @ np.array([-hy, hx])).tolist()
+        d_heading = (d_arr @ np.array([hx, hy])).tolist()
+        two_v = 2.0 * v
+        for k, ((dx, dy), (wx, wy), r) in enumerate(zip(d, velocities, radius_sum,
+                                                          strict=True)):
+            rx, ry = v * hx - wx, v * hy - wy
+            self.b.append(dx * dx + dy * dy - r * r)
+            self.lf.append(2.0 * (dx * rx + dy * ry))
+            lf2 = 2.0 * (rx * rx + ry * ry)
+            if tangents is not None:
+                tx, ty = tangents[k]
+                along = tx * rx + ty * ry
+                lf2 -= 2.0 * (along * along)
+            self.lf2.append(lf2)
+            self.lglf.append((two_v * d_normal[k], 2.0 * d_heading[k]))
+
+    def terms(self) -> BarrierTerms:
+        return BarrierTerms(b=np.array(self.b), lf=np.array(self.lf), lf2=np.array(self.lf2),
+                            lglf=np.array(self.lglf).reshape(-1, 2))
+
+
+def _pairs(x: Any) -> list[Pair]:
+    return [(a, b) for a, b in np.asarray(x, dtype=float).reshape(-1, 2).tolist()]
 
 
 def barrier_terms(state: np.ndarray, points: np.ndarray, velocities: np.ndarray,
                   radius_sum: np.ndarray, tangents: np.ndarray | None = None) -> BarrierTerms:
     """Terms for one robot ``state`` (4,) against ``m`` points (m, 2) moving at (m, 2)."""
-    px, py, theta, v = (float(s) for s in state)
-    points = np.asarray(points, dtype=float).reshape(-1, 2)
-    velocities = np.asarray(velocities, dtype=float).reshape(-1, 2)
-    heading = np.array([np.cos(theta), np.sin(theta)])
-    normal = np.array([-heading[1], heading[0]])
-    d = np.array([px, py]) - points
-    rel_vel = v * heading - velocities
-    b = np.einsum("ij,ij->i", d, d) - np.asarray(radius_sum, dtype=float) ** 2
-    lf = 2.0 * np.einsum("ij,ij->i", d, rel_vel)
-    lf2 = 2.0 * np.einsum("ij,ij->i", rel_vel, rel_vel)
-    if tangents is not None:
-        lf2 = lf2 - 2.0 * np.einsum("ij,ij->i", tangents, rel_vel) ** 2
-    lglf = np.stack([2.0 * v * (d @ normal), 2.0 * (d @ heading)], axis=1)
-    return BarrierTerms(b=b, lf=lf, lf2=lf2, lglf=lglf)
+    pts = _pairs(points)
+    radii = np.broadcast_to(np.asarray(radius_sum, dtype=float), (len(pts),)).tolist()
+    rows = _Rows(state)
+    rows.add(pts, _pairs(velocities), radii, None if tangents is None else _pairs(tangents))
+    return rows.terms()
+
+
+def _wall_tangent(dot: float, seg: Segment) -> Pair:
+    """Unit tangent of the capsule's core segment if the closest point lies strictly inside
+    it (it then slides along the wall), else 0 (circles, segment ends)."""
+    if seg.length > 0.0 and 0.0 < dot / (seg.length * seg.length) < 1.0:
+        return seg.gx / seg.length, seg.gy / seg.length
+    return 0.0, 0.0
 
 
 def obstacle_barrier_terms(state: np.ndarray, radius: float, caps: Capsules,
@@ -96,27 +137,20 @@ def obstacle_barrier_terms(state: np.ndarray, radius: float, caps: Capsules,
     ``others``: (k, 5) rows ``(x, y, theta, v, r)`` as observed; they are predicted at constant
     velocity. Rows are ordered capsules first, then robots.
     """
-    p = np.asarray(state[:2], dtype=float)
-    parts: list[BarrierTerms] = []
+    rows = _Rows(state)
     if len(caps):
-        closest = closest_points(p, caps)
-        seg = caps.end - caps.start
-        seg_len = np.linalg.norm(seg, axis=1)
-        rel = p - caps.start
-        with np.errstate(invalid="ignore", divide="ignore"):
-            t = np.where(seg_len > 0, np.einsum("ij,ij->i", rel, seg) / seg_len**2, 0.0)
-            unit = np.where(seg_len[:, None] > 0, seg / np.maximum(seg_len, 1e-300)[:, None], 0.0)
-        interior = (t > 0.0) & (t < 1.0)
-        tangents = np.where(interior[:, None], unit, 0.0)
-        parts.append(barrier_terms(state, closest, np.zeros_like(closest),
-                                   radius + caps.radius, tangents))
+        contacts = segment_contacts(rows.px, rows.py, caps)
+        segs = caps.segments
+        rows.add([(cx, cy) for _, cx, cy in contacts], [(0.0, 0.0)] * len(segs),
+                 [radius + seg.radius for seg in segs],
+                 [_wall_tangent(dot, seg) for (dot, _, _), seg in zip(contacts, segs,
+                                                                        strict=True)])
     if others is not None and len(others):
-        others = np.asarray(others, dtype=float).reshape(-1, 5)
-        vel = others[:, 3:4] * np.stack([np.cos(others[:, 2]), np.sin(others[:, 2])], axis=1)
-        parts.append(barrier_terms(state, others[:, :2], vel, radius + others[:, 4]))
-    if not parts:
-        return BarrierTerms(np.zeros(0), np.zeros(0), np.zeros(0), np.zeros((0, 2)))
-    return BarrierTerms.concat(parts)
+        o = np.asarray(others, dtype=float).reshape(-1, 5).tolist()
+        rows.add([(x, y) for x, y, _, _, _ in o],
+                 [(v * math.cos(th), v * math.sin(th)) for _, _, th, v, _ in o],
+                 [radius + r for *_, r in o])
+    return rows.terms()
 
 
 def hocbf_rows(terms: BarrierTerms, p1: Any, p2: Any) -> tuple[Any, Any]:

@@ -7,17 +7,39 @@ a distance to an obstacle is computed by one function, :func:`closest_points`.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from functools import cached_property
+from typing import NamedTuple
 
 import numpy as np
 
 __all__ = [
     "Capsules",
+    "Segment",
     "closest_points",
     "merge_circle_chains",
     "point_distances",
     "ray_free_distance",
+    "segment_contacts",
 ]
+
+
+class Segment(NamedTuple):
+    """One capsule in plain floats, for the routines that handle one point against a handful
+    of capsules per call (numpy's per-call overhead would cost more than their arithmetic)."""
+
+    sx: float
+    sy: float
+    """start."""
+    gx: float
+    gy: float
+    """core segment ``end - start``."""
+    len2: float
+    """``|g|^2``."""
+    length: float
+    """``|g|``."""
+    radius: float
 
 
 @dataclass(frozen=True)
@@ -44,6 +66,17 @@ class Capsules:
     def subset(self, index: np.ndarray) -> Capsules:
         return Capsules(self.start[index], self.end[index], self.radius[index])
 
+    @cached_property
+    def segments(self) -> list[Segment]:
+        """Per capsule, computed once (a map is fixed for an episode)."""
+        out = []
+        for (sx, sy), (ex, ey), r in zip(self.start.tolist(), self.end.tolist(),
+                                         self.radius.tolist(), strict=True):
+            gx, gy = ex - sx, ey - sy
+            len2 = gx * gx + gy * gy
+            out.append(Segment(sx, sy, gx, gy, len2, math.sqrt(len2), r))
+        return out
+
 
 def closest_points(p: np.ndarray, caps: Capsules) -> np.ndarray:
     """Closest point of every capsule's core segment to each point.
@@ -60,6 +93,19 @@ def closest_points(p: np.ndarray, caps: Capsules) -> np.ndarray:
     return caps.start + t[..., None] * seg
 
 
+def segment_contacts(px: float, py: float, caps: Capsules) -> list[tuple[float, float, float]]:
+    """:func:`closest_points` for one point ``(px, py)``, capsule by capsule in plain floats
+    (the same operations, so the same numbers): ``(dot, cx, cy)`` with
+    ``dot = (p - start) . (end - start)`` and ``(cx, cy)`` the closest point of the core
+    segment."""
+    out = []
+    for sx, sy, gx, gy, len2, _, _ in caps.segments:
+        dot = (px - sx) * gx + (py - sy) * gy
+        t = min(max(dot / len2, 0.0), 1.0) if len2 > 0 else 0.0
+        out.append((dot, sx + t * gx, sy + t * gy))
+    return out
+
+
 def point_distances(p: np.ndarray, caps: Capsules) -> np.ndarray:
     """Distance from each point to each capsule's *surface* (negative inside): (n,) or (m, n)."""
     c = closest_points(p, caps)
@@ -68,14 +114,18 @@ def point_distances(p: np.ndarray, caps: Capsules) -> np.ndarray:
 
 
 def _ray_discs(origin: np.ndarray, heading: np.ndarray, centers: np.ndarray,
-               radius: np.ndarray) -> np.ndarray:
-    """First ``t >= 0`` at which the point ``origin + t heading`` enters each disc (inf: never)."""
+               radius: list[float]) -> float:
+    """First ``t >= 0`` at which the point ``origin + t heading`` enters one of the discs (inf:
+    never). ``along`` stays one matrix-vector product: BLAS rounds it differently from plain
+    arithmetic, and the control bounds built from this distance are recorded data."""
     w = centers - origin
-    along = w @ heading
-    miss2 = np.einsum("ij,ij->i", w, w) - along**2
-    gap = radius**2 - miss2
-    t = along - np.sqrt(np.maximum(gap, 0.0))
-    return np.where((gap >= 0.0) & (t >= 0.0), t, np.inf)
+    best = math.inf
+    for (wx, wy), along, r in zip(w.tolist(), (w @ heading).tolist(), radius, strict=True):
+        gap = r * r - (wx * wx + wy * wy - along * along)
+        t = along - math.sqrt(max(gap, 0.0))
+        if gap >= 0.0 and t >= 0.0:
+            best = min(best, t)
+    return best
 
 
 def ray_free_distance(origin: np.ndarray, heading: np.ndarray, radius: float,
@@ -91,28 +141,38 @@ def ray_free_distance(origin: np.ndarray, heading: np.ndarray, radius: float,
         return float("inf")
     origin = np.asarray(origin, dtype=float)
     heading = np.asarray(heading, dtype=float)
-    if float(np.min(point_distances(origin, caps))) <= radius:
-        return 0.0
-    grown = caps.radius + radius
-    best = min(float(np.min(_ray_discs(origin, heading, caps.start, grown))),
-               float(np.min(_ray_discs(origin, heading, caps.end, grown))))
-    seg = caps.end - caps.start
-    length = np.sqrt(np.einsum("ij,ij->i", seg, seg))
-    sides = length > 0.0
-    if np.any(sides):
-        u = seg[sides] / length[sides, None]
-        normal = np.stack([-u[:, 1], u[:, 0]], axis=1)
-        # origin + t heading = q + lam u  (cross products with u and with heading)
-        cross_hu = heading[0] * u[:, 1] - heading[1] * u[:, 0]
-        parallel = np.abs(cross_hu) < 1e-12
-        denom = np.where(parallel, 1.0, cross_hu)
-        for sign in (1.0, -1.0):
-            w = caps.start[sides] + sign * grown[sides, None] * normal - origin
-            t = (w[:, 0] * u[:, 1] - w[:, 1] * u[:, 0]) / denom
-            lam = (w[:, 0] * heading[1] - w[:, 1] * heading[0]) / denom
-            hit = ~parallel & (t >= 0.0) & (lam >= 0.0) & (lam <= length[sides])
-            if np.any(hit):
-                best = min(best, float(np.min(t[hit])))
+    (ox, oy), (hx, hy) = origin.tolist(), heading.tolist()
+    segs = caps.segments
+    for (_, cx, cy), seg in zip(segment_contacts(ox, oy, caps), segs, strict=True):
+        if math.sqrt((ox - cx) * (ox - cx) + (oy - cy) * (oy - cy)) - seg.radius <= radius:
+            return 0.0
+    grown = [seg.radius + radius for seg in segs]
+    best = min(_ray_discs(origin, heading, caps.start, grown),
+               _ray_discs(origin, heading, caps.end, grown))
+    for (sx, sy, gx, gy, _, length, _), g in zip(segs, grown, strict=True):
+        if length > 0.0:
+            best = min(best, _ray_sides(ox, oy, hx, hy, sx, sy, gx / length, gy / length,
+                                        length, g))
+    return best
+
+
+def _ray_sides(ox: float, oy: float, hx: float, hy: float, sx: float, sy: float, ux: float,
+               uy: float, length: float, grown: float) -> float:
+    """First ``t >= 0`` at which ``o + t h`` crosses one of the two sides of a capsule grown
+    to ``grown`` (start ``s``, unit direction ``u``, core length ``length``); inf: never."""
+    cross_hu = hx * uy - hy * ux
+    if abs(cross_hu) < 1e-12:
+        return math.inf  # parallel to the sides
+    nx, ny = -uy, ux
+    best = math.inf
+    # o + t h = q + lam u  (cross products with u and with h)
+    for sign in (1.0, -1.0):
+        k = sign * grown
+        wx, wy = sx + k * nx - ox, sy + k * ny - oy
+        t = (wx * uy - wy * ux) / cross_hu
+        lam = (wx * hy - wy * hx) / cross_hu
+        if t >= 0.0 and 0.0 <= lam <= length:
+            best = min(best, t)
     return best
 
 
