@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from bisect import bisect_right
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -51,6 +52,8 @@ from mpc_smg.cbf_qp import control_bounds, free_distance_ahead
 from mpc_smg.controllers.base import Observation, RobotSetup
 from mpc_smg.geometry import Capsules, merge_circle_chains
 from mpc_smg.liveness import LivenessTerms, decide_order, liveness_terms
+
+Pair = tuple[float, float]
 
 __all__ = [
     "FeatureExtractor",
@@ -210,12 +213,60 @@ class _Memory:
     roles: dict[int, bool] = field(default_factory=dict)
 
 
+class _Path:
+    """The preferred path as plain floats, with the operations of
+    :func:`mpc_smg.paths.project_on_polyline` and :func:`mpc_smg.paths.resample_polyline`
+    (``numpy.interp``): a path has a handful of segments, so scalar arithmetic beats numpy's
+    per-call overhead, and the same operations give the same numbers."""
+
+    def __init__(self, path: np.ndarray) -> None:
+        seg = np.diff(path, axis=0)
+        length = np.linalg.norm(seg, axis=1)
+        cum = np.concatenate([[0.0], np.cumsum(length)])
+        self.x, self.y = path[:, 0].tolist(), path[:, 1].tolist()
+        self.cum: list[float] = cum.tolist()
+        self.length = self.cum[-1]
+        self.segments = [(ax, ay, gx, gy, L, 1.0 / (L * L) if L > 0 else 0.0)
+                         for (ax, ay), (gx, gy), L in zip(path[:-1].tolist(), seg.tolist(),
+                                                          length.tolist(), strict=True)]
+        self.slopes = [((x1 - x0) / dc, (y1 - y0) / dc) if dc > 0 else (0.0, 0.0)
+                       for x0, x1, y0, y1, dc in zip(self.x, self.x[1:], self.y, self.y[1:],
+                                                     np.diff(cum).tolist(), strict=False)]
+
+    def at(self, s: float) -> tuple[float, float]:
+        """The point at arc length ``s`` (clipped to the path), as ``numpy.interp``: exact
+        knots and the end return the knot, else ``slope * (s - s_j) + y_j``."""
+        s = min(max(s, 0.0), self.length)
+        j = bisect_right(self.cum, s) - 1
+        if j >= len(self.cum) - 1 or self.cum[j] == s:
+            return self.x[j], self.y[j]
+        sx, sy = self.slopes[j]
+        ds = s - self.cum[j]
+        return sx * ds + self.x[j], sy * ds + self.y[j]
+
+    def project(self, px: float, py: float, s_min: float) -> float:
+        """Arc length of the point of the path nearest to ``(px, py)`` among each segment's
+        projection, floored at ``s_min`` (the first one on ties)."""
+        best, s_best = math.inf, 0.0
+        for (ax, ay, gx, gy, L, inv), c in zip(self.segments, self.cum, strict=False):
+            t = min(max(((px - ax) * gx + (py - ay) * gy) * inv, 0.0), 1.0)
+            s = max(c + t * L, s_min)
+            qx, qy = self.at(s)
+            d2 = (qx - px) * (qx - px) + (qy - py) * (qy - py)
+            if d2 < best:
+                best, s_best = d2, s
+        return s_best
+
+
 class FeatureExtractor:
     """One robot's features and QP terms, step by step (it keeps the path progress and the
     liveness roles, as the expert does). Used by the dataset recorder and by the runtime.
 
     The map and the preferred path are fixed for the episode, so their segment data is computed
-    once here; per step the work is a few vectorised numpy calls plus the shared functions of
+    once here. Per step the handful of capsules, path segments and robots are handled in plain
+    floats, with the same floating-point operations as the vectorised definitions (so the same
+    numbers); the rotations into the robot's frame stay numpy matrix products, whose BLAS
+    rounding the recorded data depend on. The QP terms come from the shared functions of
     :mod:`mpc_smg` (barrier terms, conflict order, liveness terms, control bounds).
     """
 
@@ -223,134 +274,124 @@ class FeatureExtractor:
         self.spec = spec
         self.setup = setup
         self.caps: Capsules = merge_circle_chains(setup.obstacles)
-        c = self.caps
-        self._cap_seg = c.end - c.start
-        len2 = np.einsum("ij,ij->i", self._cap_seg, self._cap_seg)
-        self._cap_inv = np.where(len2 > 0, 1.0 / np.where(len2 > 0, len2, 1.0), 0.0)
+        self._cap_inv = [1.0 / c.len2 if c.len2 > 0 else 0.0 for c in self.caps.segments]
         self._subsets: dict[tuple[int, ...], Capsules] = {}
-        path = np.asarray(setup.preferred_path, float)
-        self.path = path
-        self._pa = path[:-1]
-        self._pseg = np.diff(path, axis=0)
-        self._plen = np.linalg.norm(self._pseg, axis=1)
-        self._pinv = np.where(self._plen > 0, 1.0 / np.where(self._plen > 0, self._plen, 1.0)
-                              ** 2, 0.0)
-        self._pcum = np.concatenate([[0.0], np.cumsum(self._plen)])
-        self.path_length = float(self._pcum[-1])
+        self.path = np.asarray(setup.preferred_path, float)
+        self._path = _Path(self.path)
+        self.path_length = self._path.length
         self.goal = np.asarray(setup.goal, float)
-        self.lookahead = np.asarray(spec.path_lookahead, float)
         self.memory = _Memory()
-        self.z = np.zeros(spec.size)
         self._o_path = len(OWN) + len(GOAL)
         self._o_caps = self._o_path + 2 * len(spec.path_lookahead)
         self._o_rob = self._o_caps + len(CAPSULE) * spec.n_capsules
         self._K = min(spec.n_capsules, len(self.caps))
-        self._ego = np.zeros(5)
-        self._ego[4] = setup.radius
 
     def reset(self) -> None:
         self.memory = _Memory()
 
-    def _at(self, s: np.ndarray) -> np.ndarray:
-        """Points of the preferred path at arc lengths ``s`` (clipped), as
-        :func:`mpc_smg.paths.resample_polyline`."""
-        s = np.clip(s, 0.0, self.path_length)
-        return np.stack([np.interp(s, self._pcum, self.path[:, 0]),
-                         np.interp(s, self._pcum, self.path[:, 1])], axis=-1)
-
-    def _progress(self, p: np.ndarray) -> float:
+    def _progress(self, px: float, py: float) -> float:
         """:func:`mpc_smg.paths.project_on_polyline` with ``s_min`` = progress - 0.05 m, and
         the monotone progress update of the expert's reference."""
         mem = self.memory
-        s_min = max(0.0, mem.progress - 0.05)
-        t = np.clip(np.einsum("ij,ij->i", p - self._pa, self._pseg) * self._pinv, 0.0, 1.0)
-        s = np.maximum(self._pcum[:-1] + t * self._plen, s_min)
-        pts = self._at(s)
-        d = pts - p
-        k = int(np.argmin(np.einsum("ij,ij->i", d, d)))
-        s_now = float(s[k])
+        s_now = self._path.project(px, py, max(0.0, mem.progress - 0.05))
         mem.progress = max(mem.progress, s_now)
         return s_now
 
+    def _nearest_capsules(self, px: float, py: float) -> tuple[list[int], list[Pair],
+                                                                 list[float]]:
+        """The ``K`` nearest capsules by surface distance (as
+        :func:`mpc_smg.geometry.point_distances`, ties in map order): indices, closest point of
+        each core segment relative to the robot (world axes), surface distance."""
+        rel: list[Pair] = []
+        dist: list[float] = []
+        for (sx, sy, gx, gy, _, _, r), inv in zip(self.caps.segments, self._cap_inv,
+                                                  strict=True):
+            t = min(max(((px - sx) * gx + (py - sy) * gy) * inv, 0.0), 1.0)
+            rx, ry = sx + t * gx - px, sy + t * gy - py
+            rel.append((rx, ry))
+            dist.append(math.sqrt(rx * rx + ry * ry) - r)
+        order = sorted(range(len(dist)), key=dist.__getitem__)[: self._K]
+        return order, [rel[i] for i in order], [dist[i] for i in order]
+
+    def _capsule_subset(self, order: list[int]) -> Capsules:
+        key = tuple(order)
+        caps = self._subsets.get(key)
+        if caps is None:
+            caps = self._subsets[key] = self.caps.subset(np.array(order, dtype=int))
+        return caps
+
     def __call__(self, obs: Observation, u_prev: np.ndarray) -> tuple[np.ndarray, StepTerms]:
-        spec, setup, z = self.spec, self.setup, self.z
-        z[:] = 0.0
+        spec, setup = self.spec, self.setup
+        z = [0.0] * spec.size
         state = np.asarray(obs.state, float)
         p = state[:2]
-        c, s = math.cos(state[2]), math.sin(state[2])
+        px, py, theta, v = state.tolist()
+        c, s = math.cos(theta), math.sin(theta)
         rot = np.array([[c, s], [-s, c]])  # world -> own frame
-        v = float(state[3])
-        z[0], z[1], z[2] = v, u_prev[0], u_prev[1]
-        z[3:5] = rot @ (self.goal - p)
-        s_now = self._progress(p)
+        z[0], z[1], z[2] = v, float(u_prev[0]), float(u_prev[1])
+        z[3:5] = (rot @ (self.goal - p)).tolist()
+        s_now = self._progress(px, py)
         z[5] = max(self.path_length - s_now, 0.0)
-        pts = self._at(s_now + self.lookahead)
-        z[self._o_path:self._o_caps] = ((pts - p) @ rot.T).ravel()
-        # nearest capsules (by surface distance, as mpc_smg.geometry.point_distances)
+        ahead = [self._path.at(s_now + la) for la in spec.path_lookahead]
+        z[self._o_path:self._o_caps] = (np.array([(x - px, y - py) for x, y in ahead])
+                                        @ rot.T).ravel().tolist()
         K = self._K
+        caps = Capsules.empty()
         if K:
-            caps_all = self.caps
-            t = np.clip(np.einsum("ij,ij->i", p - caps_all.start, self._cap_seg)
-                        * self._cap_inv, 0.0, 1.0)
-            rel = caps_all.start + t[:, None] * self._cap_seg - p
-            dist = np.sqrt(np.einsum("ij,ij->i", rel, rel)) - caps_all.radius
-            order = np.argsort(dist, kind="stable")[:K]
-            key = tuple(order.tolist())
-            caps = self._subsets.get(key)
-            if caps is None:
-                caps = self._subsets[key] = caps_all.subset(order)
-            block = np.zeros((K, len(CAPSULE)))
-            block[:, :2] = rel[order] @ rot.T
-            block[:, 2] = dist[order] - setup.radius
-            block[:, 3] = 1.0
-            z[self._o_caps:self._o_caps + block.size] = block.ravel()
-        else:
-            caps = Capsules.empty()
-        # nearest robots (by centre distance, as the expert's slots)
+            order, rel, dist = self._nearest_capsules(px, py)
+            caps = self._capsule_subset(order)
+            own = (np.array(rel) @ rot.T).tolist()
+            for k, ((x, y), d) in enumerate(zip(own, dist, strict=True)):
+                o = self._o_caps + len(CAPSULE) * k
+                z[o:o + 4] = x, y, d - setup.radius, 1.0
         others = np.asarray(obs.others, float).reshape(-1, 5)
-        if len(others):
-            d_rob = np.sqrt(np.einsum("ij,ij->i", others[:, :2] - p, others[:, :2] - p))
-            order_r = np.argsort(d_rob, kind="stable")[: spec.n_robots]
-        else:
-            d_rob = np.zeros(0)
-            order_r = np.zeros(0, dtype=int)
-        chosen = others[order_r]
-        ego = self._ego
-        ego[:4] = state
-        mem = self.memory
-        live: list[LivenessTerms] = []
-        slots: list[int] = []
-        seen: set[int] = set()
-        rel_r = (chosen[:, :2] - p) @ rot.T
-        for slot, index in enumerate(order_r.tolist()):
-            row = chosen[slot]
-            o = self._o_rob + len(ROBOT) * slot
-            dth = row[2] - state[2]
-            z[o:o + 7] = (rel_r[slot, 0], rel_r[slot, 1], math.cos(dth), math.sin(dth),
-                          row[3], row[4], d_rob[index] - row[4] - setup.radius)
-            z[o + 11] = 1.0
-            conflict = decide_order(ego, row, spec.v_floor, spec.skip_queues)
-            if conflict is None:
-                continue
-            seen.add(index)
-            first = mem.roles.setdefault(index, conflict.ego_first)
-            if first != conflict.ego_first:
-                conflict = dataclasses.replace(conflict, ego_first=first)
-            lt = liveness_terms(conflict, v, spec.v_floor)
-            live.append(lt)
-            slots.append(slot)
-            z[o + 7] = 1.0
-            z[o + 8] = lt.delta
-            z[o + 9] = min(conflict.t_ego, spec.time_cap)
-            z[o + 10] = min(conflict.t_other, spec.time_cap)
-        if len(mem.roles) != len(seen):
-            for index in [i for i in mem.roles if i not in seen]:
-                del mem.roles[index]
+        chosen, live, slots = self._robots(z, state, rot, others)
         terms = obstacle_barrier_terms(state, setup.radius, caps, chosen)
         free = (free_distance_ahead(state, setup.radius, self.caps, chosen, spec.v_floor)
                 if spec.braking_cap else math.inf)
         bounds = control_bounds(v, setup.dt, setup.limits, free)
-        return z.copy(), StepTerms(terms, K, live, slots, bounds)
+        return np.array(z), StepTerms(terms, K, live, slots, bounds)
+
+    def _robots(self, z: list[float], state: np.ndarray, rot: np.ndarray, others: np.ndarray
+                ) -> tuple[np.ndarray, list[LivenessTerms], list[int]]:
+        """The ``M`` nearest other robots (by centre distance, ties in observation order, as the
+        expert's slots) into ``z``, their liveness terms and slots; returns their rows too."""
+        spec, radius = self.spec, self.setup.radius
+        px, py, theta, v = state.tolist()
+        rows = others.tolist()
+        d_rob = [math.sqrt((x - px) * (x - px) + (y - py) * (y - py)) for x, y, *_ in rows]
+        order = sorted(range(len(rows)), key=d_rob.__getitem__)[: spec.n_robots]
+        chosen = others[order]
+        live: list[LivenessTerms] = []
+        slots: list[int] = []
+        mem = self.memory
+        seen: set[int] = set()
+        if order:
+            own = ((chosen[:, :2] - state[:2]) @ rot.T).tolist()
+            ego = (px, py, theta, v, radius)
+            for slot, index in enumerate(order):
+                row = rows[index]
+                o = self._o_rob + len(ROBOT) * slot
+                dth = row[2] - theta
+                z[o:o + 7] = (own[slot][0], own[slot][1], math.cos(dth), math.sin(dth), row[3],
+                              row[4], d_rob[index] - row[4] - radius)
+                z[o + 11] = 1.0
+                conflict = decide_order(ego, row, spec.v_floor, spec.skip_queues)
+                if conflict is None:
+                    continue
+                seen.add(index)
+                first = mem.roles.setdefault(index, conflict.ego_first)
+                if first != conflict.ego_first:
+                    conflict = dataclasses.replace(conflict, ego_first=first)
+                lt = liveness_terms(conflict, v, spec.v_floor)
+                live.append(lt)
+                slots.append(slot)
+                z[o + 7:o + 11] = (1.0, lt.delta, min(conflict.t_ego, spec.time_cap),
+                                   min(conflict.t_other, spec.time_cap))
+        if len(mem.roles) != len(seen):
+            for index in [i for i in mem.roles if i not in seen]:
+                del mem.roles[index]
+        return chosen, live, slots
 
 
 def unpad_terms(row: dict[str, np.ndarray], spec: FeatureSpec) -> StepTerms:
