@@ -89,10 +89,13 @@ def build_cbf_qp(u_ref: np.ndarray, terms: BarrierTerms, p1: float | np.ndarray,
     """The QP above as a ``qpsolvers.Problem`` (``P = I``, ``q = -u_ref``)."""
     G, h = hocbf_rows(terms, p1, p2)
     if liveness is not None and len(liveness[1]):
-        G = np.vstack([G, liveness[0]])
+        G = np.concatenate([G, liveness[0]])
         h = np.concatenate([h, liveness[1]])
     lb, ub = bounds
-    u_ref = np.clip(np.nan_to_num(np.asarray(u_ref, float)), lb, ub)
+    u_ref = np.asarray(u_ref, float)
+    if not all(math.isfinite(x) for x in u_ref.tolist()):
+        u_ref = np.nan_to_num(u_ref)
+    u_ref = np.minimum(np.maximum(u_ref, lb), ub)  # np.clip, without its wrapper's overhead
     has_rows = len(h) > 0
     return qpsolvers.Problem(P=np.eye(2), q=-u_ref, G=G if has_rows else None,
                              h=h if has_rows else None, lb=lb, ub=ub)
@@ -107,10 +110,12 @@ def solve_cbf_qp(problem: qpsolvers.Problem, solver: str, **options: Any) -> np.
         warnings.simplefilter("ignore")
         solution = qpsolvers.solve_problem(problem, solver, **options)
     u = solution.x
-    if not solution.found or u is None or not np.all(np.isfinite(u)):
+    if not solution.found or u is None or not all(math.isfinite(x) for x in u.tolist()):
         return None
     G, h = problem.G, problem.h
-    if G is not None and h is not None and np.max(G @ u - h) > 1e-6 * (
-            1.0 + np.max(np.abs(h))):
-        return None
+    if G is not None and h is not None:
+        h_list = h.tolist()
+        worst = max(a - b for a, b in zip((G @ u).tolist(), h_list, strict=True))
+        if worst > 1e-6 * (1.0 + max(abs(x) for x in h_list)):
+            return None
     return np.clip(u, problem.lb, problem.ub)
