@@ -32,6 +32,7 @@ This module imports no deep-learning framework (a test runs it with ``import tor
 
 from __future__ import annotations
 
+import math
 import os
 from importlib import resources
 from pathlib import Path
@@ -183,10 +184,11 @@ class Policy:
         if not self.liveness or not terms.liveness:
             return None
         shifted, p_live = [], []
+        p_slow, p_fast = float(p[2]), float(p[3])
         for lt in terms.liveness:
             if not leaders and lt.delta > 0:
                 continue
-            b, p_row = liveness_row_terms(lt.b, lt.delta, p[2], p[3], self.margin)
+            b, p_row = liveness_row_terms(lt.b, lt.delta, p_slow, p_fast, self.margin)
             shifted.append(LivenessTerms(b=b, lf=lt.lf, lg=lt.lg, delta=lt.delta))
             p_live.append(p_row)
         if not shifted:
@@ -276,7 +278,7 @@ class LiveNetController:
         z, terms = self.extractor(obs, self.u_prev)
         out = self.policy.step(z, terms)
         u = out.u
-        if not np.all(np.isfinite(u)):  # never happens with a valid model; never pass NaN on
+        if not all(math.isfinite(x) for x in u.tolist()):  # never with a valid model
             u = braking_control(float(obs.state[3]), self.setup.dt, self.setup.limits.a_max)
             out.fallback = Fallback.BRAKE
         self.u_prev = u

@@ -70,7 +70,7 @@ class _Rows:
     per call: numpy's per-call overhead would cost more than the arithmetic)."""
 
     def __init__(self, state: np.ndarray) -> None:
-        self.px, self.py, theta, self.v = (float(s) for s in state)
+        self.px, self.py, theta, self.v = np.asarray(state, dtype=float).tolist()
         self.heading = (math.cos(theta), math.sin(theta))
         self.b: list[float] = []
         self.lf: list[float] = []
@@ -79,29 +79,27 @@ class _Rows:
 
     def add(self, points: list[Pair], velocities: list[Pair], radius_sum: list[float],
             tangents: list[Pair] | None = None) -> None:
-        """Rows against ``points`` moving at ``velocities`` (see the module docstring).
+        """Rows against ``points`` moving at ``velocities`` (see the module docstring); no
+        ``tangents``: all 0 (circles and robots).
 
         The two ``L_g L_f b`` columns stay matrix-vector products over the block: BLAS rounds
         them differently from plain arithmetic, and recorded data depend on the last bit."""
         px, py, v = self.px, self.py, self.v
         hx, hy = self.heading
+        vhx, vhy, two_v = v * hx, v * hy, 2.0 * v
         d = [(px - x, py - y) for x, y in points]
         d_arr = np.array(d).reshape(-1, 2)
         d_normal = (d_arr @ np.array([-hy, hx])).tolist()
         d_heading = (d_arr @ np.array([hx, hy])).tolist()
-        two_v = 2.0 * v
-        for k, ((dx, dy), (wx, wy), r) in enumerate(zip(d, velocities, radius_sum,
-                                                          strict=True)):
-            rx, ry = v * hx - wx, v * hy - wy
+        for (dx, dy), (wx, wy), r, (tx, ty), dn, dh in zip(
+                d, velocities, radius_sum, tangents or [(0.0, 0.0)] * len(d), d_normal,
+                d_heading, strict=True):
+            rx, ry = vhx - wx, vhy - wy
+            along = tx * rx + ty * ry
             self.b.append(dx * dx + dy * dy - r * r)
             self.lf.append(2.0 * (dx * rx + dy * ry))
-            lf2 = 2.0 * (rx * rx + ry * ry)
-            if tangents is not None:
-                tx, ty = tangents[k]
-                along = tx * rx + ty * ry
-                lf2 -= 2.0 * (along * along)
-            self.lf2.append(lf2)
-            self.lglf.append((two_v * d_normal[k], 2.0 * d_heading[k]))
+            self.lf2.append(2.0 * (rx * rx + ry * ry) - 2.0 * (along * along))
+            self.lglf.append((two_v * dn, 2.0 * dh))
 
     def terms(self) -> BarrierTerms:
         return BarrierTerms(b=np.array(self.b), lf=np.array(self.lf), lf2=np.array(self.lf2),
