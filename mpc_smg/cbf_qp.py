@@ -63,13 +63,13 @@ def free_distance_ahead(state: np.ndarray, radius: float, caps: Capsules, others
     a follower keep a braking distance behind its leader and cost 2-4 s in the doorway.
     """
     heading = np.array([math.cos(state[2]), math.sin(state[2])])
-    if len(others):
-        o = np.asarray(others, dtype=float).reshape(-1, 5)
-        o = o[o[:, 3] <= v_stopped]
-        if len(o):
-            caps = Capsules(np.concatenate([caps.start, o[:, :2]]),
-                            np.concatenate([caps.end, o[:, :2]]),
-                            np.concatenate([caps.radius, o[:, 4]]))
+    rows = np.asarray(others, dtype=float).reshape(-1, 5).tolist()
+    stopped = [row for row in rows if row[3] <= v_stopped]
+    if stopped:
+        o = np.array(stopped)
+        caps = Capsules(np.concatenate([caps.start, o[:, :2]]),
+                        np.concatenate([caps.end, o[:, :2]]),
+                        np.concatenate([caps.radius, o[:, 4]]))
     return ray_free_distance(state[:2], heading, radius, caps)
 
 
