@@ -137,8 +137,8 @@ def obstacle_barrier_terms(state: np.ndarray, radius: float, caps: Capsules,
     """
     rows = _Rows(state)
     if len(caps):
-        contacts = segment_contacts(rows.px, rows.py, caps)
         segs = caps.segments
+        contacts = segment_contacts(rows.px, rows.py, segs)
         rows.add([(cx, cy) for _, cx, cy in contacts], [(0.0, 0.0)] * len(segs),
                  [radius + seg.radius for seg in segs],
                  [_wall_tangent(dot, seg) for (dot, _, _), seg in zip(contacts, segs,

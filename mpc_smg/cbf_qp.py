@@ -64,13 +64,9 @@ def free_distance_ahead(state: np.ndarray, radius: float, caps: Capsules, others
     """
     heading = np.array([math.cos(state[2]), math.sin(state[2])])
     rows = np.asarray(others, dtype=float).reshape(-1, 5).tolist()
-    stopped = [row for row in rows if row[3] <= v_stopped]
-    if stopped:
-        o = np.array(stopped)
-        caps = Capsules(np.concatenate([caps.start, o[:, :2]]),
-                        np.concatenate([caps.end, o[:, :2]]),
-                        np.concatenate([caps.radius, o[:, 4]]))
-    return ray_free_distance(state[:2], heading, radius, caps)
+    stopped = [(x, y, r) for x, y, _, v, r in rows if v <= v_stopped]
+    return ray_free_distance(state[:2], heading, radius, caps,
+                             np.array(stopped) if stopped else None)
 
 
 def liveness_rows(terms: Sequence[LivenessTerms], p_live: np.ndarray | float

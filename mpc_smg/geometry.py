@@ -8,6 +8,7 @@ a distance to an obstacle is computed by one function, :func:`closest_points`.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from typing import NamedTuple
@@ -93,13 +94,14 @@ def closest_points(p: np.ndarray, caps: Capsules) -> np.ndarray:
     return caps.start + t[..., None] * seg
 
 
-def segment_contacts(px: float, py: float, caps: Capsules) -> list[tuple[float, float, float]]:
+def segment_contacts(px: float, py: float, segments: Sequence[Segment]
+                     ) -> list[tuple[float, float, float]]:
     """:func:`closest_points` for one point ``(px, py)``, capsule by capsule in plain floats
     (the same operations, so the same numbers): ``(dot, cx, cy)`` with
     ``dot = (p - start) . (end - start)`` and ``(cx, cy)`` the closest point of the core
-    segment."""
+    segment (``segments``: :attr:`Capsules.segments`)."""
     out = []
-    for sx, sy, gx, gy, len2, _, _ in caps.segments:
+    for sx, sy, gx, gy, len2, _, _ in segments:
         dot = (px - sx) * gx + (py - sy) * gy
         t = min(max(dot / len2, 0.0), 1.0) if len2 > 0 else 0.0
         out.append((dot, sx + t * gx, sy + t * gy))
@@ -129,26 +131,32 @@ def _ray_discs(origin: np.ndarray, heading: np.ndarray, centers: np.ndarray,
 
 
 def ray_free_distance(origin: np.ndarray, heading: np.ndarray, radius: float,
-                      caps: Capsules) -> float:
+                      caps: Capsules, discs: np.ndarray | None = None) -> float:
     """How far a disc of ``radius`` at ``origin`` can move along the unit ``heading`` before it
-    touches a capsule: 0 if it touches one already, ``inf`` if it never does.
+    touches a capsule: 0 if it touches one already, ``inf`` if it never does. ``discs``: more
+    obstacles, rows ``(x, y, r)``, counted as capsules appended to ``caps`` (the map's table
+    of :attr:`Capsules.segments` is reused rather than rebuilt with them).
 
     Exact: the disc touches capsule ``k`` when its centre enters the capsule grown by
     ``radius``, whose boundary is two discs (the end points) and two segments (the core
     segment shifted by ``+-(r_k + radius)`` along its normal).
     """
-    if not len(caps):
+    segs, starts, ends = caps.segments, caps.start, caps.end
+    if discs is not None and len(discs):
+        d = np.asarray(discs, dtype=float).reshape(-1, 3)
+        segs = segs + [Segment(x, y, 0.0, 0.0, 0.0, 0.0, r) for x, y, r in d.tolist()]
+        starts, ends = np.concatenate([starts, d[:, :2]]), np.concatenate([ends, d[:, :2]])
+    if not segs:
         return float("inf")
     origin = np.asarray(origin, dtype=float)
     heading = np.asarray(heading, dtype=float)
     (ox, oy), (hx, hy) = origin.tolist(), heading.tolist()
-    segs = caps.segments
-    for (_, cx, cy), seg in zip(segment_contacts(ox, oy, caps), segs, strict=True):
+    for (_, cx, cy), seg in zip(segment_contacts(ox, oy, segs), segs, strict=True):
         if math.sqrt((ox - cx) * (ox - cx) + (oy - cy) * (oy - cy)) - seg.radius <= radius:
             return 0.0
     grown = [seg.radius + radius for seg in segs]
-    best = min(_ray_discs(origin, heading, caps.start, grown),
-               _ray_discs(origin, heading, caps.end, grown))
+    best = min(_ray_discs(origin, heading, starts, grown),
+               _ray_discs(origin, heading, ends, grown))
     for (sx, sy, gx, gy, _, length, _), g in zip(segs, grown, strict=True):
         if length > 0.0:
             best = min(best, _ray_sides(ox, oy, hx, hy, sx, sy, gx / length, gy / length,

@@ -152,5 +152,5 @@ def test_segment_contacts_are_closest_points() -> None:
     caps = Capsules(start, end, rng.uniform(0.0, 0.2, 6))
     for p in rng.normal(size=(200, 2)):
         want = closest_points(p, caps)
-        got = np.array([(cx, cy) for _, cx, cy in segment_contacts(p[0], p[1], caps)])
+        got = np.array([(cx, cy) for _, cx, cy in segment_contacts(p[0], p[1], caps.segments)])
         np.testing.assert_array_equal(got, want)
