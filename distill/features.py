@@ -376,7 +376,7 @@ class FeatureExtractor:
                 z[o:o + 7] = (own[slot][0], own[slot][1], math.cos(dth), math.sin(dth), row[3],
                               row[4], d_rob[index] - row[4] - radius)
                 z[o + 11] = 1.0
-                conflict = decide_order(ego, row, spec.v_floor, spec.skip_queues)
+                conflict = decide_order(ego, tuple(row), spec.v_floor, spec.skip_queues)
                 if conflict is None:
                     continue
                 seen.add(index)

@@ -82,7 +82,8 @@ scalar operations, on which numpy's per-call overhead would cost more than the a
 
 
 def _row(x: np.ndarray | Sequence[float]) -> Row:
-    return tuple(np.asarray(x, dtype=float).tolist())
+    """``x`` as a tuple of floats (a tuple passes as it is)."""
+    return x if isinstance(x, tuple) else tuple(np.asarray(x, dtype=float).tolist())
 
 
 def _heading(theta: float) -> np.ndarray:
