@@ -313,7 +313,15 @@ class FeatureExtractor:
         order = sorted(range(len(dist)), key=dist.__getitem__)[: self._K]
         return order, [rel[i] for i in order], [dist[i] for i in order]
 
-    def _capsule_subset(self, order: list[int]) -> Capsules:
+    def _capsules(self, z: list[float], px: float, py: float, rot: np.ndarray) -> Capsules:
+        """The ``K`` nearest capsules into ``z``; returns them, in slot order, for the QP rows
+        (one :class:`Capsules` per order seen, so their segment tables are computed once)."""
+        order, rel, dist = self._nearest_capsules(px, py)
+        if order:
+            own = (np.array(rel) @ rot.T).tolist()
+            for k, ((x, y), d) in enumerate(zip(own, dist, strict=True)):
+                o = self._o_caps + len(CAPSULE) * k
+                z[o:o + 4] = x, y, d - self.setup.radius, 1.0
         key = tuple(order)
         caps = self._subsets.get(key)
         if caps is None:
@@ -335,22 +343,14 @@ class FeatureExtractor:
         ahead = [self._path.at(s_now + la) for la in spec.path_lookahead]
         z[self._o_path:self._o_caps] = (np.array([(x - px, y - py) for x, y in ahead])
                                         @ rot.T).ravel().tolist()
-        K = self._K
-        caps = Capsules.empty()
-        if K:
-            order, rel, dist = self._nearest_capsules(px, py)
-            caps = self._capsule_subset(order)
-            own = (np.array(rel) @ rot.T).tolist()
-            for k, ((x, y), d) in enumerate(zip(own, dist, strict=True)):
-                o = self._o_caps + len(CAPSULE) * k
-                z[o:o + 4] = x, y, d - setup.radius, 1.0
+        caps = self._capsules(z, px, py, rot)
         others = np.asarray(obs.others, float).reshape(-1, 5)
         chosen, live, slots = self._robots(z, state, rot, others)
         terms = obstacle_barrier_terms(state, setup.radius, caps, chosen)
         free = (free_distance_ahead(state, setup.radius, self.caps, chosen, spec.v_floor)
                 if spec.braking_cap else math.inf)
         bounds = control_bounds(v, setup.dt, setup.limits, free)
-        return np.array(z), StepTerms(terms, K, live, slots, bounds)
+        return np.array(z), StepTerms(terms, self._K, live, slots, bounds)
 
     def _robots(self, z: list[float], state: np.ndarray, rot: np.ndarray, others: np.ndarray
                 ) -> tuple[np.ndarray, list[LivenessTerms], list[int]]:
