@@ -2,7 +2,9 @@
 
 A circle is a capsule whose two end points coincide; a wall segment is a capsule of radius 0.
 Every consumer (barriers, metrics, path planning, the optimisers) works on :class:`Capsules`, so
-a distance to an obstacle is computed by one function, :func:`closest_points`.
+a distance to an obstacle is computed by one function, :func:`closest_points` (vectorised, for
+many points), or its per-step twin :func:`segment_contacts` (one point against a handful of
+capsules, in plain floats with the same operations: a test checks they agree to the bit).
 """
 
 from __future__ import annotations
@@ -32,10 +34,10 @@ class Segment(NamedTuple):
 
     sx: float
     sy: float
-    """start."""
+    """start, m."""
     gx: float
     gy: float
-    """core segment ``end - start``."""
+    """core segment ``end - start``, m."""
     len2: float
     """``|g|^2``."""
     length: float
