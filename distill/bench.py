@@ -10,7 +10,10 @@ controller call (one robot, one step, wall clock, set-up excluded):
   observations through the same code with a clock between the stages;
 * the same replay with PIQP's native API on a preallocated solver (the same
   ``qpsolvers.Problem`` from ``build_cbf_qp``, padded to a fixed row count, ``update`` +
-  ``solve``), which skips qpsolvers' per-call conversion: the "native" row.
+  ``solve``): the "native" row. qpsolvers already hands the dense ``P`` of ``build_cbf_qp``
+  to PIQP's dense solver; what the native row skips is the solver object, its ``setup`` and
+  qpsolvers' bookkeeping, which every qpsolvers call repeats. (Padded, its numbers are not
+  bit-identical to the runtime's.)
 
 The ratio columns are the fastest expert back-end's figure over this row's: median wall time,
 and median CPU time per call. On a machine shared with other jobs the wall times include waiting
