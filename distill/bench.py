@@ -12,8 +12,8 @@ controller call (one robot, one step, wall clock, set-up excluded):
   ``qpsolvers.Problem`` from ``build_cbf_qp``, padded to a fixed row count, ``update`` +
   ``solve``): the "native" row. qpsolvers already hands the dense ``P`` of ``build_cbf_qp``
   to PIQP's dense solver; what the native row skips is the solver object, its ``setup`` and
-  qpsolvers' bookkeeping, which every qpsolvers call repeats. (Padded, its numbers are not
-  bit-identical to the runtime's.)
+  qpsolvers' bookkeeping, which every qpsolvers call repeats. (With the padding rows its
+  solutions differ from the runtime's by up to ~1e-6: a timing row, not a runtime path.)
 
 The ratio columns are the fastest expert back-end's figure over this row's: median wall time,
 and median CPU time per call. On a machine shared with other jobs the wall times include waiting
