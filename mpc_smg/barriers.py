@@ -72,6 +72,8 @@ class _Rows:
     def __init__(self, state: np.ndarray) -> None:
         self.px, self.py, theta, self.v = np.asarray(state, dtype=float).tolist()
         self.heading = (math.cos(theta), math.sin(theta))
+        hx, hy = self.heading
+        self._normal_arr, self._heading_arr = np.array([-hy, hx]), np.array([hx, hy])
         self.b: list[float] = []
         self.lf: list[float] = []
         self.lf2: list[float] = []
@@ -89,8 +91,8 @@ class _Rows:
         vhx, vhy, two_v = v * hx, v * hy, 2.0 * v
         d = [(px - x, py - y) for x, y in points]
         d_arr = np.array(d).reshape(-1, 2)
-        d_normal = (d_arr @ np.array([-hy, hx])).tolist()
-        d_heading = (d_arr @ np.array([hx, hy])).tolist()
+        d_normal = (d_arr @ self._normal_arr).tolist()
+        d_heading = (d_arr @ self._heading_arr).tolist()
         for (dx, dy), (wx, wy), r, (tx, ty), dn, dh in zip(
                 d, velocities, radius_sum, tangents or [(0.0, 0.0)] * len(d), d_normal,
                 d_heading, strict=True):
