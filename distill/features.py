@@ -214,10 +214,11 @@ class _Memory:
 
 
 class _Path:
-    """The preferred path as plain floats, with the operations of
-    :func:`mpc_smg.paths.project_on_polyline` and :func:`mpc_smg.paths.resample_polyline`
-    (``numpy.interp``): a path has a handful of segments, so scalar arithmetic beats numpy's
-    per-call overhead, and the same operations give the same numbers."""
+    """The preferred path as plain floats: the projection of
+    :func:`mpc_smg.paths.project_on_polyline` (times a precomputed ``1 / |g|^2``, as the
+    recorded data were computed) and the resampling of :func:`mpc_smg.paths.resample_polyline`
+    (``numpy.interp``'s operations). A path has a handful of segments, so scalar arithmetic
+    beats numpy's per-call overhead, and the same operations give the same numbers."""
 
     def __init__(self, path: np.ndarray) -> None:
         seg = np.diff(path, axis=0)
@@ -226,8 +227,8 @@ class _Path:
         self.x, self.y = path[:, 0].tolist(), path[:, 1].tolist()
         self.cum: list[float] = cum.tolist()
         self.length = self.cum[-1]
-        self.segments = [(ax, ay, gx, gy, L, 1.0 / (L * L) if L > 0 else 0.0)
-                         for (ax, ay), (gx, gy), L in zip(path[:-1].tolist(), seg.tolist(),
+        self.segments = [(ax, ay, gx, gy, n, 1.0 / (n * n) if n > 0 else 0.0)
+                         for (ax, ay), (gx, gy), n in zip(path[:-1].tolist(), seg.tolist(),
                                                           length.tolist(), strict=True)]
         self.slopes = [((x1 - x0) / dc, (y1 - y0) / dc) if dc > 0 else (0.0, 0.0)
                        for x0, x1, y0, y1, dc in zip(self.x, self.x[1:], self.y, self.y[1:],
@@ -248,9 +249,9 @@ class _Path:
         """Arc length of the point of the path nearest to ``(px, py)`` among each segment's
         projection, floored at ``s_min`` (the first one on ties)."""
         best, s_best = math.inf, 0.0
-        for (ax, ay, gx, gy, L, inv), c in zip(self.segments, self.cum, strict=False):
+        for (ax, ay, gx, gy, n, inv), c in zip(self.segments, self.cum, strict=False):
             t = min(max(((px - ax) * gx + (py - ay) * gy) * inv, 0.0), 1.0)
-            s = max(c + t * L, s_min)
+            s = max(c + t * n, s_min)
             qx, qy = self.at(s)
             d2 = (qx - px) * (qx - px) + (qy - py) * (qy - py)
             if d2 < best:
