@@ -63,14 +63,10 @@ def free_distance_ahead(state: np.ndarray, radius: float, caps: Capsules, others
     a follower keep a braking distance behind its leader and cost 2-4 s in the doorway.
     """
     heading = np.array([math.cos(state[2]), math.sin(state[2])])
-    if len(others):
-        o = np.asarray(others, dtype=float).reshape(-1, 5)
-        o = o[o[:, 3] <= v_stopped]
-        if len(o):
-            caps = Capsules(np.concatenate([caps.start, o[:, :2]]),
-                            np.concatenate([caps.end, o[:, :2]]),
-                            np.concatenate([caps.radius, o[:, 4]]))
-    return ray_free_distance(state[:2], heading, radius, caps)
+    rows = np.asarray(others, dtype=float).reshape(-1, 5).tolist()
+    stopped = [(x, y, r) for x, y, _, v, r in rows if v <= v_stopped]
+    return ray_free_distance(state[:2], heading, radius, caps,
+                             np.array(stopped) if stopped else None)
 
 
 def liveness_rows(terms: Sequence[LivenessTerms], p_live: np.ndarray | float
@@ -89,10 +85,13 @@ def build_cbf_qp(u_ref: np.ndarray, terms: BarrierTerms, p1: float | np.ndarray,
     """The QP above as a ``qpsolvers.Problem`` (``P = I``, ``q = -u_ref``)."""
     G, h = hocbf_rows(terms, p1, p2)
     if liveness is not None and len(liveness[1]):
-        G = np.vstack([G, liveness[0]])
+        G = np.concatenate([G, liveness[0]])
         h = np.concatenate([h, liveness[1]])
     lb, ub = bounds
-    u_ref = np.clip(np.nan_to_num(np.asarray(u_ref, float)), lb, ub)
+    u_ref = np.asarray(u_ref, float)
+    if not all(math.isfinite(x) for x in u_ref.tolist()):
+        u_ref = np.nan_to_num(u_ref)
+    u_ref = np.minimum(np.maximum(u_ref, lb), ub)  # np.clip, without its wrapper's overhead
     has_rows = len(h) > 0
     return qpsolvers.Problem(P=np.eye(2), q=-u_ref, G=G if has_rows else None,
                              h=h if has_rows else None, lb=lb, ub=ub)
@@ -107,10 +106,12 @@ def solve_cbf_qp(problem: qpsolvers.Problem, solver: str, **options: Any) -> np.
         warnings.simplefilter("ignore")
         solution = qpsolvers.solve_problem(problem, solver, **options)
     u = solution.x
-    if not solution.found or u is None or not np.all(np.isfinite(u)):
+    if not solution.found or u is None or not all(math.isfinite(x) for x in u.tolist()):
         return None
     G, h = problem.G, problem.h
-    if G is not None and h is not None and np.max(G @ u - h) > 1e-6 * (
-            1.0 + np.max(np.abs(h))):
-        return None
+    if G is not None and h is not None:
+        h_list = h.tolist()
+        worst = max(a - b for a, b in zip((G @ u).tolist(), h_list, strict=True))
+        if worst > 1e-6 * (1.0 + max(abs(x) for x in h_list)):
+            return None
     return np.clip(u, problem.lb, problem.ub)
