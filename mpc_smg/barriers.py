@@ -38,7 +38,6 @@ from mpc_smg.geometry import Capsules, Segment, segment_contacts
 
 __all__ = [
     "BarrierTerms",
-    "barrier_terms",
     "capsule_barrier_casadi",
     "hocbf_rows",
     "obstacle_barrier_terms",
@@ -106,20 +105,6 @@ class _Rows:
     def terms(self) -> BarrierTerms:
         return BarrierTerms(b=np.array(self.b), lf=np.array(self.lf), lf2=np.array(self.lf2),
                             lglf=np.array(self.lglf).reshape(-1, 2))
-
-
-def _pairs(x: Any) -> list[Pair]:
-    return [(a, b) for a, b in np.asarray(x, dtype=float).reshape(-1, 2).tolist()]
-
-
-def barrier_terms(state: np.ndarray, points: np.ndarray, velocities: np.ndarray,
-                  radius_sum: np.ndarray, tangents: np.ndarray | None = None) -> BarrierTerms:
-    """Terms for one robot ``state`` (4,) against ``m`` points (m, 2) moving at (m, 2)."""
-    pts = _pairs(points)
-    radii = np.broadcast_to(np.asarray(radius_sum, dtype=float), (len(pts),)).tolist()
-    rows = _Rows(state)
-    rows.add(pts, _pairs(velocities), radii, None if tangents is None else _pairs(tangents))
-    return rows.terms()
 
 
 def _wall_tangent(dot: float, seg: Segment) -> Pair:
