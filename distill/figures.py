@@ -5,17 +5,24 @@
 ``<kind>_<scenario>_trajectories.png`` / ``..._speeds.png`` for the doorway, the intersection,
 doorway-3 and intersection-4 (matplotlib's Agg canvas; no pyplot), and prints a Markdown table of
 the closed-loop results (those four scenarios and the doorway-28 and intersection-9 suites).
+
+``python -m distill.figures MODEL [MODEL ...] --validation 40`` instead counts the closed-loop
+outcomes of each model on 40 fresh perturbations (:func:`closed_loop_validation`): how the
+shipped model is chosen among training seeds, on episodes that are neither training data nor a
+test suite.
 """
 
 from __future__ import annotations
 
 import argparse
+from collections import Counter
 from pathlib import Path
 
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from distill.export import ModelFile, load_model
+from distill.perturb import draw
 from distill.runtime import BarrierNetController, LiveNetController
 from mpc_smg.metrics import EpisodeMetrics, compute_metrics
 from mpc_smg.plots import plot_speed_profiles, plot_trajectories
@@ -23,9 +30,12 @@ from mpc_smg.scenario import Scenario
 from mpc_smg.scenarios import get_scenario, get_suite
 from mpc_smg.sim import simulate
 
-__all__ = ["evaluate", "plot_training", "write_figures"]
+__all__ = ["VALIDATION_SEED", "closed_loop_validation", "evaluate", "plot_training",
+           "write_figures"]
 
 SCENARIOS = ("doorway", "intersection", "doorway-3", "intersection-4")
+VALIDATION_SEED = 99
+"""Seed of the validation perturbations; the data commands in docs/distillation.md use 0, 1."""
 
 
 def plot_training(model: ModelFile, path: Path) -> Path:
@@ -100,13 +110,34 @@ def evaluate(model_path: Path) -> str:
     return "\n".join(lines)
 
 
+def closed_loop_validation(model_path: Path, n: int, seed: int = VALIDATION_SEED
+                           ) -> Counter[tuple[str, str]]:
+    """Outcome counts by (family, outcome) over perturbations ``0..n-1`` of ``seed`` (all four
+    families in turn, doorway-28's neighbourhood excluded as in the data)."""
+    model = load_model(model_path)
+    held_out = [scen for _, scen in get_suite("doorway-28")]
+    counts: Counter[tuple[str, str]] = Counter()
+    for index in range(n):
+        pert = draw(index, seed, exclude=held_out)
+        counts[(pert.family, _outcome(_run(model, pert.scenario)))] += 1
+    return counts
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("models", nargs="+", type=Path)
     parser.add_argument("--out", type=Path, default=Path("docs/figures"))
     parser.add_argument("--no-figures", action="store_true")
+    parser.add_argument("--validation", type=int, default=0, metavar="N",
+                        help="only count closed-loop outcomes on N fresh perturbations")
     args = parser.parse_args()
     for m in args.models:
+        if args.validation:
+            counts = closed_loop_validation(m, args.validation)
+            solved = sum(v for (_, outcome), v in counts.items() if outcome == "success")
+            detail = ", ".join(f"{f} {o}: {v}" for (f, o), v in sorted(counts.items()))
+            print(f"{m}: {solved}/{args.validation} solved ({detail})")
+            continue
         if not args.no_figures:
             for p in write_figures(m, args.out):
                 print(p)

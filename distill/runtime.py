@@ -27,18 +27,18 @@ Safety when the QP is infeasible (documented fallback, recorded in the step info
 
 The bare ``u_ref`` is never returned (the released code does, and loses the guarantee).
 
-Braking-line guard (:meth:`LiveNetController.act`, outside the learned QP). The braking cap in
-the box keeps the braking line along the *current* heading clear; a turn can still point the
-next state's braking line into a wall (a yielding robot creeping beside a door edge while it
-turns towards the door). The controller therefore keeps the expert's invariant: the state the
-control leads to must have a braking line clear of every wall by the experts' 1 mm
-``HARD_MARGIN`` (:func:`mpc_smg.safety_filter.braking_line_clear`, the check of the experts'
-safety filter). If it has not, the same policy step runs again twice: with the turn rate pinned
-to 0 (where the cap guarantees the invariant) and with the acceleration pinned to its lowest
-value (a slow robot then turns on the spot, with an empty braking line); of the answers that keep
-the invariant, the one closest to the blocked control is applied (``Fallback.SAFETY_FILTER``,
-status ``braking line kept``, or that step's own fallback if worse); if neither does, the robot
-brakes (``Fallback.BRAKE``, status ``braking line blocked``).
+Braking-line guard (:meth:`LiveNetController.act`, outside the learned QP). The braking cap in the
+box keeps the braking line along the *current* heading clear; a turn can still point the next
+state's braking line into a wall (a yielding robot creeping beside a door edge while it turns
+towards the door). The controller therefore keeps the expert's invariant: the state the control
+leads to must have a braking line clear of every wall by the experts' 1 mm ``HARD_MARGIN`` (the
+test of :func:`mpc_smg.safety_filter.braking_line_clear`, here exact: the braking distance against
+:func:`mpc_smg.geometry.ray_free_distance`). If it has not, the same policy step runs again twice:
+with the turn rate pinned to 0 (where the cap guarantees the invariant) and with the acceleration
+pinned to its lowest value (a slow robot then turns on the spot, with an empty braking line); of
+the answers that keep the invariant, the one closest to the blocked control is applied
+(``Fallback.SAFETY_FILTER``, status ``braking line kept``, or that step's own fallback if worse);
+if neither does, the robot brakes (``Fallback.BRAKE``, status ``braking line blocked``).
 
 This module imports no deep-learning framework (a test runs it with ``import torch`` blocked).
 """
@@ -61,12 +61,11 @@ from distill.features import FeatureExtractor, StepTerms
 from distill.qp_spec import liveness_row_terms, saturate_rows
 from mpc_smg.cbf_qp import build_cbf_qp, liveness_rows, solve_cbf_qp
 from mpc_smg.controllers.base import Fallback, Observation, RobotSetup, StepInfo
-from mpc_smg.dynamics import braking_control, euler_step
+from mpc_smg.dynamics import braking_control, braking_distance
 from mpc_smg.errors import ParamsError
-from mpc_smg.geometry import Capsules
+from mpc_smg.geometry import Capsules, ray_free_distance
 from mpc_smg.liveness import LivenessTerms
 from mpc_smg.ocp import HARD_MARGIN
-from mpc_smg.safety_filter import braking_line_clear
 
 __all__ = [
     "KINDS",
@@ -307,9 +306,15 @@ class LiveNetController:
         return u, StepInfo(out.fallback, out.status, 0, extras)
 
     def _braking_line_clear(self, state: np.ndarray, u: np.ndarray, caps: Capsules) -> bool:
-        setup = self.setup
-        return braking_line_clear(euler_step(state, u, setup.dt), setup.radius + HARD_MARGIN,
-                                  caps, setup.dt, setup.limits)
+        """:func:`mpc_smg.safety_filter.braking_line_clear` of the next state, exact: the
+        braking distance fits in the free distance along the next heading."""
+        dt = self.setup.dt
+        px, py, theta, v = (float(x) for x in state)
+        theta_next, v_next = theta + float(u[0]) * dt, max(v + float(u[1]) * dt, 0.0)
+        origin = np.array([px + v * math.cos(theta) * dt, py + v * math.sin(theta) * dt])
+        heading = np.array([math.cos(theta_next), math.sin(theta_next)])
+        free = ray_free_distance(origin, heading, self.setup.radius + HARD_MARGIN, caps)
+        return braking_distance(v_next, dt, self.setup.limits.a_max) <= free
 
     def _braking_line_kept(self, state: np.ndarray, z: np.ndarray, terms: StepTerms,
                            blocked: PolicyOutput, caps: Capsules) -> PolicyOutput:
