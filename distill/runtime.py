@@ -33,12 +33,12 @@ state's braking line into a wall (a yielding robot creeping beside a door edge w
 towards the door). The controller therefore keeps the expert's invariant: the state the control
 leads to must have a braking line clear of every wall by the experts' 1 mm ``HARD_MARGIN`` (the
 test of :func:`mpc_smg.safety_filter.braking_line_clear`, here exact: the braking distance against
-:func:`mpc_smg.geometry.ray_free_distance`). If it has not, the same policy step runs again twice:
-with the turn rate pinned to 0 (where the cap guarantees the invariant) and with the acceleration
-pinned to its lowest value (a slow robot then turns on the spot, with an empty braking line); of
-the answers that keep the invariant, the one closest to the blocked control is applied
-(``Fallback.SAFETY_FILTER``, status ``braking line kept``, or that step's own fallback if worse);
-if neither does, the robot brakes (``Fallback.BRAKE``, status ``braking line blocked``).
+:func:`mpc_smg.geometry.ray_free_distance`). If it has not, the QP step runs again twice, on the
+same network outputs: with the turn rate pinned to 0 (where the cap guarantees the invariant) and
+with the acceleration pinned to its lowest value (a slow robot then turns on the spot, with an
+empty braking line); of the answers that keep the invariant, the one closest to the blocked control
+is applied (``Fallback.SAFETY_FILTER``, status ``braking line kept``, or that step's own fallback
+if worse); if neither does, the robot brakes (``Fallback.BRAKE``, status ``braking line blocked``).
 
 This module imports no deep-learning framework (a test runs it with ``import torch`` blocked).
 """
@@ -230,6 +230,10 @@ class Policy:
     def step(self, z: np.ndarray, terms: StepTerms) -> PolicyOutput:
         """Forward pass, QP, documented fallback (see the module docstring)."""
         u_ref, p = self.outputs(z)
+        return self.qp_step(u_ref, p, terms)
+
+    def qp_step(self, u_ref: np.ndarray, p: np.ndarray, terms: StepTerms) -> PolicyOutput:
+        """The QP and its documented fallback for given network outputs."""
         live = self.liveness_rows(terms, p)
         u = self._solve(u_ref, terms, p, live)
         if u is not None:
@@ -295,7 +299,7 @@ class LiveNetController:
         out = self.policy.step(z, terms)
         caps = self.extractor.caps
         if out.u[0] != 0.0 and not self._braking_line_clear(obs.state, out.u, caps):
-            out = self._braking_line_kept(obs.state, z, terms, out, caps)
+            out = self._braking_line_kept(obs.state, terms, out, caps)
         u = out.u
         if not all(math.isfinite(x) for x in u.tolist()):  # never with a valid model
             u = braking_control(float(obs.state[3]), self.setup.dt, self.setup.limits.a_max)
@@ -316,18 +320,19 @@ class LiveNetController:
         free = ray_free_distance(origin, heading, self.setup.radius + HARD_MARGIN, caps)
         return braking_distance(v_next, dt, self.setup.limits.a_max) <= free
 
-    def _braking_line_kept(self, state: np.ndarray, z: np.ndarray, terms: StepTerms,
-                           blocked: PolicyOutput, caps: Capsules) -> PolicyOutput:
-        """The policy step again, with the turn held (``omega = 0``) or at the lowest next
-        speed (a turn on the spot when the robot is slow): of those whose next braking line is
-        clear, the one closest to the blocked answer, in units of the actuator limits."""
+    def _braking_line_kept(self, state: np.ndarray, terms: StepTerms, blocked: PolicyOutput,
+                           caps: Capsules) -> PolicyOutput:
+        """The QP step again (same network outputs), with the turn held (``omega = 0``) or at
+        the lowest next speed (a turn on the spot when the robot is slow): of those whose next
+        braking line is clear, the one closest to the blocked answer, in actuator-limit units."""
         lb, ub = terms.bounds
         scale = np.array([self.setup.limits.omega_max, self.setup.limits.a_max])
         best: PolicyOutput | None = None
         best_distance = np.inf
         for box in ((np.array([0.0, lb[1]]), np.array([0.0, ub[1]])),
                     (lb.copy(), np.array([ub[0], lb[1]]))):
-            out = self.policy.step(z, dataclasses.replace(terms, bounds=box))
+            out = self.policy.qp_step(blocked.u_ref, blocked.p,
+                                      dataclasses.replace(terms, bounds=box))
             if out.fallback == Fallback.BRAKE or not self._braking_line_clear(state, out.u, caps):
                 continue
             distance = float(np.sum(((out.u - blocked.u) / scale) ** 2))
