@@ -1,4 +1,5 @@
-"""``smg dataset``, ``smg train`` and ``smg bench distilled``, mounted by :mod:`mpc_smg.cli`."""
+"""``smg dataset``, ``smg train``, ``smg retrain`` and ``smg bench distilled``, mounted by
+:mod:`mpc_smg.cli`."""
 
 from __future__ import annotations
 
@@ -134,6 +135,59 @@ def register(app: typer.Typer) -> None:
                       f"{result.n_train} training / {result.n_val} validation samples; "
                       f"{result.seconds:.0f} s")
         console.print(f"model file: {result.path}")
+
+    @app.command("retrain")
+    @user_errors
+    def retrain_cmd(
+        work: Annotated[Path, typer.Option(
+            help="Working folder: datasets, candidate models, validation counts.")
+                        ] = Path("data/retrain"),
+        out: Annotated[Path | None, typer.Option(
+            help="Where the chosen <kind>.npz files go (default: the package's shipped "
+                 "models, which `--controller livenet` then uses).")] = None,
+        seeds: Annotated[str, typer.Option(help="Comma-separated training seeds.")] = "0,1",
+        main_episodes: Annotated[int, typer.Option(
+            min=1, help="2-robot perturbations recorded.")] = 690,
+        multi_episodes: Annotated[int, typer.Option(
+            min=0, help="3- and 4-robot perturbations recorded.")] = 120,
+        epochs: Annotated[int, typer.Option(min=1, help="At most this many epochs.")] = 30,
+        validation: Annotated[int, typer.Option(
+            min=1, help="Fresh perturbations that choose the seed.")] = 40,
+        workers: Annotated[int, typer.Option(min=1, help="Dask workers (data).")] = 2,
+        jobs: Annotated[int, typer.Option(
+            min=1, help="Trainings and validations at once.")] = 4,
+        scheduler: Annotated[str | None, typer.Option(
+            help="Address of an existing Dask scheduler (default: a local cluster).")] = None,
+    ) -> None:
+        """Retrain the shipped models from scratch: data, every seed, choice by validation."""
+        import time
+
+        from distill.errors import TrainingError
+        from distill.retrain import Recipe, retrain
+        from distill.runtime import default_model_path
+
+        try:
+            import torch  # noqa: F401
+        except ModuleNotFoundError as exc:
+            raise TrainingError(f"training needs PyTorch ({exc}); install the 'train' "
+                                f"extra") from exc
+        try:
+            seed_list = tuple(int(s) for s in seeds.split(",") if s.strip())
+            recipe = Recipe(main_episodes=main_episodes, multi_episodes=multi_episodes,
+                            seeds=seed_list, epochs=epochs, validation=validation,
+                            workers=workers, jobs=jobs)
+        except ValueError as exc:
+            raise typer.BadParameter(f"--seeds: {exc}") from exc
+        t0 = time.perf_counter()
+
+        def log(line: str) -> None:
+            err_console.print(f"[{time.perf_counter() - t0:7.0f} s] {line}")
+
+        target = out if out is not None else default_model_path("livenet").parent
+        summary = retrain(work, target, recipe, scheduler=scheduler, log=log)
+        for kind, c in summary["chosen"].items():
+            console.print(f"{kind}: seed {c['seed']} -> {c['file']}")
+        console.print(f"summary: {work / 'retrain.json'}")
 
     @bench_app.command("distilled")
     @user_errors

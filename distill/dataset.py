@@ -255,6 +255,8 @@ def generate(tasks: list[Task], out: Path, scheduler: str | None = None, workers
     out.mkdir(parents=True, exist_ok=True)
     for stale in out.glob(".ep-*.tmp-*"):
         stale.unlink(missing_ok=True)  # a half shard of an interrupted run is never kept
+    if tasks:
+        _check_spec(out, tasks[0].spec)
     summaries: dict[str, dict[str, Any]] = {}
     todo = []
     for t in tasks:
@@ -277,6 +279,21 @@ def generate(tasks: list[Task], out: Path, scheduler: str | None = None, workers
     manifest = _manifest(tasks, summaries, wall, command)
     _atomic_write_text(out / "manifest.json", json.dumps(manifest, indent=2))
     return manifest
+
+
+def _check_spec(out: Path, spec: dict[str, Any]) -> None:
+    """Refuse to resume into a folder recorded with another feature spec: its shards would be
+    kept as finished, and training would meet the mixture only at load time."""
+    shard = next(out.glob("ep-*.parquet"), None)
+    if shard is None:
+        return
+    import pyarrow.parquet as pq
+
+    recorded = json.loads(pq.read_schema(shard).metadata[_META_KEY])["feature_spec"]
+    changed = sorted(k for k in set(recorded) | set(spec) if recorded.get(k) != spec.get(k))
+    if changed:
+        raise DatasetError(f"{out}: recorded with another feature spec (differs in "
+                           f"{', '.join(changed)}); record into a new folder")
 
 
 def _run_on_dask(todo: list[Task], scheduler: str | None, workers: int

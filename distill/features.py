@@ -32,8 +32,10 @@ that order), the liveness terms of :func:`mpc_smg.liveness.liveness_terms` for e
 in conflict (with the role kept for the whole conflict, as the expert does), and the actuator
 box of :func:`mpc_smg.cbf_qp.control_bounds` (with the braking cap of
 :func:`mpc_smg.cbf_qp.free_distance_ahead` over every static capsule and the stopped robots
-among the ``M`` nearest, when ``FeatureSpec.braking_cap``). :func:`pad_terms` turns them into
-fixed-size arrays for the dataset and the training QP layer (mask 0 rows are inactive).
+among the ``M`` nearest, when ``FeatureSpec.braking_cap``, and the goal cap of
+:func:`mpc_smg.cbf_qp.free_distance_to_goal`, when ``FeatureSpec.goal_cap``). :func:`pad_terms`
+turns them into fixed-size arrays for the dataset and the training QP layer (mask 0 rows are
+inactive).
 """
 
 from __future__ import annotations
@@ -48,7 +50,7 @@ import numpy as np
 
 from distill.errors import ModelFileError
 from mpc_smg.barriers import BarrierTerms, obstacle_barrier_terms
-from mpc_smg.cbf_qp import control_bounds, free_distance_ahead
+from mpc_smg.cbf_qp import control_bounds, free_distance_ahead, free_distance_to_goal
 from mpc_smg.controllers.base import Observation, RobotSetup
 from mpc_smg.geometry import Capsules, merge_circle_chains
 from mpc_smg.liveness import LivenessTerms, decide_order, liveness_terms
@@ -57,6 +59,7 @@ from mpc_smg.ocp import HARD_MARGIN
 Pair = tuple[float, float]
 
 __all__ = [
+    "GOAL_CAP_REACH",
     "FeatureExtractor",
     "FeatureSpec",
     "PaddedTerms",
@@ -70,6 +73,11 @@ GOAL = ("goal_x", "goal_y", "path_remaining")
 CAPSULE = ("x", "y", "clearance", "mask")
 ROBOT = ("x", "y", "cos_dtheta", "sin_dtheta", "v", "radius", "clearance", "conflict",
          "delta", "t_ego", "t_other", "mask")
+
+
+GOAL_CAP_REACH = 2.0
+"""The goal cap's reach (:func:`mpc_smg.cbf_qp.free_distance_to_goal`) in goal tolerances: a
+robot whose heading passes its goal closer than this stops abreast of it."""
 
 
 @dataclass(frozen=True)
@@ -99,6 +107,12 @@ class FeatureSpec:
     penalties they let a robot close in on a stopped one faster than it can brake. (Against
     walls this is the expert's own braking-line invariant.) Model files written before read as
     False."""
+    goal_cap: bool = True
+    """Cap the next speed, too, so that a robot driving past its goal can still stop abreast of
+    it (:func:`mpc_smg.cbf_qp.free_distance_to_goal`, reach :data:`GOAL_CAP_REACH`).
+    The robots cannot reverse: one that overshoots its goal by more than the tolerance must turn
+    on the spot and drive back, and the learned ``u_ref`` of a late arrival overshot by
+    5-9 cm in ``intersection-4``. Model files written before read as False."""
     version: int = 1
 
     def __post_init__(self) -> None:
@@ -132,7 +146,8 @@ class FeatureSpec:
         return {"n_capsules": self.n_capsules, "n_robots": self.n_robots,
                 "path_lookahead": list(self.path_lookahead), "v_floor": self.v_floor,
                 "time_cap": self.time_cap, "skip_queues": self.skip_queues,
-                "braking_cap": self.braking_cap, "version": self.version}
+                "braking_cap": self.braking_cap, "goal_cap": self.goal_cap,
+                "version": self.version}
 
     @classmethod
     def from_dict(cls, data: Any) -> FeatureSpec:
@@ -142,6 +157,7 @@ class FeatureSpec:
                        v_floor=float(data["v_floor"]), time_cap=float(data["time_cap"]),
                        skip_queues=bool(data.get("skip_queues", False)),
                        braking_cap=bool(data.get("braking_cap", False)),
+                       goal_cap=bool(data.get("goal_cap", False)),
                        version=int(data["version"]))
         except (KeyError, TypeError, ValueError) as exc:
             raise ModelFileError(f"feature spec: invalid ({exc})") from exc
@@ -288,6 +304,7 @@ class FeatureExtractor:
         self._o_caps = self._o_path + 2 * len(spec.path_lookahead)
         self._o_rob = self._o_caps + len(CAPSULE) * spec.n_capsules
         self._K = min(spec.n_capsules, len(self.caps))
+        self._goal_reach = GOAL_CAP_REACH * setup.goal_tolerance.position
 
     def reset(self) -> None:
         self.memory = _Memory()
@@ -352,6 +369,8 @@ class FeatureExtractor:
         terms = obstacle_barrier_terms(state, setup.radius, caps, chosen)
         free = (free_distance_ahead(state, setup.radius + HARD_MARGIN, self.caps, chosen,
                                     spec.v_floor) if spec.braking_cap else math.inf)
+        if spec.goal_cap:
+            free = min(free, free_distance_to_goal(state, self.goal, self._goal_reach))
         bounds = control_bounds(v, setup.dt, setup.limits, free)
         return np.array(z), StepTerms(terms, self._K, live, slots, bounds)
 

@@ -34,6 +34,7 @@ __all__ = [
     "build_cbf_qp",
     "control_bounds",
     "free_distance_ahead",
+    "free_distance_to_goal",
     "liveness_rows",
     "solve_cbf_qp",
 ]
@@ -67,6 +68,23 @@ def free_distance_ahead(state: np.ndarray, radius: float, caps: Capsules, others
     stopped = [(x, y, r) for x, y, _, v, r in rows if v <= v_stopped]
     return ray_free_distance(state[:2], heading, radius, caps,
                              np.array(stopped) if stopped else None)
+
+
+def free_distance_to_goal(state: np.ndarray, goal: np.ndarray, reach: float) -> float:
+    """How far the robot can drive along its heading before it passes its goal: the goal's
+    distance along the heading (0 once it is behind), when the heading's line passes within
+    ``reach`` of the goal and the goal is at most ``reach`` behind; ``inf`` otherwise.
+
+    As a free distance for :func:`control_bounds`, it makes a robot that drives past its goal
+    brake in time to stop abreast of it. The robots cannot reverse: one that overshoots its
+    goal must turn on the spot and drive back.
+    """
+    c, s = math.cos(state[2]), math.sin(state[2])
+    dx, dy = float(goal[0] - state[0]), float(goal[1] - state[1])
+    along, lateral = dx * c + dy * s, abs(dy * c - dx * s)
+    if lateral > reach or along < -reach:
+        return math.inf
+    return max(along, 0.0)
 
 
 def liveness_rows(terms: Sequence[LivenessTerms], p_live: np.ndarray | float

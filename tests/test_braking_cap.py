@@ -1,5 +1,6 @@
 """The braking cap of the distilled controllers' QP box: free distance along the heading (exact
-ray cast against grown capsules), the largest next speed that still stops in time, and the box."""
+ray cast against grown capsules; up to the goal), the largest next speed that still stops in
+time, and the box."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from mpc_smg.cbf_qp import control_bounds, free_distance_ahead
+from mpc_smg.cbf_qp import control_bounds, free_distance_ahead, free_distance_to_goal
 from mpc_smg.dynamics import braking_control, braking_speed_cap, euler_step
 from mpc_smg.geometry import Capsules, point_distances, ray_free_distance
 from mpc_smg.scenario import Limits
@@ -95,3 +96,30 @@ def test_free_distance_ahead_counts_walls_and_stopped_robots_only() -> None:
     moving = np.array([[1.0, 0.0, 0.0, 0.2, 0.1]])
     assert free_distance_ahead(state, 0.1, wall, parked, 0.05) == pytest.approx(0.8)
     assert free_distance_ahead(state, 0.1, wall, moving, 0.05) == pytest.approx(1.9)
+
+
+def test_free_distance_to_goal_cases() -> None:
+    goal = np.array([1.0, 0.0])
+    at = lambda x, y, th: np.array([x, y, th, 0.2])  # noqa: E731
+    assert free_distance_to_goal(at(0.0, 0.0, 0.0), goal, 0.1) == pytest.approx(1.0)
+    assert free_distance_to_goal(at(0.0, 0.05, 0.0), goal, 0.1) == pytest.approx(1.0)
+    assert free_distance_to_goal(at(0.0, 0.2, 0.0), goal, 0.1) == math.inf  # passes it wide
+    assert free_distance_to_goal(at(1.05, 0.0, 0.0), goal, 0.1) == 0.0  # just past: stop
+    assert free_distance_to_goal(at(1.5, 0.0, 0.0), goal, 0.1) == math.inf  # long past
+    assert free_distance_to_goal(at(0.0, 0.0, math.pi), goal, 0.1) == math.inf  # facing away
+    assert free_distance_to_goal(at(1.0, -1.0, math.pi / 2), goal, 0.1) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("lateral", [0.0, 0.04, -0.09])
+def test_the_goal_cap_stops_a_full_throttle_robot_abreast_of_its_goal(lateral: float) -> None:
+    """Driving at the top of the capped box from full speed, the robot stops before it passes
+    its goal, and within the lateral offset of it."""
+    dt, goal = 0.2, np.array([0.6, lateral])
+    x = np.array([0.0, 0.0, 0.0, LIMITS.v_max])
+    for _ in range(100):
+        _, ub = control_bounds(x[3], dt, LIMITS, free_distance_to_goal(x, goal, 0.1))
+        x = euler_step(x, np.array([0.0, ub[1]]), dt)
+        x[3] = max(x[3], 0.0)
+        assert x[0] <= goal[0] + 1e-9
+    assert x[3] == pytest.approx(0.0, abs=1e-12)
+    assert np.hypot(*(x[:2] - goal)) <= abs(lateral) + 0.05

@@ -2,9 +2,10 @@
 
 The reference below is written from the shared primitives only (path projection and resampling,
 capsule distances and closest points, conflict order, liveness and barrier terms, control bounds
-and the braking cap), vectorised and in the order the feature table documents, with the same
-role memory as the expert. The extractor must give the same ``z`` and QP terms to 1e-12 on random
-observations: scenes with no, few and more robots than slots, stopped robots, both spec flags.
+and the braking and goal caps), vectorised and in the order the feature table documents, with
+the same role memory as the expert. The extractor must give the same ``z`` and QP terms to 1e-12
+on random observations: scenes with no, few and more robots than slots, stopped robots, both
+settings of the spec flags.
 """
 
 from __future__ import annotations
@@ -15,9 +16,18 @@ import math
 import numpy as np
 import pytest
 
-from distill.features import CAPSULE, GOAL, OWN, ROBOT, FeatureExtractor, FeatureSpec, StepTerms
+from distill.features import (
+    CAPSULE,
+    GOAL,
+    GOAL_CAP_REACH,
+    OWN,
+    ROBOT,
+    FeatureExtractor,
+    FeatureSpec,
+    StepTerms,
+)
 from mpc_smg.barriers import obstacle_barrier_terms
-from mpc_smg.cbf_qp import control_bounds, free_distance_ahead
+from mpc_smg.cbf_qp import control_bounds, free_distance_ahead, free_distance_to_goal
 from mpc_smg.controllers.base import Observation, RobotSetup
 from mpc_smg.geometry import (
     Capsules,
@@ -93,6 +103,9 @@ class _Reference:
         free = (free_distance_ahead(state, setup.radius + HARD_MARGIN, self.caps, chosen,
                                     spec.v_floor)
                 if spec.braking_cap else math.inf)
+        if spec.goal_cap:
+            free = min(free, free_distance_to_goal(
+                state, setup.goal, GOAL_CAP_REACH * setup.goal_tolerance.position))
         bounds = control_bounds(v, setup.dt, setup.limits, free)
         return np.array(z), StepTerms(terms, K, live, slots, bounds)
 
@@ -129,7 +142,7 @@ def _assert_same(a: StepTerms, b: StepTerms) -> None:
 @pytest.mark.parametrize("name", ["doorway-3", "intersection-4"])
 @pytest.mark.parametrize("flags", [False, True])
 def test_extractor_matches_the_plain_reference(name: str, flags: bool) -> None:
-    spec = FeatureSpec(skip_queues=flags, braking_cap=flags)
+    spec = FeatureSpec(skip_queues=flags, braking_cap=flags, goal_cap=flags)
     rng = np.random.default_rng(len(name) + flags)
     n_live = 0
     for setup in robot_setups(get_scenario(name))[:2]:

@@ -13,6 +13,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from distill.dataset import generate, load_dataset, make_tasks, run_task  # noqa: E402
+from distill.errors import DatasetError  # noqa: E402
 from distill.export import load_model  # noqa: E402
 from distill.features import FeatureSpec, unpad_terms  # noqa: E402
 from distill.runtime import LiveNetController, Policy  # noqa: E402
@@ -55,6 +56,16 @@ def test_generation_is_resumable_and_atomic(tiny: dict[str, Path]) -> None:
 
     meta = json.loads(pq.read_schema(shards[0]).metadata[b"distill"])
     assert {"scenario", "params", "package_version", "seed", "feature_spec"} <= set(meta)
+
+
+def test_generation_refuses_a_folder_of_another_feature_spec(tiny: dict[str, Path]) -> None:
+    data = tiny["data"]
+    before = sorted(p.name for p in data.iterdir())
+    tasks = make_tasks(data, FeatureSpec(goal_cap=False), seed=7, random=3,
+                       exclude_suite="doorway-28")
+    with pytest.raises(DatasetError, match="goal_cap"):
+        generate(tasks, data, workers=1)
+    assert sorted(p.name for p in data.iterdir()) == before
 
 
 def test_failed_episodes_are_counted_not_recorded(tmp_path: Path) -> None:

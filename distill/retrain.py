@@ -1,0 +1,215 @@
+"""``smg retrain``: the shipped LiveNet and BarrierNet files from scratch, in one command.
+
+The recipe (docs/distillation.md, "Retrain the shipped models"):
+
+1. **data**: the expert over ``main_episodes`` random 2-robot perturbations (seed 0, the
+   ``doorway-28`` neighbourhood excluded, so that suite stays a hold-out) and ``multi_episodes``
+   3- and 4-robot ones (seed 1), on Dask (:func:`distill.dataset.generate`);
+2. **training**: each model kind with each seed (:func:`distill.train.train`), ``jobs`` trainings
+   at once in separate processes with one torch thread each;
+3. **selection**: every candidate's closed-loop outcomes on ``validation`` fresh perturbations
+   (:func:`distill.figures.closed_loop_validation`, neither training data nor a test suite); the
+   best of each kind (most solved, then fewest collisions, then the lowest seed) is copied
+   atomically to ``out/<kind>.npz``.
+
+Why several seeds: with the same data, two seeds of LiveNet solved 28/28 and 16/28 of doorway-28.
+The choice is made on other episodes, so the reported suite results stay a fair test.
+
+Every step skips what an earlier run finished (shards, model files, validation counts in
+``WORK/validation.json``), so an interrupted run resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import os
+import shutil
+from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, as_completed, wait
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from distill.dataset import generate, make_tasks
+from distill.features import FeatureSpec
+
+__all__ = ["Recipe", "retrain"]
+
+KINDS = ("livenet", "barriernet")
+
+Log = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """The sizes of one retraining; the defaults are the shipped models' recipe."""
+
+    main_episodes: int = 690
+    multi_episodes: int = 120
+    seeds: tuple[int, ...] = (0, 1)
+    kinds: tuple[str, ...] = KINDS
+    epochs: int = 30
+    batch_size: int = 256
+    validation: int = 40
+    workers: int = 2
+    """Dask workers of the local cluster (data generation)."""
+    jobs: int = 4
+    """Trainings (and validations) at once."""
+
+    def __post_init__(self) -> None:
+        bad = [k for k in self.kinds if k not in KINDS]
+        if bad:
+            raise ValueError(f"kinds: unknown {bad}; choose from {', '.join(KINDS)}")
+        if not self.seeds:
+            raise ValueError("seeds: give at least one seed")
+        if self.main_episodes < 1 or self.multi_episodes < 0 or self.validation < 1:
+            raise ValueError("main_episodes and validation must be >= 1, multi_episodes >= 0")
+
+
+def record_data(work: Path, recipe: Recipe, scheduler: str | None, log: Log
+                ) -> list[Path]:
+    """Step 1: the two datasets (a finished folder is only re-checked)."""
+    plan = [("main", dict(seed=0, random=recipe.main_episodes, exclude_suite="doorway-28"))]
+    if recipe.multi_episodes:
+        plan.append(("multi", dict(seed=1, random=recipe.multi_episodes,
+                                   families=("doorway3", "intersection4"))))
+    folders = []
+    for name, kwargs in plan:
+        folder = work / "data" / name
+        tasks = make_tasks(folder, FeatureSpec(), **kwargs)  # type: ignore[arg-type]
+
+        def progress(done: int, total: int, _: dict[str, Any], name: str = name) -> None:
+            if done == total or done % 20 == 0:
+                log(f"data/{name}: {done}/{total} perturbations")
+
+        manifest = generate(tasks, folder, scheduler=scheduler, workers=recipe.workers,
+                            progress=progress, command=f"smg retrain (data/{name})")
+        log(f"data/{name}: {manifest['succeeded']}/{manifest['perturbations']} expert episodes "
+            f"succeeded, {manifest['samples']} samples")
+        folders.append(folder)
+    return folders
+
+
+def _train_one(data: list[Path], out: Path, kind: str, seed: int, epochs: int,
+               batch_size: int, events: Any) -> dict[str, Any]:
+    """One training in its own process (torch is imported here, not by the parent); each
+    finished epoch is reported on the ``events`` queue."""
+    from distill.train import TrainConfig, train
+
+    def progress(desc: str, done: int, total: int) -> None:
+        if done == total:
+            events.put(f"{kind} seed {seed}: {desc}")
+
+    config = TrainConfig(model=kind, seed=seed, epochs=epochs, batch_size=batch_size, threads=1)
+    result = train(data, out, config, progress=progress,
+                   command=f"smg retrain ({kind}, seed {seed})")
+    return {"best_epoch": result.best_epoch, "val_mse": result.best_val_loss,
+            "seconds": result.seconds}
+
+
+def train_candidates(data: list[Path], work: Path, recipe: Recipe, log: Log
+                     ) -> dict[tuple[str, int], Path]:
+    """Step 2: one model file per (kind, seed); finished files are kept, and an interrupted
+    training resumes from its checkpoint."""
+    candidates = {(k, s): work / "models" / f"{k}-s{s}.npz"
+                  for k in recipe.kinds for s in recipe.seeds}
+    todo = {key: path for key, path in candidates.items() if not path.is_file()}
+    for (kind, seed), path in candidates.items():
+        if (kind, seed) not in todo:
+            log(f"{kind} seed {seed}: {path} exists, kept")
+    if not todo:
+        return candidates
+    ctx = multiprocessing.get_context("spawn")
+    with ctx.Manager() as manager, ProcessPoolExecutor(min(recipe.jobs, len(todo)),
+                                                       mp_context=ctx) as pool:
+        events = manager.Queue()
+        futures = {pool.submit(_train_one, data, path, kind, seed, recipe.epochs,
+                               recipe.batch_size, events): (kind, seed)
+                   for (kind, seed), path in todo.items()}
+        pending = set(futures)
+        while pending:
+            finished, pending = wait(pending, timeout=2.0, return_when=FIRST_COMPLETED)
+            while not events.empty():
+                log(events.get())
+            for fut in finished:
+                kind, seed = futures[fut]
+                r = fut.result()
+                log(f"{kind} seed {seed}: best epoch {r['best_epoch']}, validation MSE "
+                    f"{r['val_mse']:.4g}, {r['seconds']:.0f} s")
+    return candidates
+
+
+def _validate_one(path: Path, n: int) -> dict[str, int]:
+    from distill.figures import closed_loop_validation
+
+    counts = closed_loop_validation(path, n)
+    return {f"{family}/{outcome}": v for (family, outcome), v in sorted(counts.items())}
+
+
+def validate_candidates(candidates: dict[tuple[str, int], Path], work: Path, recipe: Recipe,
+                        log: Log) -> dict[str, dict[str, Any]]:
+    """Step 3a: closed-loop counts per candidate, cached in ``WORK/validation.json`` (keyed by
+    file and modification time, so a retrained file is validated again)."""
+    cache_path = work / "validation.json"
+    cache: dict[str, dict[str, Any]] = (json.loads(cache_path.read_text(encoding="utf-8"))
+                                        if cache_path.is_file() else {})
+    stamp = {str(p): f"{p.stat().st_mtime_ns}:{recipe.validation}" for p in candidates.values()}
+    todo = [p for p in candidates.values() if cache.get(str(p), {}).get("stamp") != stamp[str(p)]]
+    if todo:
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(min(recipe.jobs, len(todo)), mp_context=ctx) as pool:
+            futures = {pool.submit(_validate_one, p, recipe.validation): p for p in todo}
+            for fut in as_completed(futures):
+                p = futures[fut]
+                cache[str(p)] = {"stamp": stamp[str(p)], "counts": fut.result()}
+                _atomic_write(cache_path, json.dumps(cache, indent=2, sort_keys=True))
+    for (kind, seed), p in candidates.items():
+        counts = cache[str(p)]["counts"]
+        log(f"{kind} seed {seed}: {_solved(counts)}/{recipe.validation} solved on the "
+            f"validation perturbations, {_count(counts, 'collision')} collisions")
+    return {str(p): cache[str(p)] for p in candidates.values()}
+
+
+def _count(counts: dict[str, int], outcome: str) -> int:
+    return sum(v for key, v in counts.items() if key.endswith(f"/{outcome}"))
+
+
+def _solved(counts: dict[str, int]) -> int:
+    return _count(counts, "success")
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def retrain(work: Path, out: Path, recipe: Recipe = Recipe(), scheduler: str | None = None,
+            log: Log = print) -> dict[str, Any]:
+    """Run the three steps; write ``out/<kind>.npz`` and ``WORK/retrain.json``; return it."""
+    work.mkdir(parents=True, exist_ok=True)
+    data = record_data(work, recipe, scheduler, log)
+    candidates = train_candidates(data, work, recipe, log)
+    results = validate_candidates(candidates, work, recipe, log)
+    out.mkdir(parents=True, exist_ok=True)
+    chosen: dict[str, Any] = {}
+    for kind in recipe.kinds:
+        def rank(seed: int, kind: str = kind) -> tuple[int, int, int]:
+            counts = results[str(candidates[(kind, seed)])]["counts"]
+            return (-_solved(counts), _count(counts, "collision"), seed)
+
+        best = min(recipe.seeds, key=rank)
+        source = candidates[(kind, best)]
+        target = out / f"{kind}.npz"
+        tmp = target.with_name(f".{target.name}.tmp-{os.getpid()}")
+        shutil.copyfile(source, tmp)
+        os.replace(tmp, target)
+        chosen[kind] = {"seed": best, "file": str(target), "from": str(source)}
+        log(f"{kind}: seed {best} -> {target}")
+    summary = {"recipe": asdict(recipe), "data": [str(d) for d in data],
+               "validation": {f"{k}-s{s}": results[str(p)]["counts"]
+                              for (k, s), p in candidates.items()},
+               "chosen": chosen}
+    _atomic_write(work / "retrain.json", json.dumps(summary, indent=2, sort_keys=True))
+    return summary

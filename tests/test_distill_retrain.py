@@ -1,0 +1,45 @@
+"""``smg retrain`` end to end at a tiny size: data, a training per seed, validation, the choice,
+and a rerun that keeps every finished piece."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("torch")
+
+from distill.export import load_model
+from distill.retrain import Recipe, retrain
+
+
+def test_retrain_chooses_by_validation_and_resumes(tmp_path: Path) -> None:
+    recipe = Recipe(main_episodes=3, multi_episodes=0, seeds=(0, 1), kinds=("barriernet",),
+                    epochs=1, batch_size=64, validation=1, workers=1, jobs=2)
+    lines: list[str] = []
+    summary = retrain(tmp_path / "work", tmp_path / "out", recipe, log=lines.append)
+    assert any(line.startswith("barriernet seed 1: epoch 1/1") for line in lines)  # progress
+    chosen = summary["chosen"]["barriernet"]
+    model = load_model(tmp_path / "out" / "barriernet.npz")
+    assert model.kind == "barriernet" and model.training["config"]["seed"] == chosen["seed"]
+    counts = summary["validation"]
+    assert set(counts) == {"barriernet-s0", "barriernet-s1"}
+    assert all(sum(c.values()) == 1 for c in counts.values())  # one perturbation each
+    saved = json.loads((tmp_path / "work" / "retrain.json").read_text())
+    assert saved["chosen"] == summary["chosen"]
+
+    candidates = sorted((tmp_path / "work" / "models").glob("*.npz"))
+    stamps = [p.stat().st_mtime_ns for p in candidates]
+    lines.clear()
+    again = retrain(tmp_path / "work", tmp_path / "out", recipe, log=lines.append)
+    assert [p.stat().st_mtime_ns for p in candidates] == stamps  # nothing retrained
+    assert sum("exists, kept" in line for line in lines) == 2
+    assert again["chosen"] == summary["chosen"]
+
+
+def test_recipe_rejects_bad_sizes() -> None:
+    with pytest.raises(ValueError, match="kinds"):
+        Recipe(kinds=("resnet",))
+    with pytest.raises(ValueError, match="seeds"):
+        Recipe(seeds=())
