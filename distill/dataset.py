@@ -306,8 +306,10 @@ def _run_on_dask(todo: list[Task], scheduler: str | None, workers: int
     cluster = None
     if scheduler is None:
         env = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+        # CRITICAL: a worker whose heartbeat outlives the scheduler at shutdown logs an ERROR
+        # with a traceback; a task's own error still reaches us through its future.
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=logging.ERROR,
+                               dashboard_address=":0", silence_logs=logging.CRITICAL,
                                env=env)
         client = Client(cluster)
     else:

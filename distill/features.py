@@ -31,8 +31,9 @@ QP data (:class:`StepTerms`): the obstacle barrier terms of
 that order), the liveness terms of :func:`mpc_smg.liveness.liveness_terms` for every robot slot
 in conflict (with the role kept for the whole conflict, as the expert does), and the actuator
 box of :func:`mpc_smg.cbf_qp.control_bounds` (with the braking cap of
-:func:`mpc_smg.cbf_qp.free_distance_ahead` over every static capsule and the stopped robots
-among the ``M`` nearest, when ``FeatureSpec.braking_cap``, and the goal cap of
+:func:`mpc_smg.cbf_qp.free_distance_ahead` over every static capsule, the stopped robots and
+(``FeatureSpec.follow_cap``) the stopping points of the leaders among the ``M`` nearest, when
+``FeatureSpec.braking_cap``, and the goal cap of
 :func:`mpc_smg.cbf_qp.free_distance_to_goal`, when ``FeatureSpec.goal_cap``). :func:`pad_terms`
 turns them into fixed-size arrays for the dataset and the training QP layer (mask 0 rows are
 inactive).
@@ -107,6 +108,12 @@ class FeatureSpec:
     penalties they let a robot close in on a stopped one faster than it can brake. (Against
     walls this is the expert's own braking-line invariant.) Model files written before read as
     False."""
+    follow_cap: bool = True
+    """With ``braking_cap``: count, too, every moving robot among the ``M`` nearest that heads the
+    same way (within 60 degrees), at the nearest point where it could stop (the ``brake`` option
+    of :func:`mpc_smg.cbf_qp.free_distance_ahead`), so a follower can always stop behind its
+    leader. Without it, followers closing in on a slower leader rear-ended it in 6 of 40
+    validation episodes with 3 and 4 robots. Model files written before read as False."""
     goal_cap: bool = True
     """Cap the next speed, too, so that a robot driving past its goal can still stop abreast of
     it (:func:`mpc_smg.cbf_qp.free_distance_to_goal`, reach :data:`GOAL_CAP_REACH`).
@@ -146,7 +153,8 @@ class FeatureSpec:
         return {"n_capsules": self.n_capsules, "n_robots": self.n_robots,
                 "path_lookahead": list(self.path_lookahead), "v_floor": self.v_floor,
                 "time_cap": self.time_cap, "skip_queues": self.skip_queues,
-                "braking_cap": self.braking_cap, "goal_cap": self.goal_cap,
+                "braking_cap": self.braking_cap, "follow_cap": self.follow_cap,
+                "goal_cap": self.goal_cap,
                 "version": self.version}
 
     @classmethod
@@ -157,6 +165,7 @@ class FeatureSpec:
                        v_floor=float(data["v_floor"]), time_cap=float(data["time_cap"]),
                        skip_queues=bool(data.get("skip_queues", False)),
                        braking_cap=bool(data.get("braking_cap", False)),
+                       follow_cap=bool(data.get("follow_cap", False)),
                        goal_cap=bool(data.get("goal_cap", False)),
                        version=int(data["version"]))
         except (KeyError, TypeError, ValueError) as exc:
@@ -305,6 +314,7 @@ class FeatureExtractor:
         self._o_rob = self._o_caps + len(CAPSULE) * spec.n_capsules
         self._K = min(spec.n_capsules, len(self.caps))
         self._goal_reach = GOAL_CAP_REACH * setup.goal_tolerance.position
+        self._brake = (setup.dt, setup.limits.a_max) if spec.follow_cap else None
 
     def reset(self) -> None:
         self.memory = _Memory()
@@ -368,7 +378,7 @@ class FeatureExtractor:
         chosen, live, slots = self._robots(z, state, rot, others)
         terms = obstacle_barrier_terms(state, setup.radius, caps, chosen)
         free = (free_distance_ahead(state, setup.radius + HARD_MARGIN, self.caps, chosen,
-                                    spec.v_floor) if spec.braking_cap else math.inf)
+                                    spec.v_floor, self._brake) if spec.braking_cap else math.inf)
         if spec.goal_cap:
             free = min(free, free_distance_to_goal(state, self.goal, self._goal_reach))
         bounds = control_bounds(v, setup.dt, setup.limits, free)

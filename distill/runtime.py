@@ -30,10 +30,11 @@ The bare ``u_ref`` is never returned (the released code does, and loses the guar
 Braking-line guard (:meth:`LiveNetController.act`, outside the learned QP). The braking cap in the
 box keeps the braking line along the *current* heading clear; a turn can still point the next
 state's braking line into a wall (a yielding robot creeping beside a door edge while it turns
-towards the door). The controller therefore keeps the expert's invariant: the state the control
-leads to must have a braking line clear of every wall by the experts' 1 mm ``HARD_MARGIN`` (the
+towards the door) or into a robot parked at its goal. The controller therefore keeps the
+expert's invariant: the state the control leads to must have a braking line clear of every wall,
+every stopped robot and every leader's stopping point by the experts' 1 mm ``HARD_MARGIN`` (the
 test of :func:`mpc_smg.safety_filter.braking_line_clear`, here exact: the braking distance against
-:func:`mpc_smg.geometry.ray_free_distance`). If it has not, the QP step runs again twice, on the
+:func:`mpc_smg.cbf_qp.free_distance_ahead`), whatever the model's feature flags. If it has not, the QP step runs again twice, on the
 same network outputs: with the turn rate pinned to 0 (where the cap guarantees the invariant) and
 with the acceleration pinned to its lowest value (a slow robot then turns on the spot, with an
 empty braking line); of the answers that keep the invariant, the one closest to the blocked control
@@ -59,11 +60,10 @@ from distill.errors import ModelFileError
 from distill.export import ModelFile, load_model
 from distill.features import FeatureExtractor, StepTerms
 from distill.qp_spec import liveness_row_terms, saturate_rows
-from mpc_smg.cbf_qp import build_cbf_qp, liveness_rows, solve_cbf_qp
+from mpc_smg.cbf_qp import build_cbf_qp, free_distance_ahead, liveness_rows, solve_cbf_qp
 from mpc_smg.controllers.base import Fallback, Observation, RobotSetup, StepInfo
 from mpc_smg.dynamics import braking_control, braking_distance
 from mpc_smg.errors import ParamsError
-from mpc_smg.geometry import Capsules, ray_free_distance
 from mpc_smg.liveness import LivenessTerms
 from mpc_smg.ocp import HARD_MARGIN
 
@@ -297,9 +297,8 @@ class LiveNetController:
             raise RuntimeError(f"{self.name}: act() before reset()")
         z, terms = self.extractor(obs, self.u_prev)
         out = self.policy.step(z, terms)
-        caps = self.extractor.caps
-        if out.u[0] != 0.0 and not self._braking_line_clear(obs.state, out.u, caps):
-            out = self._braking_line_kept(obs.state, terms, out, caps)
+        if not self._braking_line_clear(obs, out.u):
+            out = self._braking_line_kept(obs, terms, out)
         u = out.u
         if not all(math.isfinite(x) for x in u.tolist()):  # never with a valid model
             u = braking_control(float(obs.state[3]), self.setup.dt, self.setup.limits.a_max)
@@ -309,19 +308,24 @@ class LiveNetController:
                                   "liveness_rows": float(len(terms.liveness))}
         return u, StepInfo(out.fallback, out.status, 0, extras)
 
-    def _braking_line_clear(self, state: np.ndarray, u: np.ndarray, caps: Capsules) -> bool:
-        """:func:`mpc_smg.safety_filter.braking_line_clear` of the next state, exact: the
-        braking distance fits in the free distance along the next heading."""
-        dt = self.setup.dt
-        px, py, theta, v = (float(x) for x in state)
-        theta_next, v_next = theta + float(u[0]) * dt, max(v + float(u[1]) * dt, 0.0)
-        origin = np.array([px + v * math.cos(theta) * dt, py + v * math.sin(theta) * dt])
-        heading = np.array([math.cos(theta_next), math.sin(theta_next)])
-        free = ray_free_distance(origin, heading, self.setup.radius + HARD_MARGIN, caps)
-        return braking_distance(v_next, dt, self.setup.limits.a_max) <= free
+    def _braking_line_clear(self, obs: Observation, u: np.ndarray) -> bool:
+        """:func:`mpc_smg.safety_filter.braking_line_clear` of the next state, exact: its
+        braking distance fits in the free distance along its heading, past every wall, every
+        stopped robot and the stopping point of every leader
+        (:func:`mpc_smg.cbf_qp.free_distance_ahead` with ``brake``), whatever the model's
+        feature flags."""
+        assert self.extractor is not None
+        dt, a_max = self.setup.dt, self.setup.limits.a_max
+        px, py, theta, v = (float(x) for x in obs.state)
+        v_next = max(v + float(u[1]) * dt, 0.0)
+        after = np.array([px + v * math.cos(theta) * dt, py + v * math.sin(theta) * dt,
+                          theta + float(u[0]) * dt, v_next])
+        free = free_distance_ahead(after, self.setup.radius + HARD_MARGIN, self.extractor.caps,
+                                   obs.others, self.policy.model.features.v_floor, (dt, a_max))
+        return braking_distance(v_next, dt, a_max) <= free
 
-    def _braking_line_kept(self, state: np.ndarray, terms: StepTerms, blocked: PolicyOutput,
-                           caps: Capsules) -> PolicyOutput:
+    def _braking_line_kept(self, obs: Observation, terms: StepTerms, blocked: PolicyOutput
+                           ) -> PolicyOutput:
         """The QP step again (same network outputs), with the turn held (``omega = 0``) or at
         the lowest next speed (a turn on the spot when the robot is slow): of those whose next
         braking line is clear, the one closest to the blocked answer, in actuator-limit units."""
@@ -333,7 +337,7 @@ class LiveNetController:
                     (lb.copy(), np.array([ub[0], lb[1]]))):
             out = self.policy.qp_step(blocked.u_ref, blocked.p,
                                       dataclasses.replace(terms, bounds=box))
-            if out.fallback == Fallback.BRAKE or not self._braking_line_clear(state, out.u, caps):
+            if out.fallback == Fallback.BRAKE or not self._braking_line_clear(obs, out.u):
                 continue
             distance = float(np.sum(((out.u - blocked.u) / scale) ** 2))
             if distance < best_distance:

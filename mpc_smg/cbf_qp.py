@@ -31,6 +31,7 @@ from mpc_smg.liveness import LivenessTerms
 from mpc_smg.scenario import Limits
 
 __all__ = [
+    "FOLLOW_COS",
     "build_cbf_qp",
     "control_bounds",
     "free_distance_ahead",
@@ -53,21 +54,41 @@ def control_bounds(v: float, dt: float, limits: Limits, free_distance: float = m
     return np.array([-limits.omega_max, a_lo]), np.array([limits.omega_max, a_hi])
 
 
+FOLLOW_COS = 0.5
+"""A moving robot counts as a leader for :func:`free_distance_ahead` when its heading is within
+60 degrees of this robot's (cosine at least this)."""
+
+
 def free_distance_ahead(state: np.ndarray, radius: float, caps: Capsules, others: np.ndarray,
-                        v_stopped: float) -> float:
-    """How far the robot can drive along its heading before it touches a static capsule or a
-    stopped robot.
+                        v_stopped: float, brake: tuple[float, float] | None = None) -> float:
+    """How far the robot can drive along its heading before it touches a static capsule, a
+    stopped robot or (with ``brake = (dt, a_max)``) where a leader would stop.
 
     ``others``: rows ``(x, y, theta, v, r)``; those with ``v <= v_stopped`` count as discs where
-    they stand (a robot parked at its goal, or waiting). Moving robots are left to the HOCBF and
-    liveness rows: counting them too (at the point where each would stop if it braked now) made
-    a follower keep a braking distance behind its leader and cost 2-4 s in the doorway.
+    they stand (a robot parked at its goal, or waiting). With ``brake``, a moving robot that heads
+    the same way (:data:`FOLLOW_COS`) and is ahead of this one counts as a disc at the nearest point it can stop at: full
+    braking at ``a_max`` (the robots share their limits) covers at least ``v^2 / (2 a_max) +
+    v dt / 2`` under forward Euler (:func:`mpc_smg.dynamics.braking_distance` is the upper bound).
+    A follower that keeps this distance free can stop behind its leader whatever the leader does;
+    without it, a follower closing in on a slower leader met the robot HOCBF rows only when they
+    were already infeasible (their continuous-time condition is checked every 0.2 s).
+    Other moving robots (crossing, oncoming) are left to the HOCBF and liveness rows: counting
+    them too made a robot keep a braking distance to robots that would be gone by the time it got
+    there, and cost the doorway 2-4 s.
     """
-    heading = np.array([math.cos(state[2]), math.sin(state[2])])
-    rows = np.asarray(others, dtype=float).reshape(-1, 5).tolist()
-    stopped = [(x, y, r) for x, y, _, v, r in rows if v <= v_stopped]
-    return ray_free_distance(state[:2], heading, radius, caps,
-                             np.array(stopped) if stopped else None)
+    px, py = float(state[0]), float(state[1])
+    c, s = math.cos(state[2]), math.sin(state[2])
+    discs = []
+    for x, y, th, v, r in np.asarray(others, dtype=float).reshape(-1, 5).tolist():
+        if v <= v_stopped:
+            discs.append((x, y, r))
+        elif (brake is not None and (x - px) * c + (y - py) * s > 0.0
+              and c * math.cos(th) + s * math.sin(th) >= FOLLOW_COS):
+            dt, a_max = brake
+            ahead = v * v / (2.0 * a_max) + 0.5 * v * dt
+            discs.append((x + ahead * math.cos(th), y + ahead * math.sin(th), r))
+    return ray_free_distance(state[:2], np.array([c, s]), radius, caps,
+                             np.array(discs) if discs else None)
 
 
 def free_distance_to_goal(state: np.ndarray, goal: np.ndarray, reach: float) -> float:

@@ -123,3 +123,40 @@ def test_the_goal_cap_stops_a_full_throttle_robot_abreast_of_its_goal(lateral: f
         assert x[0] <= goal[0] + 1e-9
     assert x[3] == pytest.approx(0.0, abs=1e-12)
     assert np.hypot(*(x[:2] - goal)) <= abs(lateral) + 0.05
+
+
+def test_free_distance_ahead_counts_a_leader_at_its_stopping_point() -> None:
+    empty = Capsules.empty()
+    state = np.array([0.0, 0.0, 0.0, 0.3])
+    dt, a_max, r = 0.2, 0.1, 0.1
+    leader = np.array([[1.0, 0.0, 0.2, 0.2, r]])  # ahead, 11 degrees off our heading
+    ahead = 0.2**2 / (2 * a_max) + 0.5 * 0.2 * dt
+    stop = np.array([1.0 + ahead * math.cos(0.2), ahead * math.sin(0.2)])
+    expected = ray_free_distance(state[:2], np.array([1.0, 0.0]), r, empty,
+                                 np.array([[*stop, r]]))
+    assert free_distance_ahead(state, r, empty, leader, 0.05, (dt, a_max)) == expected
+    assert free_distance_ahead(state, r, empty, leader, 0.05) == math.inf  # without brake
+    for other in ([-1.0, 0.0, 0.0, 0.2, r],      # behind us
+                  [1.0, 0.0, math.pi, 0.2, r],   # oncoming
+                  [1.0, 0.0, math.pi / 2, 0.2, r]):  # crossing
+        assert free_distance_ahead(state, r, empty, np.array([other]), 0.05,
+                                   (dt, a_max)) == math.inf
+
+
+@pytest.mark.parametrize("brake_at", [0, 3, 8])
+def test_a_follower_at_the_top_of_its_box_never_hits_its_leader(brake_at: int) -> None:
+    """Both at full speed 0.3 m apart; the leader brakes fully from step ``brake_at``, the
+    follower always drives at the largest acceleration its capped box allows."""
+    dt, r = 0.2, 0.1
+    leader = np.array([0.5, 0.0, 0.0, LIMITS.v_max])
+    follower = np.array([0.0, 0.0, 0.0, LIMITS.v_max])
+    for k in range(60):
+        free = free_distance_ahead(follower, r, Capsules.empty(), np.array([[*leader, r]]),
+                                   0.05, (dt, LIMITS.a_max))
+        _, ub = control_bounds(follower[3], dt, LIMITS, free)
+        a_lead = -LIMITS.a_max if k >= brake_at else 0.0
+        leader = euler_step(leader, np.array([0.0, a_lead]), dt)
+        follower = euler_step(follower, np.array([0.0, ub[1]]), dt)
+        leader[3], follower[3] = max(leader[3], 0.0), max(follower[3], 0.0)
+        assert leader[0] - follower[0] >= 2 * r - 1e-9
+    assert follower[3] == pytest.approx(0.0, abs=1e-12)

@@ -100,8 +100,9 @@ class _Reference:
         self.roles = {i: r for i, r in self.roles.items() if i in seen}
         caps = self.caps.subset(order) if K else Capsules.empty()
         terms = obstacle_barrier_terms(state, setup.radius, caps, chosen)
+        brake = (setup.dt, setup.limits.a_max) if spec.follow_cap else None
         free = (free_distance_ahead(state, setup.radius + HARD_MARGIN, self.caps, chosen,
-                                    spec.v_floor)
+                                    spec.v_floor, brake)
                 if spec.braking_cap else math.inf)
         if spec.goal_cap:
             free = min(free, free_distance_to_goal(
@@ -142,7 +143,7 @@ def _assert_same(a: StepTerms, b: StepTerms) -> None:
 @pytest.mark.parametrize("name", ["doorway-3", "intersection-4"])
 @pytest.mark.parametrize("flags", [False, True])
 def test_extractor_matches_the_plain_reference(name: str, flags: bool) -> None:
-    spec = FeatureSpec(skip_queues=flags, braking_cap=flags, goal_cap=flags)
+    spec = FeatureSpec(skip_queues=flags, braking_cap=flags, follow_cap=flags, goal_cap=flags)
     rng = np.random.default_rng(len(name) + flags)
     n_live = 0
     for setup in robot_setups(get_scenario(name))[:2]:

@@ -16,7 +16,7 @@ from distill.export import load_model
 from distill.features import FeatureExtractor, FeatureSpec, StepTerms, pad_terms, unpad_terms
 from distill.runtime import LiveNetController, Policy
 from mpc_smg.barriers import BarrierTerms
-from mpc_smg.controllers import Fallback, Observation
+from mpc_smg.controllers import Fallback, Observation, RobotSetup, StepInfo
 from mpc_smg.liveness import LivenessTerms
 from mpc_smg.scenarios import doorway
 from mpc_smg.sim import robot_setups, simulate
@@ -270,3 +270,57 @@ def test_a_reckless_network_never_touches_a_wall(tmp_path: Path, omega: float) -
     caps = robot_setups(scen)[0].obstacles
     clear = np.min(point_distances(r.states[..., :2].reshape(-1, 2), caps), axis=1) - 0.1
     assert 0.0 < clear.min() < 0.05  # it does drive up to a wall
+
+
+class _BrakingLeader:
+    """Drives at its start speed, then brakes fully from ``t_brake`` (a scripted robot)."""
+
+    name = "scripted"
+
+    def __init__(self, t_brake: float) -> None:
+        self.t_brake, self.t = t_brake, 0.0
+
+    def reset(self, setup: RobotSetup) -> None:
+        self.setup = setup
+
+    def act(self, obs: Observation) -> tuple[np.ndarray, StepInfo]:
+        self.t += self.setup.dt
+        a = -self.setup.limits.a_max if self.t > self.t_brake else 0.0
+        return np.array([0.0, a]), StepInfo(Fallback.NONE, "ok", 0, {})
+
+
+@pytest.mark.parametrize(("follow_cap", "guard"), [(True, True), (False, True), (False, False)])
+@pytest.mark.parametrize("t_brake", [0.0, 1.0])
+def test_a_reckless_follower_stops_behind_a_braking_leader(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, follow_cap: bool, guard: bool,
+        t_brake: float) -> None:
+    """Full throttle 0.3 m behind a leader that brakes: the follow cap in the box (or, in a
+    model without it, the braking-line guard) stops the follower behind it; with neither, it
+    rams the leader (the HOCBF rows, with penalties of 20 /s, act too late)."""
+    from dataclasses import replace
+
+    from _distill_models import random_arrays
+
+    from distill.export import save_model
+    from distill.qp_spec import QpSpec
+    from mpc_smg.scenario import scenario_from_dict
+
+    spec = replace(FeatureSpec(), follow_cap=follow_cap)
+    arrays = random_arrays(spec, 3, 0)
+    arrays["heads.W2"] = np.zeros_like(arrays["heads.W2"])
+    arrays["heads.b2"] = np.array([0.0, 1.0, 20.0, 20.0, 20.0, 20.0])
+    path = save_model(tmp_path / "reckless.npz", "livenet", arrays, spec, QpSpec(),
+                      ["ref", "obstacle", "liveness"], {"note": "reckless test model"})
+    scen = scenario_from_dict({"name": "queue", "duration": 10.0, "agents": [
+        {"start": {"x": 0.0, "y": 0.0, "v": 0.3}, "goal": [4.0, 0.0]},
+        {"start": {"x": 0.5, "y": 0.0, "v": 0.3}, "goal": [4.0, 0.5]}]})
+    if not guard:
+        monkeypatch.setattr(LiveNetController, "_braking_line_clear", lambda *_: True)
+    r = simulate(scen, [LiveNetController(model=load_model(path)), _BrakingLeader(t_brake)],
+                 stop_when_done=False)
+    gap = np.linalg.norm(r.states[:, 1, :2] - r.states[:, 0, :2], axis=1) - 0.2
+    if not guard:
+        assert gap.min() < 0.0
+        return
+    assert gap.min() > 0.0
+    assert r.states[-1, 1, 3] == 0.0 and r.states[-1, 0, 3] < 1e-9  # both stopped
