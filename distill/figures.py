@@ -1,10 +1,11 @@
 """Figures and numbers of docs/distillation.md: training curves and closed-loop runs.
 
 ``python -m distill.figures MODEL [MODEL ...] --out docs/figures`` writes, per model,
-``<kind>_training.png`` (train / validation MSE per epoch, from the file's metadata) and
-``<kind>_<scenario>_trajectories.png`` / ``..._speeds.png`` for the doorway, the intersection,
-doorway-3 and intersection-4 (matplotlib's Agg canvas; no pyplot), and prints a Markdown table of
-the closed-loop results (those four scenarios and the doorway-28 and intersection-9 suites).
+``distill_<kind>_training.png`` (train / validation MSE per epoch, from the file's metadata) and
+``distill_<kind>_<scenario>_trajectories.png`` / ``..._speeds.png`` for the doorway, the
+intersection, doorway-3 and intersection-4 (matplotlib's Agg canvas; no pyplot), and prints a
+Markdown table of the closed-loop results (those four scenarios and the doorway-28 and
+intersection-9 suites).
 
 ``python -m distill.figures MODEL [MODEL ...] --validation 40`` instead counts the closed-loop
 outcomes of each model on 40 fresh perturbations (:func:`closed_loop_validation`): how the
@@ -64,13 +65,14 @@ def plot_training(model: ModelFile, path: Path) -> Path:
 def write_figures(model_path: Path, out: Path) -> list[Path]:
     model = load_model(model_path)
     out.mkdir(parents=True, exist_ok=True)
-    paths = [plot_training(model, out / f"{model.kind}_training.png")]
+    paths = [plot_training(model, out / f"distill_{model.kind}_training.png")]
     ctrl = LiveNetController if model.kind == "livenet" else BarrierNetController
     for name in SCENARIOS:
         scen = get_scenario(name)
         rollout = simulate(scen, [ctrl(model=model) for _ in scen.agents])
-        paths.append(plot_trajectories(rollout, out / f"{model.kind}_{name}_trajectories.png"))
-        paths.append(plot_speed_profiles(rollout, out / f"{model.kind}_{name}_speeds.png"))
+        stem = f"distill_{model.kind}_{name}"
+        paths.append(plot_trajectories(rollout, out / f"{stem}_trajectories.png"))
+        paths.append(plot_speed_profiles(rollout, out / f"{stem}_speeds.png"))
     return paths
 
 

@@ -30,16 +30,17 @@ The bare ``u_ref`` is never returned (the released code does, and loses the guar
 Braking-line guard (:meth:`LiveNetController.act`, outside the learned QP). The braking cap in the
 box keeps the braking line along the *current* heading clear; a turn can still point the next
 state's braking line into a wall (a yielding robot creeping beside a door edge while it turns
-towards the door) or into a robot parked at its goal. The controller therefore keeps the
-expert's invariant: the state the control leads to must have a braking line clear of every wall,
-every stopped robot and every leader's stopping point by the experts' 1 mm ``HARD_MARGIN`` (the
-test of :func:`mpc_smg.safety_filter.braking_line_clear`, here exact: the braking distance against
-:func:`mpc_smg.cbf_qp.free_distance_ahead`), whatever the model's feature flags. If it has not, the QP step runs again twice, on the
-same network outputs: with the turn rate pinned to 0 (where the cap guarantees the invariant) and
-with the acceleration pinned to its lowest value (a slow robot then turns on the spot, with an
-empty braking line); of the answers that keep the invariant, the one closest to the blocked control
-is applied (``Fallback.SAFETY_FILTER``, status ``braking line kept``, or that step's own fallback
-if worse); if neither does, the robot brakes (``Fallback.BRAKE``, status ``braking line blocked``).
+towards the door) or into a robot parked at its goal. The controller therefore keeps the expert's
+invariant: the state the control leads to must have a braking line clear of every wall, every
+stopped robot and every leader's stopping point by the experts' 1 mm ``HARD_MARGIN`` (the test of
+:func:`mpc_smg.safety_filter.braking_line_clear`, here exact: the braking distance against
+:func:`mpc_smg.cbf_qp.free_distance_ahead`), whatever the model's feature flags. If it has not, the
+QP step runs again twice, on the same network outputs: with the turn rate pinned to 0 (where the cap
+guarantees the invariant) and with the acceleration pinned to its lowest value (a slow robot then
+turns on the spot, with an empty braking line); of the answers that keep the invariant, the one
+closest to the blocked control is applied (``Fallback.SAFETY_FILTER``, status ``braking line kept``,
+or that step's own fallback if worse); if neither does, the robot brakes (``Fallback.BRAKE``, status
+``braking line blocked``).
 
 This module imports no deep-learning framework (a test runs it with ``import torch`` blocked).
 """

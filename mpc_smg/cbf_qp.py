@@ -66,15 +66,15 @@ def free_distance_ahead(state: np.ndarray, radius: float, caps: Capsules, others
 
     ``others``: rows ``(x, y, theta, v, r)``; those with ``v <= v_stopped`` count as discs where
     they stand (a robot parked at its goal, or waiting). With ``brake``, a moving robot that heads
-    the same way (:data:`FOLLOW_COS`) and is ahead of this one counts as a disc at the nearest point it can stop at: full
-    braking at ``a_max`` (the robots share their limits) covers at least ``v^2 / (2 a_max) +
-    v dt / 2`` under forward Euler (:func:`mpc_smg.dynamics.braking_distance` is the upper bound).
-    A follower that keeps this distance free can stop behind its leader whatever the leader does;
-    without it, a follower closing in on a slower leader met the robot HOCBF rows only when they
-    were already infeasible (their continuous-time condition is checked every 0.2 s).
-    Other moving robots (crossing, oncoming) are left to the HOCBF and liveness rows: counting
-    them too made a robot keep a braking distance to robots that would be gone by the time it got
-    there, and cost the doorway 2-4 s.
+    the same way (:data:`FOLLOW_COS`) and is ahead of this one counts as a disc at the nearest point
+    it can stop at: full braking at ``a_max`` (the robots share their limits) covers at least ``v^2
+    / (2 a_max) + v dt / 2`` under forward Euler (:func:`mpc_smg.dynamics.braking_distance` is the
+    upper bound). A follower that keeps this distance free can stop behind its leader whatever the
+    leader does; without it, a follower closing in on a slower leader met the robot HOCBF rows only
+    when they were already infeasible (their continuous-time condition is checked every 0.2 s).
+    Other moving robots (crossing, oncoming) are left to the HOCBF and liveness rows: counting them
+    too made a robot keep a braking distance to robots that would be gone by the time it got there,
+    and cost the doorway 2-4 s.
     """
     px, py = float(state[0]), float(state[1])
     c, s = math.cos(state[2]), math.sin(state[2])
