@@ -34,13 +34,14 @@ towards the door) or into a robot parked at its goal. The controller therefore k
 invariant: the state the control leads to must have a braking line clear of every wall, every
 stopped robot and every leader's stopping point by the experts' 1 mm ``HARD_MARGIN`` (the test of
 :func:`mpc_smg.safety_filter.braking_line_clear`, here exact: the braking distance against
-:func:`mpc_smg.cbf_qp.free_distance_ahead`), whatever the model's feature flags. If it has not, the
-QP step runs again twice, on the same network outputs: with the turn rate pinned to 0 (where the cap
-guarantees the invariant) and with the acceleration pinned to its lowest value (a slow robot then
-turns on the spot, with an empty braking line); of the answers that keep the invariant, the one
-closest to the blocked control is applied (``Fallback.SAFETY_FILTER``, status ``braking line kept``,
-or that step's own fallback if worse); if neither does, the robot brakes (``Fallback.BRAKE``, status
-``braking line blocked``).
+:func:`mpc_smg.cbf_qp.free_distance_ahead`), whatever the model's feature flags, and braking paths
+clear of the robots ahead (:func:`mpc_smg.cbf_qp.braking_paths_clear`: both braking from the next
+step, whatever the other does now, never touch). If it has not, the QP step runs again twice, on the
+same network outputs: with the turn rate pinned to 0 (where the cap guarantees the invariant) and
+with the acceleration pinned to its lowest value (a slow robot then turns on the spot, with an empty
+braking line); of the answers that keep the invariant, the one closest to the blocked control is
+applied (``Fallback.SAFETY_FILTER``, status ``braking line kept``, or that step's own fallback if
+worse); if neither does, the robot brakes (``Fallback.BRAKE``, status ``braking line blocked``).
 
 This module imports no deep-learning framework (a test runs it with ``import torch`` blocked).
 """
@@ -61,7 +62,13 @@ from distill.errors import ModelFileError
 from distill.export import ModelFile, load_model
 from distill.features import FeatureExtractor, StepTerms
 from distill.qp_spec import liveness_row_terms, saturate_rows
-from mpc_smg.cbf_qp import build_cbf_qp, free_distance_ahead, liveness_rows, solve_cbf_qp
+from mpc_smg.cbf_qp import (
+    braking_paths_clear,
+    build_cbf_qp,
+    free_distance_ahead,
+    liveness_rows,
+    solve_cbf_qp,
+)
 from mpc_smg.controllers.base import Fallback, Observation, RobotSetup, StepInfo
 from mpc_smg.dynamics import braking_control, braking_distance
 from mpc_smg.errors import ParamsError
@@ -321,9 +328,12 @@ class LiveNetController:
         v_next = max(v + float(u[1]) * dt, 0.0)
         after = np.array([px + v * math.cos(theta) * dt, py + v * math.sin(theta) * dt,
                           theta + float(u[0]) * dt, v_next])
-        free = free_distance_ahead(after, self.setup.radius + HARD_MARGIN, self.extractor.caps,
-                                   obs.others, self.policy.model.features.v_floor, (dt, a_max))
-        return braking_distance(v_next, dt, a_max) <= free
+        radius = self.setup.radius + HARD_MARGIN
+        free = free_distance_ahead(after, radius, self.extractor.caps, obs.others,
+                                   self.policy.model.features.v_floor, (dt, a_max))
+        return (braking_distance(v_next, dt, a_max) <= free
+                and braking_paths_clear(obs.state, u, radius, obs.others, dt,
+                                        self.setup.limits))
 
     def _braking_line_kept(self, obs: Observation, terms: StepTerms, blocked: PolicyOutput
                            ) -> PolicyOutput:

@@ -16,6 +16,7 @@ any back-end.
 
 from __future__ import annotations
 
+import itertools
 import math
 import warnings
 from collections.abc import Sequence
@@ -32,6 +33,7 @@ from mpc_smg.scenario import Limits
 
 __all__ = [
     "FOLLOW_COS",
+    "braking_paths_clear",
     "build_cbf_qp",
     "control_bounds",
     "free_distance_ahead",
@@ -89,6 +91,53 @@ def free_distance_ahead(state: np.ndarray, radius: float, caps: Capsules, others
             discs.append((x + ahead * math.cos(th), y + ahead * math.sin(th), r))
     return ray_free_distance(state[:2], np.array([c, s]), radius, caps,
                              np.array(discs) if discs else None)
+
+
+def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others: np.ndarray,
+                        dt: float, limits: Limits) -> bool:
+    """Whether this robot, applying ``u`` now and braking fully from the next step, stays clear
+    of every other robot ahead of it (centre in front of its heading's normal) that does the
+    same with any control this step: its next speed is not known, so the three speeds
+    ``v - a_max dt``, ``v`` and ``v + a_max dt`` (within ``[0, v_max]``) are tried. Both move
+    along their headings, the robots share their limits, and a robot behind is left out (for a
+    leader, braking only makes a follower's task harder).
+
+    Within a step every robot moves along a straight line at a constant speed (forward Euler),
+    so a pair's closest approach in each step is exact. When every robot keeps this for its own
+    control, braking from the next state is safe whatever the others do this step, so a robot
+    that finds no safe control can still brake: the induction the HOCBF rows, checked every
+    0.2 s, do not give robots that cross at an angle (the follow cap of
+    :func:`free_distance_ahead` covers only leaders).
+    """
+    px, py, th, v = (float(x) for x in state)
+    c, s = math.cos(th), math.sin(th)
+    c_next, s_next = math.cos(th + float(u[0]) * dt), math.sin(th + float(u[0]) * dt)
+    v_next = min(max(v + float(u[1]) * dt, 0.0), limits.v_max)
+    step = limits.a_max * dt
+    for x, y, th_j, v_j, r_j in np.asarray(others, dtype=float).reshape(-1, 5).tolist():
+        if (x - px) * c + (y - py) * s <= 0.0:
+            continue
+        jc, js = math.cos(th_j), math.sin(th_j)
+        reach = radius + r_j
+        for vj_next in {max(v_j - step, 0.0), v_j, min(v_j + step, limits.v_max)}:
+            ex, ey, ec, es, ev = px, py, c, s, max(v, 0.0)
+            jx, jy, jv = x, y, max(v_j, 0.0)
+            for k in itertools.count():  # ends: both speeds fall by a_max dt a step
+                dx, dy = jx - ex, jy - ey
+                wx, wy = jv * jc - ev * ec, jv * js - ev * es
+                w2 = wx * wx + wy * wy
+                t = min(max(-(dx * wx + dy * wy) / w2, 0.0), dt) if w2 > 0.0 else 0.0
+                if (dx + wx * t) ** 2 + (dy + wy * t) ** 2 < reach * reach:
+                    return False
+                if k > 0 and ev <= 0.0 and jv <= 0.0:
+                    break
+                ex, ey = ex + ev * ec * dt, ey + ev * es * dt
+                jx, jy = jx + jv * jc * dt, jy + jv * js * dt
+                if k == 0:
+                    ec, es, ev, jv = c_next, s_next, v_next, vj_next
+                else:
+                    ev, jv = max(ev - step, 0.0), max(jv - step, 0.0)
+    return True
 
 
 def free_distance_to_goal(state: np.ndarray, goal: np.ndarray, reach: float) -> float:

@@ -9,7 +9,12 @@ import math
 import numpy as np
 import pytest
 
-from mpc_smg.cbf_qp import control_bounds, free_distance_ahead, free_distance_to_goal
+from mpc_smg.cbf_qp import (
+    braking_paths_clear,
+    control_bounds,
+    free_distance_ahead,
+    free_distance_to_goal,
+)
 from mpc_smg.dynamics import braking_control, braking_speed_cap, euler_step
 from mpc_smg.geometry import Capsules, point_distances, ray_free_distance
 from mpc_smg.scenario import Limits
@@ -160,3 +165,49 @@ def test_a_follower_at_the_top_of_its_box_never_hits_its_leader(brake_at: int) -
         leader[3], follower[3] = max(leader[3], 0.0), max(follower[3], 0.0)
         assert leader[0] - follower[0] >= 2 * r - 1e-9
     assert follower[3] == pytest.approx(0.0, abs=1e-12)
+
+
+def _robot(x: float, y: float, theta: float, v: float, r: float = 0.1) -> list[float]:
+    return [x, y, theta, v, r]
+
+
+def test_braking_paths_clear_cases() -> None:
+    lim, dt, r = LIMITS, 0.2, 0.1
+    ego = np.array([-1.0, 0.0, 0.0, 0.3])
+    coast = np.array([0.0, 0.0])
+    crossing_far = np.array([_robot(0.0, -1.5, math.pi / 2, 0.1)])
+    crossing_near = np.array([_robot(0.0, -0.6, math.pi / 2, 0.3)])
+    assert braking_paths_clear(ego, coast, r, crossing_far, dt, lim)
+    near = np.array([-0.6, 0.0, 0.0, 0.3])  # both would stop ~0.09 m short of the crossing
+    assert not braking_paths_clear(near, coast, r, crossing_near, dt, lim)
+    assert braking_paths_clear(ego, coast, r, crossing_near, dt, lim)  # both stop far apart
+    behind = np.array([_robot(-1.3, 0.0, 0.0, 0.3)])
+    assert braking_paths_clear(ego, coast, r, behind, dt, lim)  # a follower is its own task
+    parked = np.array([_robot(-0.5, 0.0, 0.0, 0.0)])  # 0.3 m ahead; braking takes 0.51 m
+    assert not braking_paths_clear(ego, coast, r, parked, dt, lim)
+    assert braking_paths_clear(np.array([-1.0, 0.0, 0.0, 0.0]), coast, r, parked, dt, lim)
+
+
+def test_robots_that_keep_their_braking_paths_clear_never_collide() -> None:
+    """Two robots crossing at right angles, each at full throttle whenever its braking paths
+    stay clear and braking otherwise, from random starts that are safe to brake from: no
+    contact, whatever the speeds (the induction of :func:`braking_paths_clear`)."""
+    rng = np.random.default_rng(3)
+    dt, r, tried = 0.2, 0.1, 0
+    accelerate, brake = np.array([0.0, LIMITS.a_max]), np.array([0.0, -LIMITS.a_max])
+    while tried < 150:
+        x = np.array([[-rng.uniform(0.3, 1.5), rng.normal(0.0, 0.05), 0.0,
+                       rng.uniform(0.0, LIMITS.v_max)],
+                      [rng.normal(0.0, 0.05), -rng.uniform(0.3, 1.5), math.pi / 2,
+                       rng.uniform(0.0, LIMITS.v_max)]])
+        rows = [np.array([[*x[1 - i], r]]) for i in range(2)]
+        if not all(braking_paths_clear(x[i], brake, r, rows[i], dt, LIMITS) for i in range(2)):
+            continue  # already too late to brake
+        tried += 1
+        for _ in range(40):
+            u = [accelerate if braking_paths_clear(x[i], accelerate, r,
+                                                   np.array([[*x[1 - i], r]]), dt, LIMITS)
+                 else brake for i in range(2)]
+            x = euler_step(x, np.array(u), dt)
+            x[:, 3] = np.clip(x[:, 3], 0.0, LIMITS.v_max)
+            assert np.linalg.norm(x[0, :2] - x[1, :2]) >= 2 * r
