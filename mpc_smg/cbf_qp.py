@@ -26,7 +26,7 @@ import numpy as np
 import qpsolvers
 
 from mpc_smg.barriers import BarrierTerms, hocbf_rows
-from mpc_smg.dynamics import braking_speed_cap
+from mpc_smg.dynamics import braking_distance, braking_speed_cap
 from mpc_smg.geometry import Capsules, ray_free_distance
 from mpc_smg.liveness import LivenessTerms
 from mpc_smg.scenario import Limits
@@ -117,9 +117,14 @@ def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others:
     for x, y, th_j, v_j, r_j in np.asarray(others, dtype=float).reshape(-1, 5).tolist():
         if (x - px) * c + (y - py) * s <= 0.0:
             continue
-        jc, js = math.cos(th_j), math.sin(th_j)
         reach = radius + r_j
-        for vj_next in {max(v_j - step, 0.0), v_j, min(v_j + step, limits.v_max)}:
+        v_j_top = min(v_j + step, limits.v_max)
+        travel = (max(v, 0.0) * dt + braking_distance(v_next, dt, limits.a_max)
+                  + max(v_j, 0.0) * dt + braking_distance(v_j_top, dt, limits.a_max))
+        if math.hypot(x - px, y - py) >= reach + travel:
+            continue  # too far apart to meet before both have stopped
+        jc, js = math.cos(th_j), math.sin(th_j)
+        for vj_next in {max(v_j - step, 0.0), v_j, v_j_top}:
             ex, ey, ec, es, ev = px, py, c, s, max(v, 0.0)
             jx, jy, jv = x, y, max(v_j, 0.0)
             for k in itertools.count():  # ends: both speeds fall by a_max dt a step
