@@ -36,11 +36,11 @@ stopped robot and every leader's stopping point by the experts' 1 mm ``HARD_MARG
 :func:`mpc_smg.safety_filter.braking_line_clear`, here exact: the braking distance against
 :func:`mpc_smg.cbf_qp.free_distance_ahead`), whatever the model's feature flags, and braking paths
 clear of the robots ahead (:func:`mpc_smg.cbf_qp.braking_paths_clear`: both braking from the next
-step, whatever the other does now, never touch). If it has not, the QP step runs again twice, on the
-same network outputs: with the turn rate pinned to 0 (where the cap guarantees the invariant) and
-with the acceleration pinned to its lowest value (a slow robot then turns on the spot, with an empty
-braking line); of the answers that keep the invariant, the one closest to the blocked control is
-applied (``Fallback.SAFETY_FILTER``, status ``braking line kept``, or that step's own fallback if
+step, for three next speeds of the other, never touch). If it has not, the QP step runs again twice,
+on the same network outputs: with the turn rate pinned to 0 (where the cap guarantees the invariant)
+and with the acceleration pinned to its lowest value (a slow robot then turns on the spot, with an
+empty braking line); of the answers that keep the invariant, the one closest to the blocked control
+is applied (``Fallback.SAFETY_FILTER``, status ``braking line kept``, or that step's own fallback if
 worse); if neither does, the robot brakes (``Fallback.BRAKE``, status ``braking line blocked``).
 
 This module imports no deep-learning framework (a test runs it with ``import torch`` blocked).

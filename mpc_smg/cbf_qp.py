@@ -97,14 +97,15 @@ def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others:
                         dt: float, limits: Limits) -> bool:
     """Whether this robot, applying ``u`` now and braking fully from the next step, stays clear
     of every other robot ahead of it (centre in front of its heading's normal) that does the
-    same with any control this step: its next speed is not known, so the three speeds
-    ``v - a_max dt``, ``v`` and ``v + a_max dt`` (within ``[0, v_max]``) are tried. Both move
+    same after its own control this step: that control does not move it this step (forward
+    Euler), and its next speed is tried at ``v - a_max dt``, ``v`` and ``v + a_max dt`` (within
+    ``[0, v_max]``; samples of the range, and its turn is not modelled). Both move
     along their headings, the robots share their limits, and a robot behind is left out (for a
     leader, braking only makes a follower's task harder).
 
     Within a step every robot moves along a straight line at a constant speed (forward Euler),
     so a pair's closest approach in each step is exact. When every robot keeps this for its own
-    control, braking from the next state is safe whatever the others do this step, so a robot
+    control, braking from the next state is safe for those actions of the others, so a robot
     that finds no safe control can still brake: the induction the HOCBF rows, checked every
     0.2 s, do not give robots that cross at an angle (the follow cap of
     :func:`free_distance_ahead` covers only leaders).
