@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from distill.dataset import generate, make_tasks
+from distill.export import load_model
 from distill.features import FeatureSpec
 
 __all__ = ["Recipe", "retrain"]
@@ -70,14 +71,15 @@ class Recipe:
 def record_data(work: Path, recipe: Recipe, scheduler: str | None, log: Log
                 ) -> list[Path]:
     """Step 1: the two datasets (a finished folder is only re-checked)."""
-    plan = [("main", dict(seed=0, random=recipe.main_episodes, exclude_suite="doorway-28"))]
+    plan: list[tuple[str, dict[str, Any]]] = [
+        ("main", {"seed": 0, "random": recipe.main_episodes, "exclude_suite": "doorway-28"})]
     if recipe.multi_episodes:
-        plan.append(("multi", dict(seed=1, random=recipe.multi_episodes,
-                                   families=("doorway3", "intersection4"))))
+        plan.append(("multi", {"seed": 1, "random": recipe.multi_episodes,
+                               "families": ("doorway3", "intersection4")}))
     folders = []
     for name, kwargs in plan:
         folder = work / "data" / name
-        tasks = make_tasks(folder, FeatureSpec(), **kwargs)  # type: ignore[arg-type]
+        tasks = make_tasks(folder, FeatureSpec(), **kwargs)
 
         def progress(done: int, total: int, _: dict[str, Any], name: str = name) -> None:
             if done == total or done % 20 == 0:
@@ -108,16 +110,32 @@ def _train_one(data: list[Path], out: Path, kind: str, seed: int, epochs: int,
             "seconds": result.seconds}
 
 
+def _made_by(path: Path, data: list[Path], kind: str, seed: int, recipe: Recipe) -> bool:
+    """Whether a finished model file was trained by this recipe on these data folders."""
+    training = load_model(path).training
+    config = training.get("config", {})
+    return (config.get("model") == kind and config.get("seed") == seed
+            and config.get("epochs") == recipe.epochs
+            and config.get("batch_size") == recipe.batch_size
+            and training.get("dataset") == [str(d) for d in data])
+
+
 def train_candidates(data: list[Path], work: Path, recipe: Recipe, log: Log
                      ) -> dict[tuple[str, int], Path]:
     """Step 2: one model file per (kind, seed); finished files are kept, and an interrupted
     training resumes from its checkpoint."""
     candidates = {(k, s): work / "models" / f"{k}-s{s}.npz"
                   for k in recipe.kinds for s in recipe.seeds}
-    todo = {key: path for key, path in candidates.items() if not path.is_file()}
+    todo = {}
     for (kind, seed), path in candidates.items():
-        if (kind, seed) not in todo:
+        if not path.is_file():
+            todo[(kind, seed)] = path
+        elif _made_by(path, data, kind, seed, recipe):
             log(f"{kind} seed {seed}: {path} exists, kept")
+        else:
+            log(f"{kind} seed {seed}: {path} was trained otherwise (data or settings), retrained")
+            path.unlink()
+            todo[(kind, seed)] = path
     if not todo:
         return candidates
     ctx = multiprocessing.get_context("spawn")

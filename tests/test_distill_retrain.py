@@ -4,6 +4,7 @@ and a rerun that keeps every finished piece."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -36,6 +37,11 @@ def test_retrain_chooses_by_validation_and_resumes(tmp_path: Path) -> None:
     assert [p.stat().st_mtime_ns for p in candidates] == stamps  # nothing retrained
     assert sum("exists, kept" in line for line in lines) == 2
     assert again["chosen"] == summary["chosen"]
+
+    lines.clear()  # another epoch budget: the candidates are stale and trained again
+    retrain(tmp_path / "work", tmp_path / "out", replace(recipe, epochs=2), log=lines.append)
+    assert sum("trained otherwise" in line for line in lines) == 2
+    assert [p.stat().st_mtime_ns for p in candidates] != stamps
 
 
 def test_recipe_rejects_bad_sizes() -> None:
