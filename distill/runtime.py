@@ -287,8 +287,8 @@ class LiveNetController:
             path = self.params.model or default_model_path(self.params.kind)
             if self.params.model is None and not Path(path).is_file():
                 raise ModelFileError(
-                    f"{path}: the shipped {self.params.kind} model is missing; retrain it with "
-                    f"the command in docs/distillation.md or pass a model file")
+                    f"{path}: the shipped {self.params.kind} model is missing; rebuild it with "
+                    f"`smg retrain` (docs/distillation.md) or pass a model file")
             model = get_model(path)
         if model.kind != self.params.kind:
             raise ModelFileError(f"{model.path}: a {model.kind} model, not {self.params.kind}")
