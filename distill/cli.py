@@ -184,7 +184,12 @@ def register(app: typer.Typer) -> None:
             err_console.print(f"[{time.perf_counter() - t0:7.0f} s] {line}")
 
         target = out if out is not None else default_model_path("livenet").parent
-        summary = retrain(work, target, recipe, scheduler=scheduler, log=log)
+        try:
+            summary = retrain(work, target, recipe, scheduler=scheduler, log=log)
+        except KeyboardInterrupt:
+            err_console.print(f"interrupted; finished work is kept in {work}: rerun the same "
+                              f"command to resume")
+            raise typer.Exit(130) from None
         for kind, c in summary["chosen"].items():
             console.print(f"{kind}: seed {c['seed']} -> {c['file']}")
         console.print(f"summary: {work / 'retrain.json'}")

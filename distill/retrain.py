@@ -25,9 +25,11 @@ import json
 import multiprocessing
 import os
 import shutil
+import signal
+import time
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, as_completed, wait
 from dataclasses import asdict, dataclass
+from multiprocessing.managers import SyncManager
 from pathlib import Path
 from typing import Any
 
@@ -93,10 +95,43 @@ def record_data(work: Path, recipe: Recipe, scheduler: str | None, log: Log
     return folders
 
 
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _in_processes(jobs: int, calls: dict[Any, tuple[Callable[..., Any], tuple[Any, ...]]],
+                  on_result: Callable[[Any, Any], None], log: Log) -> None:
+    """Run ``calls`` (key -> function and arguments; each function also gets an ``events``
+    queue to report progress on) in at most ``jobs`` spawned processes, passing each result to
+    ``on_result`` as it comes. The workers ignore Ctrl-C; on an interrupt of this process they
+    are stopped at once, which loses nothing finished: every call writes its output
+    atomically (a training also checkpoints every epoch)."""
+    ctx = multiprocessing.get_context("spawn")
+    manager = SyncManager(ctx=ctx)
+    manager.start(_ignore_sigint)
+    pool = ctx.Pool(min(jobs, len(calls)), initializer=_ignore_sigint)
+    try:
+        events = manager.Queue()
+        pending = {key: pool.apply_async(fn, (*args, events)) for key, (fn, args) in calls.items()}
+        while pending:
+            time.sleep(0.5)
+            while not events.empty():
+                log(events.get())
+            for key in [k for k, r in pending.items() if r.ready()]:
+                on_result(key, pending.pop(key).get())
+        pool.close()
+    except BaseException:
+        pool.terminate()
+        raise
+    finally:
+        pool.join()
+        manager.shutdown()
+
+
 def _train_one(data: list[Path], out: Path, kind: str, seed: int, epochs: int,
                batch_size: int, events: Any) -> dict[str, Any]:
     """One training in its own process (torch is imported here, not by the parent); each
-    finished epoch is reported on the ``events`` queue."""
+    finished epoch is reported on ``events``."""
     from distill.train import TrainConfig, train
 
     def progress(desc: str, done: int, total: int) -> None:
@@ -136,31 +171,22 @@ def train_candidates(data: list[Path], work: Path, recipe: Recipe, log: Log
             log(f"{kind} seed {seed}: {path} was trained otherwise (data or settings), retrained")
             path.unlink()
             todo[(kind, seed)] = path
-    if not todo:
-        return candidates
-    ctx = multiprocessing.get_context("spawn")
-    with ctx.Manager() as manager, ProcessPoolExecutor(min(recipe.jobs, len(todo)),
-                                                       mp_context=ctx) as pool:
-        events = manager.Queue()
-        futures = {pool.submit(_train_one, data, path, kind, seed, recipe.epochs,
-                               recipe.batch_size, events): (kind, seed)
-                   for (kind, seed), path in todo.items()}
-        pending = set(futures)
-        while pending:
-            finished, pending = wait(pending, timeout=2.0, return_when=FIRST_COMPLETED)
-            while not events.empty():
-                log(events.get())
-            for fut in finished:
-                kind, seed = futures[fut]
-                r = fut.result()
-                log(f"{kind} seed {seed}: best epoch {r['best_epoch']}, validation MSE "
-                    f"{r['val_mse']:.4g}, {r['seconds']:.0f} s")
+
+    def done(key: tuple[str, int], r: dict[str, Any]) -> None:
+        log(f"{key[0]} seed {key[1]}: best epoch {r['best_epoch']}, validation MSE "
+            f"{r['val_mse']:.4g}, {r['seconds']:.0f} s")
+
+    if todo:
+        _in_processes(recipe.jobs, {(kind, seed): (_train_one, (data, path, kind, seed,
+                                                                recipe.epochs, recipe.batch_size))
+                                    for (kind, seed), path in todo.items()}, done, log)
     return candidates
 
 
-def _validate_one(path: Path, n: int) -> dict[str, int]:
+def _validate_one(path: Path, n: int, events: Any) -> dict[str, int]:
     from distill.figures import closed_loop_validation
 
+    events.put(f"{path.name}: driving {n} validation perturbations")
     counts = closed_loop_validation(path, n)
     return {f"{family}/{outcome}": v for (family, outcome), v in sorted(counts.items())}
 
@@ -174,14 +200,14 @@ def validate_candidates(candidates: dict[tuple[str, int], Path], work: Path, rec
                                         if cache_path.is_file() else {})
     stamp = {str(p): f"{p.stat().st_mtime_ns}:{recipe.validation}" for p in candidates.values()}
     todo = [p for p in candidates.values() if cache.get(str(p), {}).get("stamp") != stamp[str(p)]]
+
+    def done(p: Path, counts: dict[str, int]) -> None:
+        cache[str(p)] = {"stamp": stamp[str(p)], "counts": counts}
+        _atomic_write(cache_path, json.dumps(cache, indent=2, sort_keys=True))
+
     if todo:
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(min(recipe.jobs, len(todo)), mp_context=ctx) as pool:
-            futures = {pool.submit(_validate_one, p, recipe.validation): p for p in todo}
-            for fut in as_completed(futures):
-                p = futures[fut]
-                cache[str(p)] = {"stamp": stamp[str(p)], "counts": fut.result()}
-                _atomic_write(cache_path, json.dumps(cache, indent=2, sort_keys=True))
+        _in_processes(recipe.jobs, {p: (_validate_one, (p, recipe.validation)) for p in todo},
+                      done, log)
     for (kind, seed), p in candidates.items():
         counts = cache[str(p)]["counts"]
         log(f"{kind} seed {seed}: {_solved(counts)}/{recipe.validation} solved on the "
