@@ -173,11 +173,14 @@ def register(app: typer.Typer) -> None:
                                 f"extra") from exc
         try:
             seed_list = tuple(int(s) for s in seeds.split(",") if s.strip())
-            recipe = Recipe(main_episodes=main_episodes, multi_episodes=multi_episodes,
-                            seeds=seed_list, epochs=epochs, validation=validation,
-                            workers=workers, jobs=jobs)
-        except ValueError as exc:
-            raise typer.BadParameter(f"--seeds: {exc}") from exc
+        except ValueError:
+            raise TrainingError(f"--seeds: {seeds!r} is not a comma-separated list of "
+                                f"integers") from None
+        if not seed_list:
+            raise TrainingError("--seeds: give at least one seed")
+        recipe = Recipe(main_episodes=main_episodes, multi_episodes=multi_episodes,
+                        seeds=seed_list, epochs=epochs, validation=validation,
+                        workers=workers, jobs=jobs)
         t0 = time.perf_counter()
 
         def log(line: str) -> None:

@@ -86,3 +86,13 @@ def test_scenarios_lists_builtins():
     assert res.returncode == 0
     for name in ("doorway", "intersection", "doorway-3", "intersection-4", "doorway-28"):
         assert name in res.stdout
+
+
+@pytest.mark.parametrize("seeds", ["a,b", ","])
+def test_retrain_with_bad_seeds_exits_2_with_one_line_and_writes_nothing(tmp_path, seeds):
+    res = smg("retrain", "--seeds", seeds, "--work", str(tmp_path / "work"),
+              "--out", str(tmp_path / "out"))
+    assert res.returncode == 2
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: --seeds: "), res.stderr
+    assert list(tmp_path.iterdir()) == []
