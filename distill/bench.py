@@ -5,15 +5,17 @@ controller call (one robot, one step, wall clock, set-up excluded):
 
 * the expert (SMG-CBF) once per requested NLP back-end;
 * LiveNet / BarrierNet through qpsolvers (``piqp``, ``clarabel``): the whole ``act`` call;
-* a breakdown of LiveNet's median step: features and QP terms, forward pass, QP build
-  (:func:`mpc_smg.cbf_qp.build_cbf_qp`), QP solve; measured by replaying the episode's
-  observations through the same code with a clock between the stages;
+* a breakdown of LiveNet's median step: features and QP terms, forward pass, the first shield
+  stage's QP build (:meth:`distill.runtime.Policy.stage_qp`), its solve
+  (:func:`mpc_smg.safety.solve`: the exact verdict, then the back-end); measured by replaying
+  the episode's observations through the same code with a clock between the stages (the
+  invariant check and later stages are left out of the breakdown);
 * the same replay with PIQP's native API on a preallocated solver (the same
-  ``qpsolvers.Problem`` from ``build_cbf_qp``, padded to a fixed row count, ``update`` +
-  ``solve``): the "native" row. qpsolvers already hands the dense ``P`` of ``build_cbf_qp``
-  to PIQP's dense solver; what the native row skips is the solver object, its ``setup`` and
-  qpsolvers' bookkeeping, which every qpsolvers call repeats. (With the padding rows its
-  solutions differ from the runtime's by up to ~1e-6: a timing row, not a runtime path.)
+  ``qpsolvers.Problem``, padded to a fixed row count, ``update`` + ``solve``): the "native"
+  row. qpsolvers already hands the dense ``P`` to PIQP's dense solver; what the native row skips
+  is the solver object, its ``setup`` and qpsolvers' bookkeeping, which every qpsolvers call
+  repeats. (With the padding rows its solutions differ from the runtime's by up to ~1e-6: a
+  timing row, not a runtime path.)
 
 The ratio columns are the fastest expert back-end's figure over this row's: median wall time,
 and median CPU time per call. On a machine shared with other jobs the wall times include waiting
@@ -37,10 +39,11 @@ from distill.runtime import (
     LiveNetParams,
     Policy,
 )
-from mpc_smg.cbf_qp import build_cbf_qp, solve_cbf_qp
 from mpc_smg.controllers import make_controller
 from mpc_smg.controllers.base import Observation, RobotSetup, StepInfo
+from mpc_smg.geometry import merge_circle_chains
 from mpc_smg.metrics import compute_metrics
+from mpc_smg.safety import QP_SOLVER_OPTIONS, BrakingInvariant, solve
 from mpc_smg.scenario import Scenario
 from mpc_smg.sim import simulate
 from mpc_smg.solvers import backend_availability
@@ -143,7 +146,10 @@ def _stats(us: np.ndarray) -> tuple[float | None, float | None]:
 def _replay(policy: Policy, setup: RobotSetup, observations: list[Observation],
             native: NativePiqp | None) -> dict[str, list[float]]:
     """Time the stages of every step of one robot's episode."""
-    ext = FeatureExtractor(policy.model.features, setup)
+    invariant = BrakingInvariant.from_spec(setup.radius, merge_circle_chains(setup.obstacles),
+                                           setup.dt, setup.limits, policy.model.safety)
+    ext = FeatureExtractor(policy.model.features, setup, invariant)
+    first = policy.stages[0]
     u_prev = np.zeros(2)
     clock = time.perf_counter
     out: dict[str, list[float]] = {"features": [], "forward": [], "build": [], "solve": [],
@@ -154,18 +160,14 @@ def _replay(policy: Policy, setup: RobotSetup, observations: list[Observation],
         z, terms = ext(obs, u_prev)
         t1 = clock()
         u_ref, p = policy.outputs(z)
-        live = policy.liveness_rows(terms, p)
         t2 = clock()
-        problem = build_cbf_qp(u_ref, terms.obstacle, p[0], p[1], terms.bounds, live)
+        qp = policy.stage_qp(first, u_ref, p, terms)
         t3 = clock()
-        if native is not None:
-            u = native.solve(problem)
-        else:
-            u = solve_cbf_qp(problem, policy.qp_solver, **policy.options)
+        u = native.solve(qp.problem()) if native is not None else solve(qp, policy.qp_solver).u
         t4 = clock()
         out["cpu"].append((time.process_time() - c0) * 1e6)
-        if u is None:  # the fallback path is not part of the timed breakdown
-            u = policy.step(z, terms).u
+        if u is None:  # the later stages are not part of the timed breakdown
+            u = policy.shield(u_ref, p, terms, lambda _: True).u
         u_prev = u
         for k, dt in (("features", t1 - t0), ("forward", t2 - t1), ("build", t3 - t2),
                       ("solve", t4 - t3), ("total", t4 - t0)):
@@ -227,7 +229,8 @@ def bench_distilled(scenario: Scenario, kind: str = "livenet", model: Path | Non
     policy = first[0].inner.policy
     n_rows = policy.model.features.n_obstacle_rows + policy.model.features.n_robots
     for label, native in (("replay, piqp via qpsolvers", None),
-                          ("replay, piqp native API", NativePiqp(n_rows, policy.options))):
+                          ("replay, piqp native API",
+                           NativePiqp(n_rows, QP_SOLVER_OPTIONS["piqp"]))):
         stages: dict[str, list[float]] = {}
         for _ in range(repeats):
             for rec in first:

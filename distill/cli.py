@@ -19,6 +19,7 @@ def _command_line() -> str:
 
 def register(app: typer.Typer) -> None:
     """Add the distillation commands to the ``smg`` app (and its ``bench`` group)."""
+    from distill.qp_spec import QpSpec
     from mpc_smg.cli import bench_app, console, err_console, user_errors
 
     @app.command("dataset")
@@ -96,13 +97,10 @@ def register(app: typer.Typer) -> None:
         seed: Annotated[int, typer.Option(help="Seed of init, shuffling and split.")] = 0,
         threads: Annotated[int, typer.Option(min=1, help="Torch threads.")] = 2,
         penalty_floor: Annotated[float, typer.Option(
-            min=0.0, help="Lower bound of every CBF penalty.")] = 0.2,
+            min=0.0, help="Lower bound of every CBF penalty.")] = QpSpec.penalty_floor,
         penalty_max: Annotated[float, typer.Option(
             min=0.0, help="Upper bound of every CBF penalty (0: unbounded softplus).")] = 0.0,
         resume: Annotated[bool, typer.Option(help="Continue from OUT.ckpt.pt.")] = True,
-        saturate_liveness: Annotated[bool, typer.Option(
-            help="Clip liveness rows to what the actuator box allows (a no-op wherever the QP "
-                 "is feasible).")] = True,
     ) -> None:
         """Train LiveNet/BarrierNet through the QP layer and export the best epoch."""
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
@@ -117,8 +115,7 @@ def register(app: typer.Typer) -> None:
         config = TrainConfig(model=model, epochs=epochs, batch_size=batch_size, lr=lr,
                              patience=patience, seed=seed, threads=threads,
                              penalty_floor=penalty_floor,
-                             penalty_max=penalty_max if penalty_max > 0 else None,
-                             saturate_liveness=saturate_liveness)
+                             penalty_max=penalty_max if penalty_max > 0 else None)
         with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                       console=err_console, transient=True) as bar:
             task = bar.add_task("training", total=1)

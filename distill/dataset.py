@@ -73,7 +73,7 @@ class Recorder:
 
     def reset(self, setup: RobotSetup) -> None:
         self.expert.reset(setup)
-        self.extractor = FeatureExtractor(self.spec, setup)
+        self.extractor = FeatureExtractor(self.spec, setup, self.expert.invariant)
         self.u_prev = np.zeros(2)
         self.step = 0
         self.rows = []

@@ -16,12 +16,14 @@ key                shape         meaning
 ``scaler.scale``   (n,)          ``StandardScaler.scale_``: ``z_scaled = (z - mean) / scale``
 ``u_scale``        (2,)          ``u_ref = out_ref * u_scale``
 ``meta``           ()            JSON text: format, kind, heads, feature spec, QP spec,
-                                 training metadata, SHA-256 of every array
+                                 safety spec, training metadata, SHA-256 of every array
 =================  ============  ====================================================
 
 Heads, in order: ``ref`` (``u_ref``), ``obstacle`` (``p1, p2``), and for LiveNet ``liveness``
 (``p_slow, p_fast``). A truncated or corrupted file, or one whose arrays do not match their
 recorded checksums or the spec, raises :class:`~distill.errors.ModelFileError` with the reason.
+A file written before the safety core (no safety spec, or an older feature or QP spec) is
+refused with one line that says to rebuild it with ``smg retrain``.
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ import numpy as np
 from distill.errors import ModelFileError
 from distill.features import FeatureSpec
 from distill.qp_spec import QpSpec
+from mpc_smg.safety import SafetySpec
 
 __all__ = ["ARRAY_KEYS", "FORMAT", "ModelFile", "load_model", "save_model"]
 
@@ -57,6 +60,7 @@ class ModelFile:
     arrays: dict[str, np.ndarray]
     features: FeatureSpec
     qp: QpSpec
+    safety: SafetySpec
     heads: list[str]
     training: dict[str, Any]
     path: Path | None = None
@@ -67,7 +71,7 @@ def _digest(a: np.ndarray) -> str:
 
 
 def save_model(path: str | Path, kind: str, arrays: dict[str, np.ndarray],
-               features: FeatureSpec, qp: QpSpec, heads: list[str],
+               features: FeatureSpec, qp: QpSpec, safety: SafetySpec, heads: list[str],
                training: dict[str, Any]) -> Path:
     """Write the model atomically (temporary name, then rename)."""
     path = Path(path)
@@ -76,7 +80,8 @@ def save_model(path: str | Path, kind: str, arrays: dict[str, np.ndarray],
         raise ValueError(f"save_model: missing arrays {missing}")
     arrs = {k: np.ascontiguousarray(arrays[k], dtype=np.float64) for k in ARRAY_KEYS}
     meta = {"format": FORMAT, "format_version": FORMAT_VERSION, "kind": kind, "heads": heads,
-            "features": features.to_dict(), "qp": qp.to_dict(), "training": training,
+            "features": features.to_dict(), "qp": qp.to_dict(), "safety": safety.to_dict(),
+            "training": training,
             "sha256": {k: _digest(v) for k, v in arrs.items()}}
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
@@ -126,6 +131,13 @@ def load_model(path: str | Path) -> ModelFile:
     bad = [k for k in ARRAY_KEYS if sums.get(k) != _digest(arrays[k])]
     if bad:
         raise ModelFileError(f"{path}: corrupted model file, checksum mismatch in {bad}")
+    if "safety" not in meta:
+        raise ModelFileError(f"{path}: written before the safety core (no safety spec); "
+                             f"rebuild it with `smg retrain` (docs/distillation.md)")
+    try:
+        safety = SafetySpec.from_dict(meta["safety"])
+    except ValueError as exc:
+        raise ModelFileError(f"{path}: {exc}") from exc
     features = FeatureSpec.from_dict(meta.get("features"))
     qp = QpSpec.from_dict(meta.get("qp"))
     heads = list(meta.get("heads", []))
@@ -133,7 +145,8 @@ def load_model(path: str | Path) -> ModelFile:
     _check_shapes(path, arrays, features, heads)
     if kind not in ("livenet", "barriernet") or (kind == "livenet") != qp.liveness:
         raise ModelFileError(f"{path}: inconsistent model kind {kind!r} and QP spec")
-    return ModelFile(kind, arrays, features, qp, heads, dict(meta.get("training", {})), path)
+    return ModelFile(kind, arrays, features, qp, safety, heads,
+                     dict(meta.get("training", {})), path)
 
 
 def _check_shapes(path: Path, a: dict[str, np.ndarray], f: FeatureSpec, heads: list[str]) -> None:

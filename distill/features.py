@@ -30,20 +30,16 @@ QP data (:class:`StepTerms`): the obstacle barrier terms of
 :func:`mpc_smg.barriers.obstacle_barrier_terms` for the same ``K`` capsules and ``M`` robots (in
 that order), the liveness terms of :func:`mpc_smg.liveness.liveness_terms` for every robot slot
 in conflict (with the role kept for the whole conflict, as the expert does), and the actuator
-box of :func:`mpc_smg.cbf_qp.control_bounds` (with the braking cap of
-:func:`mpc_smg.cbf_qp.free_distance_ahead` over every static capsule, the stopped robots and
-(``FeatureSpec.follow_cap``) the stopping points of the leaders among the ``M`` nearest, when
-``FeatureSpec.braking_cap``, and the goal cap of
-:func:`mpc_smg.cbf_qp.free_distance_to_goal`, when ``FeatureSpec.goal_cap``). :func:`pad_terms`
-turns them into fixed-size arrays for the dataset and the training QP layer (mask 0 rows are
-inactive).
+box: the braking invariant's box face (:meth:`mpc_smg.safety.BrakingInvariant.bounds`, against
+every wall, stopped robot and leader) with the goal cap (:func:`free_distance_to_goal`), the one
+part of the box that only the distilled controllers need. :func:`pad_terms` turns them into
+fixed-size arrays for the dataset and the training QP layer (mask 0 rows are inactive).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from bisect import bisect_right
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -51,20 +47,22 @@ import numpy as np
 
 from distill.errors import ModelFileError
 from mpc_smg.barriers import BarrierTerms, obstacle_barrier_terms
-from mpc_smg.cbf_qp import control_bounds, free_distance_ahead, free_distance_to_goal
 from mpc_smg.controllers.base import Observation, RobotSetup
-from mpc_smg.geometry import Capsules, merge_circle_chains
+from mpc_smg.geometry import Capsules, segment_contacts
 from mpc_smg.liveness import LivenessTerms, decide_order, liveness_terms
-from mpc_smg.ocp import HARD_MARGIN
+from mpc_smg.paths import Polyline
+from mpc_smg.safety import BrakingInvariant
 
 Pair = tuple[float, float]
 
 __all__ = [
+    "FEATURE_SPEC_VERSION",
     "GOAL_CAP_REACH",
     "FeatureExtractor",
     "FeatureSpec",
     "PaddedTerms",
     "StepTerms",
+    "free_distance_to_goal",
     "pad_terms",
     "unpad_terms",
 ]
@@ -77,8 +75,28 @@ ROBOT = ("x", "y", "cos_dtheta", "sin_dtheta", "v", "radius", "clearance", "conf
 
 
 GOAL_CAP_REACH = 2.0
-"""The goal cap's reach (:func:`mpc_smg.cbf_qp.free_distance_to_goal`) in goal tolerances: a
-robot whose heading passes its goal closer than this stops abreast of it."""
+"""The goal cap's reach (:func:`free_distance_to_goal`) in goal tolerances: a robot whose
+heading passes its goal closer than this stops abreast of it."""
+FEATURE_SPEC_VERSION = 2
+"""2: the box is always the braking invariant's with the goal cap, conflicts skip queues."""
+
+
+def free_distance_to_goal(state: np.ndarray, goal: np.ndarray, reach: float) -> float:
+    """How far the robot can drive along its heading before it passes its goal: the goal's
+    distance along the heading (0 once it is behind), when the heading's line passes within
+    ``reach`` of the goal and the goal is at most ``reach`` behind; ``inf`` otherwise.
+
+    The goal cap of the distilled box. The robots cannot reverse: one that overshoots its goal
+    by more than the tolerance must turn on the spot and drive back, and a learned ``u_ref``
+    that arrives late overshot by 5-9 cm in ``intersection-4``. (The experts' reference speed
+    already stops at the goal.)
+    """
+    c, s = math.cos(state[2]), math.sin(state[2])
+    dx, dy = float(goal[0] - state[0]), float(goal[1] - state[1])
+    along, lateral = dx * c + dy * s, abs(dy * c - dx * s)
+    if lateral > reach or along < -reach:
+        return math.inf
+    return max(along, 0.0)
 
 
 @dataclass(frozen=True)
@@ -95,32 +113,7 @@ class FeatureSpec:
     """m/s; the liveness guard of :mod:`mpc_smg.liveness` (the expert's default)."""
     time_cap: float = 10.0
     """s; arrival times beyond this are fed as this."""
-    skip_queues: bool = True
-    """A robot driving in another's lane ahead of it is no liveness conflict
-    (:func:`mpc_smg.liveness.queued`): with the leader's row, which forbids slowing down, a
-    follower that "leads" a robot queued ahead of it would be pushed into it. Model files
-    written before this field existed read as False."""
-    braking_cap: bool = True
-    """Cap the next speed so that braking along the heading still stops short of every wall
-    and every stopped robot (speed <= ``v_floor``) by the experts' 1 mm ``HARD_MARGIN``
-    (:func:`mpc_smg.cbf_qp.free_distance_ahead`).
-    The QP's HOCBF rows are continuous-time conditions checked every 0.2 s; with large learned
-    penalties they let a robot close in on a stopped one faster than it can brake. (Against
-    walls this is the expert's own braking-line invariant.) Model files written before read as
-    False."""
-    follow_cap: bool = True
-    """With ``braking_cap``: count, too, every moving robot among the ``M`` nearest that heads the
-    same way (within 60 degrees), at the nearest point where it could stop (the ``brake`` option
-    of :func:`mpc_smg.cbf_qp.free_distance_ahead`), so a follower can always stop behind its
-    leader. Without it, followers closing in on a slower leader rear-ended it in 6 of 40
-    validation episodes with 3 and 4 robots. Model files written before read as False."""
-    goal_cap: bool = True
-    """Cap the next speed, too, so that a robot driving past its goal can still stop abreast of
-    it (:func:`mpc_smg.cbf_qp.free_distance_to_goal`, reach :data:`GOAL_CAP_REACH`).
-    The robots cannot reverse: one that overshoots its goal by more than the tolerance must turn
-    on the spot and drive back, and the learned ``u_ref`` of a late arrival overshot by
-    5-9 cm in ``intersection-4``. Model files written before read as False."""
-    version: int = 1
+    version: int = FEATURE_SPEC_VERSION
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "path_lookahead", tuple(float(x) for x in self.path_lookahead))
@@ -152,10 +145,7 @@ class FeatureSpec:
     def to_dict(self) -> dict[str, Any]:
         return {"n_capsules": self.n_capsules, "n_robots": self.n_robots,
                 "path_lookahead": list(self.path_lookahead), "v_floor": self.v_floor,
-                "time_cap": self.time_cap, "skip_queues": self.skip_queues,
-                "braking_cap": self.braking_cap, "follow_cap": self.follow_cap,
-                "goal_cap": self.goal_cap,
-                "version": self.version}
+                "time_cap": self.time_cap, "version": self.version}
 
     @classmethod
     def from_dict(cls, data: Any) -> FeatureSpec:
@@ -163,15 +153,12 @@ class FeatureSpec:
             spec = cls(n_capsules=int(data["n_capsules"]), n_robots=int(data["n_robots"]),
                        path_lookahead=tuple(data["path_lookahead"]),
                        v_floor=float(data["v_floor"]), time_cap=float(data["time_cap"]),
-                       skip_queues=bool(data.get("skip_queues", False)),
-                       braking_cap=bool(data.get("braking_cap", False)),
-                       follow_cap=bool(data.get("follow_cap", False)),
-                       goal_cap=bool(data.get("goal_cap", False)),
                        version=int(data["version"]))
         except (KeyError, TypeError, ValueError) as exc:
             raise ModelFileError(f"feature spec: invalid ({exc})") from exc
-        if spec.version != 1:
-            raise ModelFileError(f"feature spec: version {spec.version} is not supported (1)")
+        if spec.version != FEATURE_SPEC_VERSION:
+            raise ModelFileError(f"feature spec: version {spec.version} is not supported "
+                                 f"({FEATURE_SPEC_VERSION})")
         return spec
 
 
@@ -240,73 +227,23 @@ class _Memory:
     roles: dict[int, bool] = field(default_factory=dict)
 
 
-class _Path:
-    """The preferred path as plain floats: the projection of
-    :func:`mpc_smg.paths.project_on_polyline` (times a precomputed ``1 / |g|^2``, as the
-    recorded data were computed) and the resampling of :func:`mpc_smg.paths.resample_polyline`
-    (``numpy.interp``'s operations). A path has a handful of segments, so scalar arithmetic
-    beats numpy's per-call overhead, and the same operations give the same numbers."""
-
-    def __init__(self, path: np.ndarray) -> None:
-        seg = np.diff(path, axis=0)
-        length = np.linalg.norm(seg, axis=1)
-        cum = np.concatenate([[0.0], np.cumsum(length)])
-        self.x, self.y = path[:, 0].tolist(), path[:, 1].tolist()
-        self.cum: list[float] = cum.tolist()
-        self.length = self.cum[-1]
-        self.segments = [(ax, ay, gx, gy, n, 1.0 / (n * n) if n > 0 else 0.0)
-                         for (ax, ay), (gx, gy), n in zip(path[:-1].tolist(), seg.tolist(),
-                                                          length.tolist(), strict=True)]
-        self.slopes = [((x1 - x0) / dc, (y1 - y0) / dc) if dc > 0 else (0.0, 0.0)
-                       for x0, x1, y0, y1, dc in zip(self.x, self.x[1:], self.y, self.y[1:],
-                                                     np.diff(cum).tolist(), strict=False)]
-
-    def at(self, s: float) -> tuple[float, float]:
-        """The point at arc length ``s`` (clipped to the path), as ``numpy.interp``: exact
-        knots and the end return the knot, else ``slope * (s - s_j) + y_j``."""
-        s = min(max(s, 0.0), self.length)
-        j = bisect_right(self.cum, s) - 1
-        if j >= len(self.cum) - 1 or self.cum[j] == s:
-            return self.x[j], self.y[j]
-        sx, sy = self.slopes[j]
-        ds = s - self.cum[j]
-        return sx * ds + self.x[j], sy * ds + self.y[j]
-
-    def project(self, px: float, py: float, s_min: float) -> float:
-        """Arc length of the point of the path nearest to ``(px, py)`` among each segment's
-        projection, floored at ``s_min`` (the first one on ties)."""
-        best, s_best = math.inf, 0.0
-        for (ax, ay, gx, gy, n, inv), c in zip(self.segments, self.cum, strict=False):
-            t = min(max(((px - ax) * gx + (py - ay) * gy) * inv, 0.0), 1.0)
-            s = max(c + t * n, s_min)
-            qx, qy = self.at(s)
-            d2 = (qx - px) * (qx - px) + (qy - py) * (qy - py)
-            if d2 < best:
-                best, s_best = d2, s
-        return s_best
-
-
 class FeatureExtractor:
     """One robot's features and QP terms, step by step (it keeps the path progress and the
     liveness roles, as the expert does). Used by the dataset recorder and by the runtime.
 
-    The map and the preferred path are fixed for the episode, so their segment data is computed
-    once here. Per step the handful of capsules, path segments and robots are handled in plain
-    floats, with the same floating-point operations as the vectorised definitions (so the same
-    numbers); the rotations into the robot's frame stay numpy matrix products, whose BLAS
-    rounding the recorded data depend on. The QP terms come from the shared functions of
-    :mod:`mpc_smg` (barrier terms, conflict order, liveness terms, control bounds).
+    The map, the preferred path and the braking invariant are fixed for the episode, so they are
+    made once here. The QP terms come from the shared functions of :mod:`mpc_smg` (barrier terms,
+    conflict order, liveness terms, the invariant's box).
     """
 
-    def __init__(self, spec: FeatureSpec, setup: RobotSetup) -> None:
+    def __init__(self, spec: FeatureSpec, setup: RobotSetup, invariant: BrakingInvariant
+                 ) -> None:
         self.spec = spec
         self.setup = setup
-        self.caps: Capsules = merge_circle_chains(setup.obstacles)
-        self._cap_inv = [1.0 / c.len2 if c.len2 > 0 else 0.0 for c in self.caps.segments]
+        self.invariant = invariant
+        self.caps: Capsules = invariant.caps
         self._subsets: dict[tuple[int, ...], Capsules] = {}
-        self.path = np.asarray(setup.preferred_path, float)
-        self._path = _Path(self.path)
-        self.path_length = self._path.length
+        self.path = Polyline(setup.preferred_path)
         self.goal = np.asarray(setup.goal, float)
         self.memory = _Memory()
         self._o_path = len(OWN) + len(GOAL)
@@ -314,44 +251,31 @@ class FeatureExtractor:
         self._o_rob = self._o_caps + len(CAPSULE) * spec.n_capsules
         self._K = min(spec.n_capsules, len(self.caps))
         self._goal_reach = GOAL_CAP_REACH * setup.goal_tolerance.position
-        self._brake = (setup.dt, setup.limits.a_max) if spec.follow_cap else None
 
     def reset(self) -> None:
         self.memory = _Memory()
 
-    def _progress(self, px: float, py: float) -> float:
-        """:func:`mpc_smg.paths.project_on_polyline` with ``s_min`` = progress - 0.05 m, and
-        the monotone progress update of the expert's reference."""
+    def _progress(self, p: np.ndarray) -> float:
+        """The projection on the preferred path with the expert's monotone progress (its
+        :class:`mpc_smg.controllers.mpc_cbf.PathReference`)."""
         mem = self.memory
-        s_now = self._path.project(px, py, max(0.0, mem.progress - 0.05))
+        s_now, _ = self.path.project(p, max(0.0, mem.progress - 0.05))
         mem.progress = max(mem.progress, s_now)
         return s_now
 
-    def _nearest_capsules(self, px: float, py: float) -> tuple[list[int], list[Pair],
-                                                                 list[float]]:
-        """The ``K`` nearest capsules by surface distance (as
-        :func:`mpc_smg.geometry.point_distances`, ties in map order): indices, closest point of
-        each core segment relative to the robot (world axes), surface distance."""
-        rel: list[Pair] = []
-        dist: list[float] = []
-        for (sx, sy, gx, gy, _, _, r), inv in zip(self.caps.segments, self._cap_inv,
-                                                  strict=True):
-            t = min(max(((px - sx) * gx + (py - sy) * gy) * inv, 0.0), 1.0)
-            rx, ry = sx + t * gx - px, sy + t * gy - py
-            rel.append((rx, ry))
-            dist.append(math.sqrt(rx * rx + ry * ry) - r)
-        order = sorted(range(len(dist)), key=dist.__getitem__)[: self._K]
-        return order, [rel[i] for i in order], [dist[i] for i in order]
-
     def _capsules(self, z: list[float], px: float, py: float, rot: np.ndarray) -> Capsules:
-        """The ``K`` nearest capsules into ``z``; returns them, in slot order, for the QP rows
-        (one :class:`Capsules` per order seen, so their segment tables are computed once)."""
-        order, rel, dist = self._nearest_capsules(px, py)
+        """The ``K`` nearest capsules by surface distance (ties in map order) into ``z``;
+        returns them, in slot order, for the QP rows (one :class:`Capsules` per order seen)."""
+        segs = self.caps.segments
+        contacts = segment_contacts(px, py, segs)
+        rel = [(cx - px, cy - py) for _, cx, cy in contacts]
+        dist = [math.hypot(rx, ry) - seg.radius for (rx, ry), seg in zip(rel, segs, strict=True)]
+        order = sorted(range(len(dist)), key=dist.__getitem__)[: self._K]
         if order:
-            own = (np.array(rel) @ rot.T).tolist()
-            for k, ((x, y), d) in enumerate(zip(own, dist, strict=True)):
+            own = (np.array([rel[i] for i in order]) @ rot.T).tolist()
+            for k, ((x, y), i) in enumerate(zip(own, order, strict=True)):
                 o = self._o_caps + len(CAPSULE) * k
-                z[o:o + 4] = x, y, d - self.setup.radius, 1.0
+                z[o:o + 4] = x, y, dist[i] - self.setup.radius, 1.0
         key = tuple(order)
         caps = self._subsets.get(key)
         if caps is None:
@@ -368,20 +292,16 @@ class FeatureExtractor:
         rot = np.array([[c, s], [-s, c]])  # world -> own frame
         z[0], z[1], z[2] = v, float(u_prev[0]), float(u_prev[1])
         z[3:5] = (rot @ (self.goal - p)).tolist()
-        s_now = self._progress(px, py)
-        z[5] = max(self.path_length - s_now, 0.0)
-        ahead = [self._path.at(s_now + la) for la in spec.path_lookahead]
-        z[self._o_path:self._o_caps] = (np.array([(x - px, y - py) for x, y in ahead])
-                                        @ rot.T).ravel().tolist()
+        s_now = self._progress(p)
+        z[5] = max(self.path.length - s_now, 0.0)
+        ahead = self.path.points(s_now + np.array(spec.path_lookahead)) - p
+        z[self._o_path:self._o_caps] = (ahead @ rot.T).ravel().tolist()
         caps = self._capsules(z, px, py, rot)
         others = np.asarray(obs.others, float).reshape(-1, 5)
         chosen, live, slots = self._robots(z, state, rot, others)
         terms = obstacle_barrier_terms(state, setup.radius, caps, chosen)
-        free = (free_distance_ahead(state, setup.radius + HARD_MARGIN, self.caps, chosen,
-                                    spec.v_floor, self._brake) if spec.braking_cap else math.inf)
-        if spec.goal_cap:
-            free = min(free, free_distance_to_goal(state, self.goal, self._goal_reach))
-        bounds = control_bounds(v, setup.dt, setup.limits, free)
+        bounds = self.invariant.bounds(
+            state, others, free_distance_to_goal(state, self.goal, self._goal_reach))
         return np.array(z), StepTerms(terms, self._K, live, slots, bounds)
 
     def _robots(self, z: list[float], state: np.ndarray, rot: np.ndarray, others: np.ndarray
@@ -408,7 +328,7 @@ class FeatureExtractor:
                 z[o:o + 7] = (own[slot][0], own[slot][1], math.cos(dth), math.sin(dth), row[3],
                               row[4], d_rob[index] - row[4] - radius)
                 z[o + 11] = 1.0
-                conflict = decide_order(ego, tuple(row), spec.v_floor, spec.skip_queues)
+                conflict = decide_order(ego, tuple(row), spec.v_floor)
                 if conflict is None:
                     continue
                 seen.add(index)

@@ -10,8 +10,8 @@ linear map to the head's outputs (a 64-node head needs one to produce 2 numbers)
                                           +-> F_o: 64 -> ReLU -> 2  (p1, p2) in [floor, max]
                                           +-> F_l: 64 -> ReLU -> 2  (p_slow, p_fast) in [floor, max]
 
-Penalties: ``p = floor + (max - floor) sigmoid(out)`` (bounded; see :class:`distill.qp_spec.QpSpec`
-for why both bounds matter), or ``softplus(out) + floor`` when ``penalty_max`` is None.
+Penalties: :func:`mpc_smg.safety.rows.penalty` (the runtime's function): ``softplus(out) + floor``,
+or ``floor + (max - floor) sigmoid(out)`` with a ``penalty_max`` (:class:`distill.qp_spec.QpSpec`).
 
 BarrierNet is the same network without ``F_l`` (and its QP has no liveness rows). The outputs
 then enter :func:`distill.qp_layer.policy_qp`.
@@ -20,11 +20,11 @@ then enter :func:`distill.qp_layer.policy_qp`.
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from distill.qp_layer import policy_qp
 from distill.qp_spec import QpSpec
+from mpc_smg.safety import SafetySpec, penalty
 
 __all__ = ["HEAD", "HIDDEN", "LiveNet", "head_names"]
 
@@ -44,9 +44,10 @@ class LiveNet(nn.Module):
     z_scale: torch.Tensor
 
     def __init__(self, n_features: int, u_scale: tuple[float, float], qp: QpSpec,
-                 hidden: int = HIDDEN, head: int = HEAD) -> None:
+                 safety: SafetySpec, hidden: int = HIDDEN, head: int = HEAD) -> None:
         super().__init__()
         self.qp = qp
+        self.safety = safety
         self.shared = nn.Linear(n_features, hidden)
         self.heads = nn.ModuleDict({
             name: nn.Sequential(nn.Linear(hidden, head), nn.ReLU(), nn.Linear(head, 2))
@@ -68,10 +69,7 @@ class LiveNet(nn.Module):
         return lin
 
     def _penalty(self, raw: torch.Tensor) -> torch.Tensor:
-        lo, hi = self.qp.penalty_floor, self.qp.penalty_max
-        if hi is None:
-            return F.softplus(raw) + lo
-        return lo + (hi - lo) * torch.sigmoid(raw)
+        return penalty(raw, self.qp.penalty_floor, self.qp.penalty_max, torch)  # type: ignore[no-any-return]
 
     def outputs(self, z: torch.Tensor) -> dict[str, torch.Tensor]:
         """Head outputs in physical units: ``u_ref`` (B, 2), ``p1, p2, p_slow, p_fast`` (B,)."""
@@ -89,5 +87,5 @@ class LiveNet(nn.Module):
         """``u`` (B, 2) after the QP layer, the fallback code (B,) and the head outputs."""
         out = self.outputs(z)
         u, code = policy_qp(out["u_ref"], out["p1"], out["p2"], out.get("p_slow"),
-                            out.get("p_fast"), terms, self.qp)
+                            out.get("p_fast"), terms, self.qp, self.safety)
         return u, code, out

@@ -20,23 +20,24 @@ wherever the active set is locally constant, the usual OptNet assumption). It ma
 runtime's PIQP answer to solver tolerance (tested to 1e-5 on held-out samples) and its
 gradients are tested against finite differences.
 
-Infeasible problems follow the runtime's documented fallback: solve again without the liveness
-rows of the conflicts the robot leads, then without any liveness row, and if that is infeasible
-too, brake (``u = (0, lb_a)``, which is :func:`mpc_smg.dynamics.braking_control` since
-``lb_a = -min(a_max, v / dt)``).
+The shield's stages (:mod:`mpc_smg.safety.shield`, the model's ``SafetySpec``) are applied as
+at run time: each sample takes the answer of the first stage whose QP is feasible (the same rows
+and boxes, built by the same functions), else braking (``u = (0, lb_a)``, which is
+:func:`mpc_smg.dynamics.braking_control` since ``lb_a = -min(a_max, v / dt)``). The runtime
+also requires the braking invariant to hold after the answer; a training sample does not carry
+the whole map, so here a stage is accepted on feasibility alone (see the shield's docstring for
+why the two policies agree wherever the invariant holds).
 """
 
 from __future__ import annotations
 
 import torch
 
-from distill.qp_spec import QpSpec, liveness_row_terms, saturate_rows
-from mpc_smg.barriers import BarrierTerms, hocbf_rows
+from distill.qp_spec import QpSpec
+from mpc_smg.safety import FEASIBILITY_TOL, SafetySpec, hocbf_rows, liveness_rows, stage_box
+from mpc_smg.safety import stage_rows as shield_stage_rows
 
-__all__ = ["FEASIBILITY_TOL", "cbf_rows", "policy_qp", "solve_qp2"]
-
-FEASIBILITY_TOL = 1.0e-9
-"""Relative row violation ``(G u - h) / (1 + max|h|)`` below which a candidate is feasible."""
+__all__ = ["policy_qp", "solve_qp2"]
 
 _PAIRS: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
 
@@ -96,62 +97,41 @@ def _box_rows(lb: torch.Tensor, ub: torch.Tensor) -> tuple[torch.Tensor, torch.T
     return G, h
 
 
-def cbf_rows(p1: torch.Tensor, p2: torch.Tensor, p_slow: torch.Tensor | None,
-             p_fast: torch.Tensor | None, t: dict[str, torch.Tensor], spec: QpSpec,
-             live_mask: torch.Tensor | None = None
-             ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Obstacle rows ``(G_o, h_o)`` (B, K+M, ...) and liveness rows ``(G_l, h_l)`` (B, M, ...),
-    padding neutralised (``G = 0, h = 1``). ``t``: the padded terms of :mod:`distill.features`;
-    ``live_mask`` overrides ``t["live_mask"]`` (to drop some liveness rows)."""
-    # hocbf_rows is plain arithmetic: the same function on tensors as on numpy arrays
-    terms = BarrierTerms(b=t["obs_b"], lf=t["obs_lf"], lf2=t["obs_lf2"],  # type: ignore[arg-type]
-                         lglf=t["obs_lglf"])  # type: ignore[arg-type]
-    G_o, h_o = hocbf_rows(terms, p1[:, None], p2[:, None])
-    m_o = t["obs_mask"]
-    G_o = G_o * m_o[..., None]
-    h_o = h_o * m_o + (1.0 - m_o)
-    m_l = t["live_mask"] if live_mask is None else live_mask
-    if spec.liveness and p_slow is not None and p_fast is not None:
-        b_shift, p = liveness_row_terms(t["live_b"], t["live_delta"], p_slow[:, None],
-                                        p_fast[:, None], spec.liveness_margin)
-        G_l = -t["live_lg"] * m_l[..., None]
-        h_l = (t["live_lf"] + p * b_shift) * m_l + (1.0 - m_l)
-        if spec.saturate_liveness:
-            h_l = saturate_rows(G_l, h_l, t["lb"], t["ub"])
-    else:
-        G_l = torch.zeros_like(t["live_lg"])
-        h_l = torch.ones_like(t["live_b"])
-    return G_o, h_o, G_l, h_l
-
-
 def policy_qp(u_ref: torch.Tensor, p1: torch.Tensor, p2: torch.Tensor,
               p_slow: torch.Tensor | None, p_fast: torch.Tensor | None,
-              t: dict[str, torch.Tensor], spec: QpSpec) -> tuple[torch.Tensor, torch.Tensor]:
-    """The controller's ``u`` (B, 2) and fallback stage (B,), the runtime's semantics
-    (:meth:`distill.runtime.Policy.step`): 0 the full QP; 1 without the liveness rows of the
-    conflicts this robot leads (keep yielding, which only slows it down); 2 without any liveness
-    row; 3 braking."""
-    lb, ub = t["lb"], t["ub"]
-    u_ref = torch.minimum(torch.maximum(u_ref, lb), ub)  # as build_cbf_qp does
-    G_b, h_b = _box_rows(lb, ub)
-    G_o, h_o, G_l, h_l = cbf_rows(p1, p2, p_slow, p_fast, t, spec)
-    u, ok = solve_qp2(u_ref, torch.cat([G_o, G_l, G_b], 1), torch.cat([h_o, h_l, h_b], 1))
-    stage = torch.zeros(u_ref.shape[0], dtype=torch.long, device=u_ref.device)
-    if bool(ok.all()):
-        return u, stage
-    m_all = t["live_mask"] if spec.liveness else torch.zeros_like(t["live_mask"])
-    m_yield = m_all * (t["live_delta"] < 0)
-    has_lead = (m_all - m_yield).sum(1) > 0
-    has_live = m_all.sum(1) > 0
-    # stage 1: only where leader rows exist (else it is the same problem as stage 0)
-    _, _, G_y, h_y = cbf_rows(p1, p2, p_slow, p_fast, t, spec, live_mask=m_yield)
-    u1, ok1 = solve_qp2(u_ref, torch.cat([G_o, G_y, G_b], 1), torch.cat([h_o, h_y, h_b], 1))
-    ok1 = ok1 & has_lead
-    u2, ok2 = solve_qp2(u_ref, torch.cat([G_o, G_b], 1), torch.cat([h_o, h_b], 1))
-    ok2 = ok2 & has_live
-    brake = torch.stack([torch.zeros_like(lb[:, 0]), lb[:, 1]], dim=1)
-    out = torch.where(ok[:, None], u, torch.where(ok1[:, None], u1,
-                                                  torch.where(ok2[:, None], u2, brake)))
-    stage = torch.where(ok, stage, torch.where(ok1, stage + 1, torch.where(ok2, stage + 2,
-                                                                            stage + 3)))
-    return out, stage
+              t: dict[str, torch.Tensor], qp: QpSpec, safety: SafetySpec
+              ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The controller's ``u`` (B, 2) and its :class:`~mpc_smg.safety.Fallback` code (B,): the
+    shield's stages in order, each sample taking the first feasible one (see the module
+    docstring). ``t``: the padded terms of :mod:`distill.features`."""
+    B = u_ref.shape[0]
+    m_o = t["obs_mask"]
+    G_o, h_o = hocbf_rows(t["obs_b"], t["obs_lf"], t["obs_lf2"], t["obs_lglf"], p1[:, None],
+                          p2[:, None])
+    G_o, h_o = G_o * m_o[..., None], h_o * m_o + (1.0 - m_o)  # padding: 0 u <= 1
+    live = qp.liveness and p_slow is not None and p_fast is not None
+    if live:
+        G_l, h_l = liveness_rows(t["live_b"], t["live_lf"], t["live_lg"], t["live_delta"],
+                                 p_slow[:, None], p_fast[:, None], qp.liveness_margin)
+        m_l = t["live_mask"]
+    else:
+        G_l, h_l = torch.zeros_like(t["live_lg"]), torch.ones_like(t["live_b"])
+        m_l = torch.zeros_like(t["live_mask"])
+    u = torch.stack([torch.zeros_like(t["lb"][:, 0]), t["lb"][:, 1]], dim=1)  # braking
+    code = torch.full((B,), 8, dtype=torch.long, device=u_ref.device)  # Fallback.BRAKE
+    pending = torch.arange(B, device=u_ref.device)
+    for stage in safety.stage_list():
+        if len(pending) == 0:
+            break
+        lb, ub = stage_box(stage.box, t["lb"][pending], t["ub"][pending], torch)
+        G_s, h_s = shield_stage_rows(stage, G_l[pending], h_l[pending],
+                                     t["live_delta"][pending], m_l[pending], lb, ub)
+        G_b, h_b = _box_rows(lb, ub)
+        ur = torch.minimum(torch.maximum(u_ref[pending], lb), ub)  # as step_qp clips
+        sol, ok = solve_qp2(ur, torch.cat([G_o[pending], G_s, G_b], 1),
+                            torch.cat([h_o[pending], h_s, h_b], 1))
+        done = pending[ok]
+        u = u.index_put((done,), sol[ok])
+        code = code.index_put((done,), torch.full_like(done, int(stage.code)))
+        pending = pending[~ok]
+    return u, code

@@ -1,4 +1,5 @@
-r"""The distilled controller at run time: numpy forward pass, one CBF-QP, no deep learning.
+r"""The distilled controller at run time: numpy forward pass, one QP per shield stage, no deep
+learning.
 
 Per step and robot (:meth:`LiveNetController.act`):
 
@@ -6,51 +7,24 @@ Per step and robot (:meth:`LiveNetController.act`):
    the same code that recorded the training data);
 2. the network's forward pass in numpy (scaler folded into the first layer, the three heads fused
    into two matrix products, preallocated buffers): ``u_ref, p1, p2, p_slow, p_fast``;
-3. one QP built by :func:`mpc_smg.cbf_qp.build_cbf_qp` (the safety filter's builder; the training
-   layer uses the same rows, see :mod:`distill.qp_spec`) with the actuator box, solved by PIQP
-   (default) or Clarabel through qpsolvers (:func:`mpc_smg.cbf_qp.solve_cbf_qp`).
-
-Safety when the QP is infeasible (documented fallback, recorded in the step info):
-
-* a liveness row that asks for more than the actuator box allows (a yielding robot asked to slow
-  down faster than it can, a leader asked to speed up faster than it can) is saturated to the
-  box (:func:`distill.qp_spec.saturate_rows`, ``QpSpec.saturate_liveness``): the robot brakes
-  or accelerates as hard as it can and keeps its role (``Fallback.RELAXED``, status
-  ``liveness rows saturated``). This changes nothing wherever the full QP is feasible;
-* with several conflicts, some led and some yielded: drop the rows of the conflicts this robot
-  leads (they only forbid slowing down) and solve again (``Fallback.SAFETY_FILTER``, status
-  ``leader liveness rows dropped``);
-* drop every liveness row and solve again (``Fallback.SAFETY_FILTER``, status ``liveness rows
-  dropped``; the obstacle and robot rows and the box stay);
-* if that is infeasible too, brake along the heading (``Fallback.BRAKE``,
-  :func:`mpc_smg.dynamics.braking_control`).
+3. the shield (:mod:`mpc_smg.safety.shield`): the stages of the model's ``SafetySpec`` in order
+   (full QP, liveness rows saturated, leader rows dropped, liveness rows dropped, turn held,
+   slowest), each QP built by :meth:`Policy.stage_qp` from the rows of
+   :mod:`mpc_smg.safety.rows` (the training layer's rows) and solved by PIQP (default), Clarabel
+   or the exact solver (:func:`mpc_smg.safety.solve`). The first answer that keeps the braking
+   invariant (:meth:`mpc_smg.safety.BrakingInvariant.holds_after`) is applied; if none does, the
+   robot brakes along its heading. A stage whose QP is identical to one already tried is
+   skipped, and a row is dropped only by a stage that follows one the exact solver found
+   infeasible or whose answer broke the invariant.
 
 The bare ``u_ref`` is never returned (the released code does, and loses the guarantee).
-
-Braking-line guard (:meth:`LiveNetController.act`, outside the learned QP). The braking cap in the
-box keeps the braking line along the *current* heading clear; a turn can still point the next
-state's braking line into a wall (a yielding robot creeping beside a door edge while it turns
-towards the door) or into a robot parked at its goal. The controller therefore keeps the expert's
-invariant: the state the control leads to must have a braking line clear of every wall, every
-stopped robot and every leader's stopping point by the experts' 1 mm ``HARD_MARGIN`` (the test of
-:func:`mpc_smg.safety_filter.braking_line_clear`, here exact: the braking distance against
-:func:`mpc_smg.cbf_qp.free_distance_ahead`), whatever the model's feature flags, and braking paths
-clear of the robots ahead (:func:`mpc_smg.cbf_qp.braking_paths_clear`: both braking from the next
-step, for three next speeds of the other, never touch). If it has not, the QP step runs again twice,
-on the same network outputs: with the turn rate pinned to 0 (where the cap guarantees the invariant)
-and with the acceleration pinned to its lowest value (a slow robot then turns on the spot, with an
-empty braking line); of the answers that keep the invariant, the one closest to the blocked control
-is applied (``Fallback.SAFETY_FILTER``, status ``braking line kept``, or that step's own fallback if
-worse); if neither does, the robot brakes (``Fallback.BRAKE``, status ``braking line blocked``).
-
-This module imports no deep-learning framework (a test runs it with ``import torch`` blocked).
+This module imports no deep-learning framework and no CasADi (a test checks both).
 """
 
 from __future__ import annotations
 
-import dataclasses
-import math
 import os
+from functools import partial
 from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
@@ -61,24 +35,29 @@ from pydantic import BaseModel, ConfigDict
 from distill.errors import ModelFileError
 from distill.export import ModelFile, load_model
 from distill.features import FeatureExtractor, StepTerms
-from distill.qp_spec import liveness_row_terms, saturate_rows
-from mpc_smg.cbf_qp import (
-    braking_paths_clear,
-    build_cbf_qp,
-    free_distance_ahead,
-    liveness_rows,
-    solve_cbf_qp,
-)
 from mpc_smg.controllers.base import Fallback, Observation, RobotSetup, StepInfo
-from mpc_smg.dynamics import braking_control, braking_distance
 from mpc_smg.errors import ParamsError
-from mpc_smg.liveness import LivenessTerms
-from mpc_smg.ocp import HARD_MARGIN
+from mpc_smg.geometry import merge_circle_chains
+from mpc_smg.safety import (
+    DEFAULT_QP_SOLVER,
+    QP_SOLVERS,
+    BrakingInvariant,
+    Stage,
+    StepQp,
+    check_solver,
+    first_safe,
+    hocbf_rows,
+    liveness_rows,
+    penalty,
+    solve,
+    stage_box,
+    stage_keep,
+    stage_rows,
+    step_qp,
+)
 
 __all__ = [
     "KINDS",
-    "QP_SOLVERS",
-    "QP_SOLVER_OPTIONS",
     "BarrierNetController",
     "BarrierNetParams",
     "LiveNetController",
@@ -90,28 +69,6 @@ __all__ = [
     "make_distilled",
 ]
 
-QP_SOLVERS = ("piqp", "clarabel")
-QP_SOLVER_OPTIONS: dict[str, dict[str, float]] = {
-    "piqp": {"eps_abs": 1e-12, "eps_rel": 1e-12, "eps_duality_gap_abs": 1e-12,
-             "eps_duality_gap_rel": 1e-12},
-    "clarabel": {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12},
-}
-"""Tolerances passed to the back-end. ``build_cbf_qp`` clips ``u_ref`` into the box, so a clipped
-input sits exactly on a bound with a zero multiplier (no strict complementarity); an
-interior-point method then stops about ``sqrt(tol)`` inside the bound: 4e-5 with PIQP's
-defaults, 9e-7 at 1e-12. These settings keep the runtime within 1e-5 of the training layer's
-exact solution (tested). The relative tolerances must not be 0: with large penalties the rows'
-``h`` reach ~1e4 and a purely absolute 1e-12 is out of reach (PIQP then reports failure on a
-feasible problem). If the back-end still reports failure, the step retries with
-:data:`QP_SOLVER_RETRIES` before treating the problem as infeasible."""
-QP_SOLVER_RETRIES: dict[str, list[dict[str, float]]] = {
-    "piqp": [{"eps_abs": 1e-10, "eps_rel": 1e-10, "eps_duality_gap_abs": 1e-10,
-              "eps_duality_gap_rel": 1e-10}, {}],
-    "clarabel": [{"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10}, {}],
-}
-"""Looser tolerances tried in turn when the back-end reports failure ({} = its defaults)."""
-
-
 class LiveNetParams(BaseModel):
     """Run-time settings of the distilled controller (a parameter file for ``--params``)."""
 
@@ -120,8 +77,9 @@ class LiveNetParams(BaseModel):
     kind: Literal["livenet"] = "livenet"
     model: str | None = None
     """Model file (``.npz``); None: the model shipped with the package."""
-    qp_solver: Literal["piqp", "clarabel"] = "piqp"
-    """QP back-end, through qpsolvers."""
+    qp_solver: Literal["piqp", "clarabel", "exact"] = DEFAULT_QP_SOLVER
+    """QP back-end: PIQP or Clarabel through qpsolvers, or the exact solver
+    (:mod:`mpc_smg.safety.qp`); the exact solver decides infeasibility in every case."""
 
 
 class BarrierNetParams(LiveNetParams):
@@ -152,23 +110,21 @@ def get_model(path: str | Path) -> ModelFile:
 class PolicyOutput:
     """What one policy step produced (kept small: it is built at every step)."""
 
-    __slots__ = ("fallback", "p", "status", "u", "u_ref")
+    __slots__ = ("fallback", "p", "qp_solves", "solver_failures", "status", "u", "u_ref")
 
     def __init__(self, u: np.ndarray, u_ref: np.ndarray, p: np.ndarray, fallback: Fallback,
-                 status: str) -> None:
+                 status: str, qp_solves: int, solver_failures: int) -> None:
         self.u, self.u_ref, self.p, self.fallback, self.status = u, u_ref, p, fallback, status
+        self.qp_solves, self.solver_failures = qp_solves, solver_failures
 
 
 class Policy:
-    """The network's numpy forward pass and the QP, from a :class:`ModelFile`."""
+    """The network's numpy forward pass and the shield's QPs, from a :class:`ModelFile`."""
 
-    def __init__(self, model: ModelFile, qp_solver: str = "piqp") -> None:
-        if qp_solver not in QP_SOLVERS:
-            raise ParamsError(f"qp_solver: unknown {qp_solver!r}; choose {', '.join(QP_SOLVERS)}")
+    def __init__(self, model: ModelFile, qp_solver: str = DEFAULT_QP_SOLVER) -> None:
         a = model.arrays
         self.model = model
-        self.qp_solver = qp_solver
-        self.options = QP_SOLVER_OPTIONS[qp_solver]
+        self.qp_solver = check_solver(qp_solver)
         mean, scale = a["scaler.mean"], a["scaler.scale"]
         # (z - mean) / scale @ W + b  ==  z @ (W / scale) + (b - (mean / scale) @ W)
         self.W0 = np.ascontiguousarray(a["shared.W"] / scale[:, None])
@@ -176,14 +132,11 @@ class Policy:
         self.W1, self.b1 = a["heads.W1"], a["heads.b1"]
         self.W2, self.b2 = a["heads.W2"], a["heads.b2"]
         self.u_scale = a["u_scale"]
-        self.penalty = model.qp.penalty_numpy
-        self.liveness = model.qp.liveness
-        self.margin = model.qp.liveness_margin
-        self.saturate = model.qp.saturate_liveness
+        self.qp = model.qp
+        self.stages = model.safety.stage_list()
         self._h0 = np.empty(self.W0.shape[1])
         self._h1 = np.empty(self.W1.shape[1])
         self._y = np.empty(self.W2.shape[1])
-        self.saturated = False
 
     def outputs(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``u_ref`` (2,) and the penalties ``(p1, p2[, p_slow, p_fast])``."""
@@ -196,70 +149,52 @@ class Policy:
         np.maximum(h1, 0.0, out=h1)
         np.dot(h1, self.W2, out=y)
         y += self.b2
-        return y[:2] * self.u_scale, self.penalty(y[2:])
+        return y[:2] * self.u_scale, penalty(y[2:], self.qp.penalty_floor, self.qp.penalty_max,
+                                             np)
 
-    def liveness_rows(self, terms: StepTerms, p: np.ndarray, leaders: bool = True
-                      ) -> tuple[np.ndarray, np.ndarray] | None:
-        """The liveness rows through :func:`mpc_smg.cbf_qp.liveness_rows` (shifted barrier),
-        saturated to the box if the model says so (:attr:`saturated` tells whether that changed
-        a row); ``leaders=False`` leaves out the rows of the conflicts this robot goes first
-        in."""
-        self.saturated = False
-        if not self.liveness or not terms.liveness:
-            return None
-        shifted, p_live = [], []
-        p_slow, p_fast = float(p[2]), float(p[3])
-        for lt in terms.liveness:
-            if not leaders and lt.delta > 0:
-                continue
-            b, p_row = liveness_row_terms(lt.b, lt.delta, p_slow, p_fast, self.margin)
-            shifted.append(LivenessTerms(b=b, lf=lt.lf, lg=lt.lg, delta=lt.delta))
-            p_live.append(p_row)
-        if not shifted:
-            return None
-        G, h = liveness_rows(shifted, np.array(p_live))
-        if self.saturate:
-            h_box = saturate_rows(G, h, terms.bounds[0], terms.bounds[1])
-            self.saturated = bool(np.any(h_box > h))
-            h = h_box
-        return G, h
+    def stage_qp(self, stage: Stage, u_ref: np.ndarray, p: np.ndarray, terms: StepTerms
+                 ) -> StepQp:
+        """The QP of one shield stage: every obstacle row, the liveness rows the stage keeps
+        (saturated where it says so), the stage's box."""
+        ob = terms.obstacle
+        G, h = hocbf_rows(ob.b, ob.lf, ob.lf2, ob.lglf, p[0], p[1])
+        lb, ub = stage_box(stage.box, *terms.bounds, np)
+        if self.qp.liveness and terms.liveness:
+            b = np.array([t.b for t in terms.liveness])
+            delta = np.array([t.delta for t in terms.liveness])
+            G_l, h_l = liveness_rows(b, np.array([t.lf for t in terms.liveness]),
+                                     np.array([t.lg for t in terms.liveness]), delta, p[2], p[3],
+                                     self.qp.liveness_margin)
+            mask = np.ones_like(b)
+            keep = stage_keep(stage, delta, mask) > 0
+            G_l, h_l = stage_rows(stage, G_l, h_l, delta, mask, lb, ub)
+            G, h = np.concatenate([G, G_l[keep]]), np.concatenate([h, h_l[keep]])
+        return step_qp(u_ref, G, h, lb, ub)
 
-    def _solve(self, u_ref: np.ndarray, terms: StepTerms, p: np.ndarray,
-               live: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray | None:
-        problem = build_cbf_qp(u_ref, terms.obstacle, p[0], p[1], terms.bounds, live)
-        u = solve_cbf_qp(problem, self.qp_solver, **self.options)
-        for options in QP_SOLVER_RETRIES[self.qp_solver]:
-            if u is not None:
-                break
-            # a tolerance the back-end could not reach is not infeasibility
-            u = solve_cbf_qp(problem, self.qp_solver, **options)
-        return u
+    def shield(self, u_ref: np.ndarray, p: np.ndarray, terms: StepTerms,
+               accept: Any) -> PolicyOutput:
+        """The first stage whose answer ``accept`` (the invariant) takes; else braking."""
+        tried: list[StepQp] = []
+        failures = [0]
 
-    def step(self, z: np.ndarray, terms: StepTerms) -> PolicyOutput:
-        """Forward pass, QP, documented fallback (see the module docstring)."""
-        u_ref, p = self.outputs(z)
-        return self.qp_step(u_ref, p, terms)
+        def propose(stage: Stage) -> np.ndarray | None:
+            qp = self.stage_qp(stage, u_ref, p, terms)
+            if any(_same(qp, old) for old in tried):
+                return None  # the same problem: the same answer, already refused
+            tried.append(qp)
+            answer = solve(qp, self.qp_solver)
+            failures[0] += not answer.solver_ok
+            return answer.u
 
-    def qp_step(self, u_ref: np.ndarray, p: np.ndarray, terms: StepTerms) -> PolicyOutput:
-        """The QP and its documented fallback for given network outputs."""
-        live = self.liveness_rows(terms, p)
-        u = self._solve(u_ref, terms, p, live)
-        if u is not None:
-            if self.saturated:
-                return PolicyOutput(u, u_ref, p, Fallback.RELAXED, "liveness rows saturated")
-            return PolicyOutput(u, u_ref, p, Fallback.NONE, "ok")
-        if live is not None:
-            deltas = [lt.delta for lt in terms.liveness]
-            if any(d > 0 for d in deltas) and any(d < 0 for d in deltas):
-                u = self._solve(u_ref, terms, p, self.liveness_rows(terms, p, leaders=False))
-                if u is not None:
-                    return PolicyOutput(u, u_ref, p, Fallback.SAFETY_FILTER,
-                                        "leader liveness rows dropped")
-            u = self._solve(u_ref, terms, p, None)
-            if u is not None:
-                return PolicyOutput(u, u_ref, p, Fallback.SAFETY_FILTER, "liveness rows dropped")
-        lb = terms.bounds[0]
-        return PolicyOutput(np.array([0.0, lb[1]]), u_ref, p, Fallback.BRAKE, "infeasible")
+        brake = np.array([0.0, terms.bounds[0][1]])
+        u, code, status, _ = first_safe(
+            [(st.code, st.name, partial(propose, st)) for st in self.stages], accept, brake)
+        return PolicyOutput(u, u_ref, p, code, status, len(tried), failures[0])
+
+
+def _same(a: StepQp, b: StepQp) -> bool:
+    return (a.h.shape == b.h.shape and np.array_equal(a.h, b.h) and np.array_equal(a.G, b.G)
+            and np.array_equal(a.lb, b.lb) and np.array_equal(a.ub, b.ub))
 
 
 class LiveNetController:
@@ -281,7 +216,7 @@ class LiveNetController:
             raise ParamsError(f"{self.name}: expected {self.params_type.__name__}, got "
                               f"{type(self.params).__name__}")
         solver: str = self.params.qp_solver
-        if backend in QP_SOLVERS:
+        if backend is not None and backend in QP_SOLVERS:
             solver = backend
         if model is None:
             path = self.params.model or default_model_path(self.params.kind)
@@ -297,68 +232,27 @@ class LiveNetController:
 
     def reset(self, setup: RobotSetup) -> None:
         self.setup = setup
-        self.extractor = FeatureExtractor(self.policy.model.features, setup)
+        self.invariant = BrakingInvariant.from_spec(
+            setup.radius, merge_circle_chains(setup.obstacles), setup.dt, setup.limits,
+            self.policy.model.safety)
+        self.extractor = FeatureExtractor(self.policy.model.features, setup, self.invariant)
         self.u_prev = np.zeros(2)
 
     def act(self, obs: Observation) -> tuple[np.ndarray, StepInfo]:
         if self.extractor is None:
             raise RuntimeError(f"{self.name}: act() before reset()")
         z, terms = self.extractor(obs, self.u_prev)
-        out = self.policy.step(z, terms)
-        if not self._braking_line_clear(obs, out.u):
-            out = self._braking_line_kept(obs, terms, out)
-        u = out.u
-        if not all(math.isfinite(x) for x in u.tolist()):  # never with a valid model
-            u = braking_control(float(obs.state[3]), self.setup.dt, self.setup.limits.a_max)
-            out.fallback = Fallback.BRAKE
-        self.u_prev = u
-        extras: dict[str, Any] = {"p1": float(out.p[0]), "p2": float(out.p[1]),
-                                  "liveness_rows": float(len(terms.liveness))}
-        return u, StepInfo(out.fallback, out.status, 0, extras)
-
-    def _braking_line_clear(self, obs: Observation, u: np.ndarray) -> bool:
-        """:func:`mpc_smg.safety_filter.braking_line_clear` of the next state, exact: its
-        braking distance fits in the free distance along its heading, past every wall, every
-        stopped robot and the stopping point of every leader
-        (:func:`mpc_smg.cbf_qp.free_distance_ahead` with ``brake``), whatever the model's
-        feature flags."""
-        assert self.extractor is not None
-        dt, a_max = self.setup.dt, self.setup.limits.a_max
-        px, py, theta, v = (float(x) for x in obs.state)
-        v_next = max(v + float(u[1]) * dt, 0.0)
-        after = np.array([px + v * math.cos(theta) * dt, py + v * math.sin(theta) * dt,
-                          theta + float(u[0]) * dt, v_next])
-        radius = self.setup.radius + HARD_MARGIN
-        free = free_distance_ahead(after, radius, self.extractor.caps, obs.others,
-                                   self.policy.model.features.v_floor, (dt, a_max))
-        return (braking_distance(v_next, dt, a_max) <= free
-                and braking_paths_clear(obs.state, u, radius, obs.others, dt,
-                                        self.setup.limits))
-
-    def _braking_line_kept(self, obs: Observation, terms: StepTerms, blocked: PolicyOutput
-                           ) -> PolicyOutput:
-        """The QP step again (same network outputs), with the turn held (``omega = 0``) or at
-        the lowest next speed (a turn on the spot when the robot is slow): of those whose next
-        braking line is clear, the one closest to the blocked answer, in actuator-limit units."""
-        lb, ub = terms.bounds
-        scale = np.array([self.setup.limits.omega_max, self.setup.limits.a_max])
-        best: PolicyOutput | None = None
-        best_distance = np.inf
-        for box in ((np.array([0.0, lb[1]]), np.array([0.0, ub[1]])),
-                    (lb.copy(), np.array([ub[0], lb[1]]))):
-            out = self.policy.qp_step(blocked.u_ref, blocked.p,
-                                      dataclasses.replace(terms, bounds=box))
-            if out.fallback == Fallback.BRAKE or not self._braking_line_clear(obs, out.u):
-                continue
-            distance = float(np.sum(((out.u - blocked.u) / scale) ** 2))
-            if distance < best_distance:
-                best, best_distance = out, distance
-        if best is None:
-            return PolicyOutput(np.array([0.0, lb[1]]), blocked.u_ref, blocked.p, Fallback.BRAKE,
-                                "braking line blocked")
-        if best.fallback < Fallback.SAFETY_FILTER:
-            best.fallback, best.status = Fallback.SAFETY_FILTER, "braking line kept"
-        return best
+        u_ref, p = self.policy.outputs(z)
+        state, others = obs.state, obs.others
+        led = frozenset(i for i, first in self.extractor.memory.roles.items() if first)
+        out = self.policy.shield(u_ref, p, terms,
+                                 lambda u: self.invariant.holds_after(state, u, others, led))
+        self.u_prev = out.u
+        extras: dict[str, float] = {"p1": float(p[0]), "p2": float(p[1]),
+                                    "liveness_rows": float(len(terms.liveness)),
+                                    "qp_solves": float(out.qp_solves),
+                                    "qp_solver_failures": float(out.solver_failures)}
+        return out.u, StepInfo(out.fallback, out.status, 0, extras)
 
 
 class BarrierNetController(LiveNetController):

@@ -41,6 +41,7 @@ from distill.export import save_model
 from distill.model import LiveNet, head_names
 from distill.qp_spec import QpSpec
 from mpc_smg import __version__
+from mpc_smg.safety import SafetySpec
 
 __all__ = ["CLAMP_WEIGHT", "TrainConfig", "TrainResult", "model_arrays", "model_from_file",
            "split_episodes",
@@ -59,10 +60,9 @@ class TrainConfig:
     val_fraction: float = 0.15
     seed: int = 0
     threads: int = 2
-    liveness_margin: float = 1.0
-    penalty_floor: float = 0.2
-    penalty_max: float | None = None
-    saturate_liveness: bool = True
+    liveness_margin: float = QpSpec.liveness_margin
+    penalty_floor: float = QpSpec.penalty_floor
+    penalty_max: float | None = QpSpec.penalty_max
     max_samples: int | None = None
     """Use at most this many training samples (whole episodes, in seeded order); None: all."""
 
@@ -176,12 +176,12 @@ def train(data_dir: str | Path | list[Path], out: str | Path, config: TrainConfi
     if len(tr_idx) == 0:
         raise TrainingError(f"{data_dir}: no training samples")
     qp = QpSpec(liveness=config.model == "livenet", liveness_margin=config.liveness_margin,
-                penalty_floor=config.penalty_floor, penalty_max=config.penalty_max,
-                saturate_liveness=config.saturate_liveness)
+                penalty_floor=config.penalty_floor, penalty_max=config.penalty_max)
+    safety = SafetySpec()
     scaler = StandardScaler().fit(data.z[tr_idx])
     u_scale = (float(np.max(np.abs(np.r_[data.terms["lb"][:, 0], data.terms["ub"][:, 0]]))),
                float(np.max(np.abs(np.r_[data.terms["lb"][:, 1], data.terms["ub"][:, 1]]))))
-    net = LiveNet(data.z.shape[1], u_scale, qp).double()
+    net = LiveNet(data.z.shape[1], u_scale, qp, safety).double()
     net.set_scaler(torch.as_tensor(scaler.mean_), torch.as_tensor(scaler.scale_))
     constant = torch.as_tensor(scaler.var_ == 0.0)
     with torch.no_grad():
@@ -260,8 +260,8 @@ def train(data_dir: str | Path | list[Path], out: str | Path, config: TrainConfi
                 "history": state["history"], "seconds": seconds,
                 "package_version": __version__, "torch_version": torch.__version__,
                 "python": platform.python_version(), "u_scale": list(u_scale)}
-    save_model(out, config.model, model_arrays(net), data.spec, qp, head_names(qp.liveness),
-               training)
+    save_model(out, config.model, model_arrays(net), data.spec, qp, safety,
+               head_names(qp.liveness), training)
     ckpt.unlink(missing_ok=True)
     return TrainResult(out, state["best_epoch"], state["best"], state["epoch"], seconds,
                        len(tr_idx), len(va_idx), state["history"], stopped)
@@ -274,8 +274,8 @@ def model_from_file(model: Any) -> LiveNet:
     names = head_names(model.qp.liveness)
     n, hidden = a["shared.W"].shape
     width = a["heads.W1"].shape[1] // len(names)
-    net = LiveNet(n, (float(a["u_scale"][0]), float(a["u_scale"][1])), model.qp, hidden,
-                  width).double()
+    net = LiveNet(n, (float(a["u_scale"][0]), float(a["u_scale"][1])), model.qp, model.safety,
+                  hidden, width).double()
     t = torch.as_tensor
     with torch.no_grad():
         net.shared.weight.copy_(t(a["shared.W"].T))

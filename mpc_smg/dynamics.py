@@ -10,7 +10,6 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import casadi as ca
 import numpy as np
 
 __all__ = [
@@ -18,6 +17,7 @@ __all__ = [
     "NX",
     "braking_control",
     "braking_distance",
+    "braking_distance_min",
     "braking_speed_cap",
     "clip_control",
     "euler_step",
@@ -44,7 +44,10 @@ def euler_step(x: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
 
 
 def euler_step_casadi(x: Any, u: Any, dt: Any) -> Any:
-    """The same step as :func:`euler_step`, symbolic."""
+    """The same step as :func:`euler_step`, symbolic (CasADi is imported here, not with the
+    module: the distilled runtime uses this module without it)."""
+    import casadi as ca
+
     return x + dt * ca.vertcat(*rhs(x, u, ca.cos, ca.sin))
 
 
@@ -74,6 +77,13 @@ def braking_distance(v: Any, dt: float, a_max: float) -> Any:
     smooth upper bound that vanishes at rest. Works on numbers and CasADi expressions.
     """
     return v**2 / (2 * a_max) + v * dt
+
+
+def braking_distance_min(v: Any, dt: float, a_max: float) -> Any:
+    """The shortest distance in which a robot at speed ``v`` can stop under forward Euler with
+    ``|a| <= a_max``: the lower bound ``v^2 / (2 a) + v dt / 2`` of :func:`braking_distance`'s
+    expansion (its ``f (1 - f)`` term is 0 when ``v`` is a whole number of ``a dt``)."""
+    return v**2 / (2 * a_max) + 0.5 * v * dt
 
 
 def braking_speed_cap(free: float, v: float, dt: float, a_max: float) -> float:

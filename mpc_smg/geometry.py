@@ -10,22 +10,47 @@ capsules, in plain floats with the same operations: a test checks they agree to 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
 __all__ = [
+    "FLOAT_OPS",
+    "NUMPY_OPS",
     "Capsules",
+    "Ops",
     "Segment",
     "closest_points",
     "merge_circle_chains",
     "point_distances",
     "ray_free_distance",
     "segment_contacts",
+    "segment_parameter",
 ]
+
+
+class Ops(NamedTuple):
+    """The two non-arithmetic operations of the closest-point formula, per number system, so
+    that :func:`segment_parameter` is written once for floats, numpy arrays and CasADi
+    expressions (``mpc_smg.barriers.CASADI_OPS``)."""
+
+    clamp01: Callable[[Any], Any]
+    positive: Callable[[Any], Any]
+    """``max(x, tiny)``: a circle's zero-length core gives ``t = 0`` instead of ``0 / 0``."""
+
+
+FLOAT_OPS = Ops(lambda t: min(max(t, 0.0), 1.0), lambda x: max(x, 1e-300))
+NUMPY_OPS = Ops(lambda t: np.clip(t, 0.0, 1.0), lambda x: np.maximum(x, 1e-300))
+
+
+def segment_parameter(px: Any, py: Any, sx: Any, sy: Any, gx: Any, gy: Any, len2: Any,
+                      ops: Ops) -> Any:
+    """``t`` in [0, 1] of the point ``s + t g`` of the core segment closest to ``p``: the one
+    closest-point formula of the toolbox (floats, numpy, CasADi)."""
+    return ops.clamp01(((px - sx) * gx + (py - sy) * gy) / ops.positive(len2))
 
 
 class Segment(NamedTuple):
@@ -86,27 +111,22 @@ def closest_points(p: np.ndarray, caps: Capsules) -> np.ndarray:
 
     ``p``: (2,) or (m, 2). Returns (n, 2) or (m, n, 2).
     """
-    p = np.asarray(p, dtype=float)
-    seg = caps.end - caps.start  # (n, 2)
-    seg_len2 = np.einsum("ij,ij->i", seg, seg)
-    rel = p[..., None, :] - caps.start  # (..., n, 2)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        t = np.where(seg_len2 > 0, np.einsum("...ij,ij->...i", rel, seg) / seg_len2, 0.0)
-    t = np.clip(t, 0.0, 1.0)
-    return caps.start + t[..., None] * seg
+    p = np.asarray(p, dtype=float)[..., None, :]
+    g = caps.end - caps.start  # (n, 2)
+    t = segment_parameter(p[..., 0], p[..., 1], caps.start[:, 0], caps.start[:, 1], g[:, 0],
+                          g[:, 1], g[:, 0] ** 2 + g[:, 1] ** 2, NUMPY_OPS)
+    return caps.start + t[..., None] * g
 
 
 def segment_contacts(px: float, py: float, segments: Sequence[Segment]
                      ) -> list[tuple[float, float, float]]:
     """:func:`closest_points` for one point ``(px, py)``, capsule by capsule in plain floats
-    (the same operations, so the same numbers): ``(dot, cx, cy)`` with
-    ``dot = (p - start) . (end - start)`` and ``(cx, cy)`` the closest point of the core
-    segment (``segments``: :attr:`Capsules.segments`)."""
+    (the same formula): ``(t, cx, cy)`` with ``t`` in [0, 1] the segment parameter and
+    ``(cx, cy)`` the closest point of the core segment (``segments``: :attr:`Capsules.segments`)."""
     out = []
     for sx, sy, gx, gy, len2, _, _ in segments:
-        dot = (px - sx) * gx + (py - sy) * gy
-        t = min(max(dot / len2, 0.0), 1.0) if len2 > 0 else 0.0
-        out.append((dot, sx + t * gx, sy + t * gy))
+        t = segment_parameter(px, py, sx, sy, gx, gy, len2, FLOAT_OPS)
+        out.append((t, sx + t * gx, sy + t * gy))
     return out
 
 

@@ -26,12 +26,12 @@ exact tie (within ``TIE_TOLERANCE``) goes to the robot with the larger ``y``, th
 ``x``.
 
 Queues. Two robots driving the same way, one behind the other, have nearly parallel headings;
-unless they are exactly parallel their rays still cross somewhere ahead, and the pair would get
-a "conflict" whose order is decided by arrival times at a meaningless point. With
-``skip_queues=True`` a pair is no conflict when either robot is *in the other's lane ahead*:
-its centre lies within ``r_i + r_j`` of the other's heading ray, ahead of the other and before
-the other's conflict point (:func:`queued`). Who is in front of whom is then settled by the
-collision-avoidance rows, not by an ordering. Symmetric in the pair, so both robots still agree.
+unless they are exactly parallel their rays still cross somewhere ahead, and the pair gets a
+conflict like any other: the paper's rule, and the one rule of the expert and of the distilled
+controllers. (A rule that skipped such queues cost the expert 12 % more speed change in the
+doorway, 0.0067 against 0.0060 m/s; the problem it solved for the student, a follower whose
+leader row kept it from braking behind a parked robot, is the shield's: the braking invariant's
+box stops it and the liveness rows are saturated to that box. docs/experts.md has the figures.)
 """
 
 from __future__ import annotations
@@ -45,12 +45,12 @@ import numpy as np
 __all__ = [
     "PARALLEL_TOLERANCE",
     "TIE_TOLERANCE",
+    "TIME_MARGIN",
     "Conflict",
     "LivenessTerms",
     "decide_order",
     "liveness_terms",
     "liveness_value",
-    "queued",
     "ray_conflict",
 ]
 
@@ -58,6 +58,9 @@ PARALLEL_TOLERANCE = 1e-6
 """|sin| of the angle between headings below which the rays count as parallel (no conflict)."""
 TIE_TOLERANCE = 1e-6
 """s; arrival times closer than this are a tie, broken by the fixed convention."""
+TIME_MARGIN = 0.8
+"""s; the default time between the leader's and the yielder's arrival at the conflict point:
+the expert's ``time_margin`` and the distilled QP's ``liveness_margin``."""
 
 
 @dataclass(frozen=True)
@@ -113,33 +116,10 @@ def _geometry(a: Row, b: Row) -> tuple[tuple[float, float], float, float] | None
     return (crit_ax + s * hax, crit_ay + s * hay), s, u
 
 
-def _in_lane_ahead(a: Row, b: Row, reach: float) -> bool:
-    """Whether ``b``'s centre lies in ``a``'s lane (within ``r_a + r_b`` of its heading ray),
-    ahead of ``a`` and less than ``reach`` m along the ray."""
-    hx, hy = math.cos(a[2]), math.sin(a[2])
-    dx, dy = b[0] - a[0], b[1] - a[1]
-    along = dx * hx + dy * hy
-    return 0.0 < along < reach and abs(dy * hx - dx * hy) < a[4] + b[4]
-
-
-def queued(a: np.ndarray | Sequence[float], b: np.ndarray | Sequence[float], d_a: float,
-           d_b: float) -> bool:
-    """Whether one robot of the pair drives in the other's lane ahead of it, before the
-    other's conflict point (``d_a``, ``d_b``: ray distances from the critical points)."""
-    return _queued(_row(a), _row(b), d_a, d_b)
-
-
-def _queued(a: Row, b: Row, d_a: float, d_b: float) -> bool:
-    return _in_lane_ahead(a, b, d_a + a[4]) or _in_lane_ahead(b, a, d_b + b[4])
-
-
 def decide_order(ego: np.ndarray | Sequence[float], other: np.ndarray | Sequence[float],
-                 v_floor: float, skip_queues: bool = False) -> Conflict | None:
-    """The ego's conflict with ``other`` (both rows ``x, y, theta, v, r``), or ``None``.
-
-    ``skip_queues``: a pair in which one robot drives in the other's lane ahead of it is no
-    conflict (:func:`queued`; see the module docstring).
-    """
+                 v_floor: float) -> Conflict | None:
+    """The ego's conflict with ``other`` (both rows ``x, y, theta, v, r``), or ``None`` when
+    the heading rays do not cross ahead of both."""
     e, o = _row(ego), _row(other)
     ego_is_a = e <= o  # canonical order: lexicographic on (x, y, theta, v, r)
     a, b = (e, o) if ego_is_a else (o, e)
@@ -147,8 +127,6 @@ def decide_order(ego: np.ndarray | Sequence[float], other: np.ndarray | Sequence
     if geo is None:
         return None
     point, d_a, d_b = geo
-    if skip_queues and _queued(a, b, d_a, d_b):
-        return None
     t_a = d_a / max(a[3], v_floor)
     t_b = d_b / max(b[3], v_floor)
     tie = abs(t_a - t_b) <= TIE_TOLERANCE

@@ -12,12 +12,13 @@ collision, some robot unfinished, none stuck).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from mpc_smg.geometry import Capsules, point_distances
+from mpc_smg.safety.shield import Fallback
 from mpc_smg.sim import Rollout
 
 __all__ = [
@@ -84,6 +85,9 @@ class EpisodeMetrics:
     fallback_steps: int
     """Robot-steps with a fallback action (any non-zero code), summed over the robots."""
     per_agent: list[AgentMetrics]
+    fallback_counts: dict[str, int] = field(default_factory=dict)
+    """Robot-steps by shield stage (:class:`mpc_smg.safety.Fallback` name), non-zero counts
+    only, the controller's own answers (``NONE``) included."""
 
     @property
     def outcome(self) -> str:
@@ -103,6 +107,7 @@ class EpisodeMetrics:
             "cycle_time_ms": {k: _json_float(v) for k, v in self.cycle_time_ms.items()},
             "setup_time_s": _json_float(self.setup_time_s),
             "fallback_steps": int(self.fallback_steps),
+            "fallback_counts": dict(self.fallback_counts),
             "per_agent": [
                 {
                     "reached_time": _json_float(a.reached_time),
@@ -242,4 +247,6 @@ def compute_metrics(rollout: Rollout, desired_paths: list[np.ndarray] | None) ->
         setup_time_s=float(np.max(rollout.setup_times)),
         fallback_steps=int(fallback_per_agent.sum()),
         per_agent=agents,
+        fallback_counts={Fallback(int(code)).name: int(count) for code, count in
+                         zip(*np.unique(rollout.fallback, return_counts=True), strict=True)},
     )

@@ -38,12 +38,13 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from mpc_smg.barriers import capsule_barrier_casadi, robot_barrier_casadi
+from mpc_smg.barriers import capsule_barrier, casadi_ops, disc_barrier
 from mpc_smg.dynamics import braking_distance, euler_step_casadi
+from mpc_smg.safety.invariant import BRAKING_LINE_FRACTIONS
+from mpc_smg.safety.tolerances import HARD_MARGIN
 from mpc_smg.scenario import Limits
 
 __all__ = [
-    "HARD_MARGIN",
     "NX_AUG",
     "OTHER_FIELDS",
     "WEIGHTS",
@@ -52,11 +53,6 @@ __all__ = [
     "StageOcp",
     "build_stage_ocp",
 ]
-
-HARD_MARGIN = 1e-3
-"""m; the hard rows (clearance, braking line) keep this much beyond contact, so a solver's
-tolerance never means contact. The buffers of the parameters shape only the slacked decay rows:
-a robot that a fallback left inside a buffer must not find every later problem infeasible."""
 
 NX_AUG = 7
 """Augmented state size: (px, py, theta, v, omega_prev, a_prev, sigma)."""
@@ -162,24 +158,22 @@ def build_stage_ocp(horizon: int, dt: float, limits: Limits, layout: StageLayout
     lbg: list[float] = []
     ubg: list[float] = []
     obs = ca.reshape(theta[sl["obstacles"]], 5, layout.n_obstacles)
-    # Braking line from the next state: full braking along the heading covers
-    # braking_distance(v) (the forward-Euler distance, a little more than v^2 / (2 a_max)).
-    # Its middle and end must be clear of every static obstacle, at every stage including the
-    # first (x_1's line depends on u_0). So the state reached by an accepted plan is one from
-    # which the last-resort fallback, braking along the heading, cannot hit a wall; braking keeps
-    # the robot on that line, so the rows stay feasible while it brakes.
+    # The braking invariant (mpc_smg.safety.invariant) against walls, in the NLP's smooth
+    # encoding: points of the braking line of every planned state, from the first (x_1's line
+    # depends on u_0), must be clear. The applied control is then checked exactly.
+    ops = casadi_ops()
     stop = braking_distance(pose_next[3], dt, limits.a_max) * ca.vertcat(
         ca.cos(pose_next[2]), ca.sin(pose_next[2]))
-    stops = [p_next + 0.5 * stop, p_next + stop]
+    stops = [p_next + f * stop for f in BRAKING_LINE_FRACTIONS]
     for m in range(layout.n_obstacles):
         a, b, r = obs[0:2, m], obs[2:4, m], obs[4, m]
         reach = radius + r + w["obstacle_buffer"]
-        b_now = capsule_barrier_casadi(x[:2], a, b, reach)
-        b_next = capsule_barrier_casadi(p_next, a, b, reach)
+        b_now = capsule_barrier(x[:2], a, b, reach, ops)
+        b_next = capsule_barrier(p_next, a, b, reach, ops)
         contact = radius + r + HARD_MARGIN
         rows += [b_next - (1 - w["gamma_obstacle"]) * b_now + s_obs,
-                 _switch(hard_obs, capsule_barrier_casadi(p_next, a, b, contact))]
-        rows += [capsule_barrier_casadi(q, a, b, contact) for q in stops]
+                 _switch(hard_obs, capsule_barrier(p_next, a, b, contact, ops))]
+        rows += [capsule_barrier(q, a, b, contact, ops) for q in stops]
         lbg += [0.0] * (2 + len(stops))
         ubg += [ca.inf] * (2 + len(stops))
     oth = ca.reshape(theta[sl["others"]], len(OTHER_FIELDS), layout.n_others)
@@ -187,10 +181,10 @@ def build_stage_ocp(horizon: int, dt: float, limits: Limits, layout: StageLayout
         q_now, q_next, r = oth[0:2, j], oth[2:4, j], oth[4, j]
         decay_on, hard_on = oth[5, j], oth[6, j]
         reach = radius + r + w["robot_buffer"]
-        b_now = robot_barrier_casadi(x[:2], q_now, reach)
-        b_next = robot_barrier_casadi(p_next, q_next, reach)
+        b_now = disc_barrier(x[:2], q_now, reach)
+        b_next = disc_barrier(p_next, q_next, reach)
         rows += [_switch(decay_on, b_next - (1 - w["gamma_robot"]) * b_now + s_rob),
-                 _switch(hard_on, robot_barrier_casadi(p_next, q_next, radius + r + HARD_MARGIN))]
+                 _switch(hard_on, disc_barrier(p_next, q_next, radius + r + HARD_MARGIN))]
         lbg += [0.0, 0.0]
         ubg += [ca.inf, ca.inf]
     if extra_rows is not None:

@@ -16,9 +16,9 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from mpc_smg.errors import ScenarioError
-from mpc_smg.geometry import Capsules, point_distances
+from mpc_smg.geometry import NUMPY_OPS, Capsules, point_distances, segment_parameter
 
-__all__ = ["polyline_length", "preferred_path", "project_on_polyline", "resample_polyline"]
+__all__ = ["Polyline", "preferred_path"]
 
 GRID_RESOLUTION = 0.01
 """m; fine enough to thread the 0.1 m-wide centre corridor of a 0.3 m doorway."""
@@ -114,32 +114,32 @@ def _prune(path: np.ndarray, caps: Capsules, clear: float) -> np.ndarray:
     return np.array(out)
 
 
-def polyline_length(path: np.ndarray) -> float:
-    return float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1)))
+class Polyline:
+    """A preferred path with its arc-length table, made once per episode: the one projection
+    and resampling of the experts' reference and of LiveNet's features."""
 
+    def __init__(self, path: np.ndarray) -> None:
+        self.path = np.asarray(path, dtype=float)
+        self._start = self.path[:-1]
+        self._seg = np.diff(self.path, axis=0)
+        self._seg_len = np.linalg.norm(self._seg, axis=1)
+        self.cum = np.concatenate([[0.0], np.cumsum(self._seg_len)])
+        self.length = float(self.cum[-1])
 
-def resample_polyline(path: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """Points at arc lengths ``s`` (clipped to the path) along a polyline: (len(s), 2)."""
-    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
-    cum = np.concatenate([[0.0], np.cumsum(seg)])
-    s = np.clip(np.asarray(s, float), 0.0, cum[-1])
-    return np.stack([np.interp(s, cum, path[:, 0]), np.interp(s, cum, path[:, 1])], axis=1)
+    def points(self, s: np.ndarray) -> np.ndarray:
+        """Points at arc lengths ``s`` (clipped to the path): (len(s), 2)."""
+        s = np.clip(np.asarray(s, float), 0.0, self.length)
+        return np.stack([np.interp(s, self.cum, self.path[:, 0]),
+                         np.interp(s, self.cum, self.path[:, 1])], axis=1)
 
-
-def project_on_polyline(path: np.ndarray, p: np.ndarray,
-                        s_min: float = 0.0) -> tuple[float, float]:
-    """Arc length of the closest point of the path to ``p`` at or beyond ``s_min``, and the
-    distance to it. ``s_min`` keeps progress monotone where a path passes near itself."""
-    a, b = path[:-1], path[1:]
-    seg = b - a
-    seg_len = np.linalg.norm(seg, axis=1)
-    cum = np.concatenate([[0.0], np.cumsum(seg_len)])
-    with np.errstate(invalid="ignore", divide="ignore"):
-        t = np.where(seg_len > 0, np.einsum("ij,ij->i", p - a, seg) / seg_len**2, 0.0)
-    t = np.clip(t, 0.0, 1.0)
-    s = cum[:-1] + t * seg_len
-    s = np.maximum(s, s_min)
-    pts = resample_polyline(path, s)
-    dist = np.linalg.norm(pts - p, axis=1)
-    k = int(np.argmin(dist))
-    return float(s[k]), float(dist[k])
+    def project(self, p: np.ndarray, s_min: float = 0.0) -> tuple[float, float]:
+        """Arc length of the closest point of the path to ``p`` at or beyond ``s_min``, and the
+        distance to it. ``s_min`` keeps progress monotone where a path passes near itself."""
+        p = np.asarray(p, dtype=float)
+        a, g = self._start, self._seg
+        t = segment_parameter(p[0], p[1], a[:, 0], a[:, 1], g[:, 0], g[:, 1],
+                              self._seg_len**2, NUMPY_OPS)
+        s = np.maximum(self.cum[:-1] + t * self._seg_len, s_min)
+        dist = np.linalg.norm(self.points(s) - p, axis=1)
+        k = int(np.argmin(dist))
+        return float(s[k]), float(dist[k])

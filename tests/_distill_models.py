@@ -9,6 +9,7 @@ import numpy as np
 from distill.export import save_model
 from distill.features import FeatureSpec
 from distill.qp_spec import QpSpec
+from mpc_smg.safety import SafetySpec
 
 
 def random_arrays(spec: FeatureSpec, heads: int, seed: int = 0, hidden: int = 16,
@@ -31,4 +32,5 @@ def write_random_model(path: Path, kind: str = "livenet", seed: int = 0) -> Path
     spec = FeatureSpec()
     heads = ["ref", "obstacle", "liveness"] if kind == "livenet" else ["ref", "obstacle"]
     return save_model(path, kind, random_arrays(spec, len(heads), seed), spec,
-                      QpSpec(liveness=kind == "livenet"), heads, {"note": "random test model"})
+                      QpSpec(liveness=kind == "livenet"), SafetySpec(), heads,
+                      {"note": "random test model"})

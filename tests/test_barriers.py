@@ -17,12 +17,13 @@ import pytest
 
 from mpc_smg.barriers import (
     BarrierTerms,
-    capsule_barrier_casadi,
-    hocbf_rows,
+    capsule_barrier,
+    casadi_ops,
+    disc_barrier,
     obstacle_barrier_terms,
-    robot_barrier_casadi,
 )
 from mpc_smg.geometry import Capsules, merge_circle_chains, point_distances
+from mpc_smg.safety import hocbf_rows
 
 N_STATES = 300
 RTOL = 1e-9
@@ -249,11 +250,12 @@ def test_rows_are_capsules_first_then_robots() -> None:
 
 
 def test_capsule_barrier_casadi_equals_numpy_value() -> None:
-    """The optimisers' symbolic ``b`` for circles (start == end), walls and capsules."""
+    """The one barrier definition evaluated symbolically (the optimisers' form) gives the numpy
+    terms' ``b`` for circles (start == end), walls and capsules, and in plain floats too."""
     p, s, e, r = ca.SX.sym("p", 2), ca.SX.sym("s", 2), ca.SX.sym("e", 2), ca.SX.sym("r")
-    fn = ca.Function("b", [p, s, e, r], [capsule_barrier_casadi(p, s, e, r)])
+    fn = ca.Function("b", [p, s, e, r], [capsule_barrier(p, s, e, r, casadi_ops())])
     q = ca.SX.sym("q", 2)
-    fn_robot = ca.Function("b_robot", [p, q, r], [robot_barrier_casadi(p, q, r)])
+    fn_robot = ca.Function("b_robot", [p, q, r], [disc_barrier(p, q, r)])
     rng = np.random.default_rng(6)
     for kind in ("circle", "wall", "capsule"):
         for _ in range(N_STATES):
@@ -266,6 +268,9 @@ def test_capsule_barrier_casadi_equals_numpy_value() -> None:
             want = obstacle_barrier_terms(state, ROBOT_RADIUS, caps).b[0]
             got = float(fn(state[:2], s_, e_, ROBOT_RADIUS + radius))
             np.testing.assert_allclose(got, want, rtol=RTOL, atol=ATOL, err_msg=kind)
+            floats = capsule_barrier(state[:2].tolist(), s_.tolist(), e_.tolist(),
+                                     ROBOT_RADIUS + radius)
+            np.testing.assert_allclose(floats, want, rtol=RTOL, atol=ATOL, err_msg=kind)
     for _ in range(N_STATES):
         state, other = _random_state(rng), _random_state(rng)
         want = obstacle_barrier_terms(state, ROBOT_RADIUS, Capsules.empty(),
@@ -281,7 +286,7 @@ def test_hocbf_rows_sign_convention() -> None:
     terms = BarrierTerms(b=rng.uniform(0, 2, m), lf=rng.normal(size=m), lf2=rng.uniform(0, 1, m),
                          lglf=rng.normal(size=(m, 2)))
     p1, p2 = rng.uniform(0.1, 3.0, m), rng.uniform(0.1, 3.0, m)
-    G, h = hocbf_rows(terms, p1, p2)
+    G, h = hocbf_rows(terms.b, terms.lf, terms.lf2, terms.lglf, p1, p2)
     np.testing.assert_array_equal(G, -terms.lglf)
     np.testing.assert_allclose(h, terms.lf2 + (p1 + p2) * terms.lf + p1 * p2 * terms.b,
                                rtol=1e-14)
@@ -289,7 +294,7 @@ def test_hocbf_rows_sign_convention() -> None:
         u = rng.normal(size=2)
         condition = terms.lf2 + terms.lglf @ u + (p1 + p2) * terms.lf + p1 * p2 * terms.b
         np.testing.assert_array_equal(G @ u <= h, condition >= -1e-12 * (G @ u <= h))
-    _, h_scalar = hocbf_rows(terms, 0.5, 2.0)
+    _, h_scalar = hocbf_rows(terms.b, terms.lf, terms.lf2, terms.lglf, 0.5, 2.0)
     np.testing.assert_allclose(h_scalar, terms.lf2 + 2.5 * terms.lf + 1.0 * terms.b, rtol=1e-14)
 
 

@@ -9,7 +9,7 @@ import sys
 import pytest
 
 RUN_KEYS = {"success", "collision", "deadlock", "timeout", "makespan", "delta_v", "delta_path",
-            "cycle_time_ms", "setup_time_s", "fallback_steps", "per_agent"}
+            "cycle_time_ms", "setup_time_s", "fallback_steps", "fallback_counts", "per_agent"}
 AGENT_KEYS = {"reached_time", "collided", "min_clearance", "fallback_steps"}
 
 

@@ -14,6 +14,7 @@ from distill.errors import ModelFileError
 from distill.export import ARRAY_KEYS, load_model, save_model
 from distill.features import FeatureSpec
 from distill.qp_spec import QpSpec
+from mpc_smg.safety import SafetySpec
 
 
 @pytest.mark.parametrize("kind", ["livenet", "barriernet"])
@@ -93,16 +94,27 @@ def test_shape_mismatch_names_the_array(tmp_path: Path) -> None:
     spec = FeatureSpec()
     arrays = random_arrays(spec, 3)
     arrays["scaler.mean"] = arrays["scaler.mean"][:-1]
-    path = save_model(tmp_path / "m.npz", "livenet", arrays, spec, QpSpec(),
+    path = save_model(tmp_path / "m.npz", "livenet", arrays, spec, QpSpec(), SafetySpec(),
                       ["ref", "obstacle", "liveness"], {})
     with pytest.raises(ModelFileError, match=r"scaler\.mean"):
         load_model(path)
 
 
-def test_feature_specs_written_before_the_queue_and_braking_fields_keep_their_meaning() -> None:
-    new = FeatureSpec()
-    assert new.skip_queues and new.braking_cap
-    assert FeatureSpec.from_dict(new.to_dict()) == new
-    old = {k: v for k, v in new.to_dict().items() if k not in ("skip_queues", "braking_cap")}
-    legacy = FeatureSpec.from_dict(old)
-    assert not legacy.skip_queues and not legacy.braking_cap
+def test_a_model_file_written_before_the_safety_core_is_refused_with_one_line(
+        tmp_path: Path) -> None:
+    """Old files (no safety spec, feature spec 1 with its flags) say to run smg retrain."""
+    import json
+
+    path = write_random_model(tmp_path / "m.npz")
+    with np.load(path, allow_pickle=False) as data:
+        content = {k: data[k] for k in data.files}
+    meta = json.loads(str(content["meta"]))
+    del meta["safety"]
+    meta["features"].update(version=1, skip_queues=True, braking_cap=True)
+    content["meta"] = np.array(json.dumps(meta))
+    old = tmp_path / "old.npz"
+    np.savez_compressed(old, **content)
+    with pytest.raises(ModelFileError, match="smg retrain") as err:
+        load_model(old)
+    assert "\n" not in str(err.value)
+    assert load_model(path).safety == SafetySpec()

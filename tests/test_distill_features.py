@@ -1,11 +1,11 @@
 """The per-step FeatureExtractor (plain-float arithmetic) against a plain reference.
 
-The reference below is written from the shared primitives only (path projection and resampling,
-capsule distances and closest points, conflict order, liveness and barrier terms, control bounds
-and the braking and goal caps), vectorised and in the order the feature table documents, with
-the same role memory as the expert. The extractor must give the same ``z`` and QP terms to 1e-12
-on random observations: scenes with no, few and more robots than slots, stopped robots, both
-settings of the spec flags.
+The reference below is written from the vectorised primitives (capsule distances and closest
+points for every capsule at once, the conflict order, liveness and barrier terms) in the order
+the feature table documents, with the same role memory as the expert; the box is the braking
+invariant's (production code, tested on its own in ``test_safety_invariant.py``) with the goal
+cap. The extractor must give the same ``z`` and QP terms to 1e-12 on random observations: scenes
+with no, few and more robots than slots, stopped robots.
 """
 
 from __future__ import annotations
@@ -25,9 +25,9 @@ from distill.features import (
     FeatureExtractor,
     FeatureSpec,
     StepTerms,
+    free_distance_to_goal,
 )
 from mpc_smg.barriers import obstacle_barrier_terms
-from mpc_smg.cbf_qp import control_bounds, free_distance_ahead, free_distance_to_goal
 from mpc_smg.controllers.base import Observation, RobotSetup
 from mpc_smg.geometry import (
     Capsules,
@@ -37,8 +37,8 @@ from mpc_smg.geometry import (
     segment_contacts,
 )
 from mpc_smg.liveness import LivenessTerms, decide_order, liveness_terms
-from mpc_smg.ocp import HARD_MARGIN
-from mpc_smg.paths import project_on_polyline, resample_polyline
+from mpc_smg.paths import Polyline
+from mpc_smg.safety import BrakingInvariant, SafetySpec
 from mpc_smg.scenarios import get_scenario
 from mpc_smg.sim import robot_setups
 
@@ -61,9 +61,10 @@ class _Reference:
         state = np.asarray(obs.state, float)
         p, theta, v = state[:2], float(state[2]), float(state[3])
         rot = np.array([[math.cos(theta), math.sin(theta)], [-math.sin(theta), math.cos(theta)]])
-        s_now, _ = project_on_polyline(self.path, p, max(0.0, self.progress - 0.05))
+        line = Polyline(self.path)
+        s_now, _ = line.project(p, max(0.0, self.progress - 0.05))
         self.progress = max(self.progress, s_now)
-        ahead = resample_polyline(self.path, s_now + np.array(spec.path_lookahead))
+        ahead = line.points(s_now + np.array(spec.path_lookahead))
         z = [v, u_prev[0], u_prev[1], *(rot @ (setup.goal - p)), max(self.length - s_now, 0.0),
              *((ahead - p) @ rot.T).ravel()]
         K = min(spec.n_capsules, len(self.caps))
@@ -85,7 +86,7 @@ class _Reference:
             entry = [*(rot @ (row[:2] - p)), math.cos(row[2] - theta), math.sin(row[2] - theta),
                      row[3], row[4], d_rob[index] - row[4] - setup.radius, 0.0, 0.0, 0.0, 0.0,
                      1.0]
-            conflict = decide_order(ego, row, spec.v_floor, spec.skip_queues)
+            conflict = decide_order(ego, row, spec.v_floor)
             if conflict is not None:
                 first = self.roles.setdefault(index, conflict.ego_first)
                 conflict = dataclasses.replace(conflict, ego_first=first)
@@ -100,15 +101,15 @@ class _Reference:
         self.roles = {i: r for i, r in self.roles.items() if i in seen}
         caps = self.caps.subset(order) if K else Capsules.empty()
         terms = obstacle_barrier_terms(state, setup.radius, caps, chosen)
-        brake = (setup.dt, setup.limits.a_max) if spec.follow_cap else None
-        free = (free_distance_ahead(state, setup.radius + HARD_MARGIN, self.caps, chosen,
-                                    spec.v_floor, brake)
-                if spec.braking_cap else math.inf)
-        if spec.goal_cap:
-            free = min(free, free_distance_to_goal(
-                state, setup.goal, GOAL_CAP_REACH * setup.goal_tolerance.position))
-        bounds = control_bounds(v, setup.dt, setup.limits, free)
+        goal = free_distance_to_goal(state, setup.goal,
+                                     GOAL_CAP_REACH * setup.goal_tolerance.position)
+        bounds = _invariant(setup).bounds(state, others, goal)
         return np.array(z), StepTerms(terms, K, live, slots, bounds)
+
+
+def _invariant(setup: RobotSetup) -> BrakingInvariant:
+    return BrakingInvariant.from_spec(setup.radius, merge_circle_chains(setup.obstacles),
+                                      setup.dt, setup.limits, SafetySpec())
 
 
 def _observations(setup: RobotSetup, rng: np.random.Generator, n: int) -> list[Observation]:
@@ -141,13 +142,12 @@ def _assert_same(a: StepTerms, b: StepTerms) -> None:
 
 
 @pytest.mark.parametrize("name", ["doorway-3", "intersection-4"])
-@pytest.mark.parametrize("flags", [False, True])
-def test_extractor_matches_the_plain_reference(name: str, flags: bool) -> None:
-    spec = FeatureSpec(skip_queues=flags, braking_cap=flags, follow_cap=flags, goal_cap=flags)
-    rng = np.random.default_rng(len(name) + flags)
+def test_extractor_matches_the_plain_reference(name: str) -> None:
+    spec = FeatureSpec()
+    rng = np.random.default_rng(len(name))
     n_live = 0
     for setup in robot_setups(get_scenario(name))[:2]:
-        fast, ref = FeatureExtractor(spec, setup), _Reference(spec, setup)
+        fast, ref = FeatureExtractor(spec, setup, _invariant(setup)), _Reference(spec, setup)
         for obs in _observations(setup, rng, 120):
             u_prev = rng.normal(0.0, 0.3, 2)
             z, terms = fast(obs, u_prev)
@@ -161,7 +161,8 @@ def test_extractor_matches_the_plain_reference(name: str, flags: bool) -> None:
 
 
 def test_segment_contacts_are_closest_points() -> None:
-    """The per-capsule scalar closest points are :func:`closest_points`, to the bit."""
+    """The per-capsule scalar closest points are :func:`closest_points` (one formula,
+    :func:`mpc_smg.geometry.segment_parameter`, in floats and numpy), to round-off."""
     rng = np.random.default_rng(3)
     start = rng.normal(size=(6, 2))
     end = np.where(rng.random((6, 1)) < 0.3, start, start + rng.normal(size=(6, 2)))
@@ -169,4 +170,4 @@ def test_segment_contacts_are_closest_points() -> None:
     for p in rng.normal(size=(200, 2)):
         want = closest_points(p, caps)
         got = np.array([(cx, cy) for _, cx, cy in segment_contacts(p[0], p[1], caps.segments)])
-        np.testing.assert_array_equal(got, want)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-15)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -61,9 +62,9 @@ def test_generation_is_resumable_and_atomic(tiny: dict[str, Path]) -> None:
 def test_generation_refuses_a_folder_of_another_feature_spec(tiny: dict[str, Path]) -> None:
     data = tiny["data"]
     before = sorted(p.name for p in data.iterdir())
-    tasks = make_tasks(data, FeatureSpec(goal_cap=False), seed=7, random=3,
+    tasks = make_tasks(data, FeatureSpec(time_cap=5.0), seed=7, random=3,
                        exclude_suite="doorway-28")
-    with pytest.raises(DatasetError, match="goal_cap"):
+    with pytest.raises(DatasetError, match="time_cap"):
         generate(tasks, data, workers=1)
     assert sorted(p.name for p in data.iterdir()) == before
 
@@ -79,6 +80,13 @@ def test_failed_episodes_are_counted_not_recorded(tmp_path: Path) -> None:
     assert manifest["failures"][0]["label"] == task.label
 
 
+def _shield(policy: Policy, data: Any, i: int) -> np.ndarray:
+    """The runtime's shield on a recorded sample, with the invariant taken as holding (the
+    training layer's acceptance: see :mod:`distill.qp_layer`)."""
+    terms = unpad_terms({k: v[i] for k, v in data.terms.items()}, data.spec)
+    return policy.shield(*policy.outputs(data.z[i]), terms, lambda u: True).u
+
+
 def test_runtime_reproduces_the_trained_model(tiny: dict[str, Path]) -> None:
     """Held-out samples: the numpy forward pass + PIQP equals the torch model + QP layer."""
     mf = load_model(tiny["model"])
@@ -90,9 +98,7 @@ def test_runtime_reproduces_the_trained_model(tiny: dict[str, Path]) -> None:
     with torch.no_grad():
         u_torch, _, _ = net(z, t)
     policy = Policy(mf, "piqp")
-    u_np = np.array([policy.step(data.z[i], unpad_terms({k: v[i] for k, v in
-                                                          data.terms.items()}, data.spec)).u
-                     for i in val])
+    u_np = np.array([_shield(policy, data, i) for i in val])
     assert np.max(np.abs(u_np - u_torch.numpy())) < 1e-5
     assert mf.training["val_episodes"]  # the held-out episodes are recorded in the file
 
@@ -125,9 +131,7 @@ def test_shipped_model_matches_torch_on_1000_held_out_samples(tmp_path: Path) ->
     with torch.no_grad():
         u_torch, _, _ = model_from_file(mf)(z, t)
     policy = Policy(mf, "piqp")
-    u_np = np.array([policy.step(data.z[i], unpad_terms({k: v[i] for k, v in
-                                                          data.terms.items()}, data.spec)).u
-                     for i in idx])
+    u_np = np.array([_shield(policy, data, i) for i in idx])
     assert np.max(np.abs(u_np - u_torch.numpy())) < 1e-5
 
 

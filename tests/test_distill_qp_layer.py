@@ -12,11 +12,14 @@ torch = pytest.importorskip("torch")
 
 import qpsolvers  # noqa: E402
 
+from distill.features import FeatureSpec, StepTerms, pad_terms  # noqa: E402
 from distill.qp_layer import policy_qp, solve_qp2  # noqa: E402
-from distill.qp_spec import QpSpec, liveness_row_terms  # noqa: E402
-from mpc_smg.barriers import BarrierTerms, hocbf_rows  # noqa: E402
-from mpc_smg.cbf_qp import build_cbf_qp, liveness_rows  # noqa: E402
+from distill.qp_spec import QpSpec  # noqa: E402
+from mpc_smg.barriers import BarrierTerms  # noqa: E402
 from mpc_smg.liveness import LivenessTerms  # noqa: E402
+from mpc_smg.safety import Fallback, SafetySpec, saturate_rows  # noqa: E402
+
+SAFETY = SafetySpec()
 
 
 def _random_problem(rng: np.random.Generator, rows: int = 6) -> tuple[np.ndarray, ...]:
@@ -89,113 +92,96 @@ def test_penalty_gradients_through_the_cbf_rows() -> None:
 
     def f(ur: torch.Tensor, p1: torch.Tensor, p2: torch.Tensor, ps: torch.Tensor,
           pf: torch.Tensor) -> torch.Tensor:
-        return policy_qp(ur, p1, p2, ps, pf, terms, spec)[0]
+        return policy_qp(ur, p1, p2, ps, pf, terms, spec, SAFETY)[0]
 
-    _, code = policy_qp(u_ref, *params, terms, spec)
-    assert int(code[0]) == 0
+    _, code = policy_qp(u_ref, *params, terms, spec, SAFETY)
+    assert int(code[0]) == Fallback.NONE
     assert torch.autograd.gradcheck(f, (u_ref, *params), eps=1e-7, atol=1e-6, rtol=1e-5)
 
 
-def test_fallback_stages_drop_liveness_then_brake() -> None:
+def _terms(**over: list) -> dict[str, torch.Tensor]:
     base = {
-        "obs_b": [[1.0]], "obs_lf": [[0.0]],
-        "obs_lf2": [[0.0]], "obs_lglf": [[[0.0, 1.0]]],
-        "obs_mask": [[1.0]], "live_b": [[-5.0]],
-        "live_lf": [[0.0]], "live_lg": [[[0.0, -1.0]]],
-        "live_delta": [[-1.0]], "live_mask": [[1.0]],
+        "obs_b": [[1.0]], "obs_lf": [[0.0]], "obs_lf2": [[0.0]], "obs_lglf": [[[0.0, 0.0]]],
+        "obs_mask": [[1.0]], "live_b": [[-5.0]], "live_lf": [[0.0]],
+        "live_lg": [[[0.0, -1.0]]], "live_delta": [[-1.0]], "live_mask": [[1.0]],
         "lb": [[-0.5, -0.1]], "ub": [[0.5, 0.1]],
     }
-    t = {k: torch.tensor(v, dtype=torch.float64) for k, v in base.items()}
+    return {k: torch.tensor(v, dtype=torch.float64) for k, v in {**base, **over}.items()}
+
+
+def _policy(t: dict[str, torch.Tensor], margin: float = 0.0) -> tuple[list, int]:
     one = torch.ones(1, dtype=torch.float64)
-    # yielding row: u_a <= p * b = -5, infeasible with a >= -0.1: saturated to the box, the
-    # robot brakes as hard as it can (stage 0, the row kept) ...
     u, code = policy_qp(torch.zeros(1, 2, dtype=torch.float64), one, one, one, one, t,
-                        QpSpec(liveness_margin=0.0))
-    assert int(code[0]) == 0
-    assert torch.allclose(u, torch.tensor([[0.0, -0.1]], dtype=torch.float64), atol=1e-12)
-    # ... without saturation the liveness row is dropped (stage 2)
-    spec = QpSpec(liveness_margin=0.0, saturate_liveness=False)
-    u, code = policy_qp(torch.zeros(1, 2, dtype=torch.float64), one, one, one, one, t, spec)
-    assert int(code[0]) == 2 and torch.allclose(u, torch.zeros(1, 2, dtype=torch.float64))
-    # obstacle row -u_a <= -1 (a >= 1) is infeasible too -> brake (0, lb_a)
-    t["obs_lglf"] = torch.tensor([[[0.0, 1.0]]], dtype=torch.float64)
-    t["obs_b"] = torch.tensor([[-1.0]], dtype=torch.float64)
-    u, code = policy_qp(torch.zeros(1, 2, dtype=torch.float64), one, one, one, one, t, spec)
-    assert int(code[0]) == 3
-    assert u.tolist() == [[0.0, -0.1]]
+                        QpSpec(liveness_margin=margin), SAFETY)
+    return u[0].tolist(), int(code[0])
+
+
+def test_an_impossible_yield_row_is_saturated_then_an_impossible_obstacle_row_brakes() -> None:
+    # yielding row: u_a <= p * b = -5, infeasible with a >= -0.1: saturated to the box, the
+    # robot brakes as hard as it can, keeping the row
+    u, code = _policy(_terms())
+    assert code == Fallback.LIVENESS_SATURATED and u == pytest.approx([0.0, -0.1], abs=1e-12)
+    # an obstacle row -u_a <= -1 (a >= 1) is infeasible whatever the liveness rows: brake
+    u, code = _policy(_terms(obs_lglf=[[[0.0, 1.0]]], obs_b=[[-1.0]]))
+    assert code == Fallback.BRAKE and u == [0.0, -0.1]
 
 
 def test_conflicting_roles_drop_the_leader_rows_first() -> None:
-    """Yield to one robot (a <= -0.05) and lead another (a >= 0.05): keep the yield row."""
-    base = {
-        "obs_b": [[1.0]], "obs_lf": [[0.0]], "obs_lf2": [[0.0]], "obs_lglf": [[[0.0, 0.0]]],
-        "obs_mask": [[0.0]],
-        "live_b": [[-0.05, -0.05]], "live_lf": [[0.0, 0.0]],
-        "live_lg": [[[0.0, -1.0], [0.0, 1.0]]], "live_delta": [[-1.0, 1.0]],
-        "live_mask": [[1.0, 1.0]], "lb": [[-0.5, -0.1]], "ub": [[0.5, 0.1]],
-    }
-    t = {k: torch.tensor(v, dtype=torch.float64) for k, v in base.items()}
-    one = torch.ones(1, dtype=torch.float64)
-    u, code = policy_qp(torch.zeros(1, 2, dtype=torch.float64), one, one, one, one, t,
-                        QpSpec(liveness_margin=0.0))
-    assert int(code[0]) == 1
-    assert abs(float(u[0, 1]) + 0.05) < 1e-12
+    """Yield to one robot (a <= -0.05) and lead another (a >= 0.05): each row fits the box, so
+    saturation changes nothing; dropping the leader row keeps the yield row."""
+    u, code = _policy(_terms(obs_mask=[[0.0]], live_b=[[-0.05, -0.05]], live_lf=[[0.0, 0.0]],
+                             live_lg=[[[0.0, -1.0], [0.0, 1.0]]], live_delta=[[-1.0, 1.0]],
+                             live_mask=[[1.0, 1.0]]))
+    assert code == Fallback.LEADER_ROWS_DROPPED and u[1] == pytest.approx(-0.05, abs=1e-12)
 
 
-def test_rows_are_the_runtime_builders_rows() -> None:
-    """hocbf_rows on tensors and the tensor liveness formula give build_cbf_qp's rows."""
-    rng = np.random.default_rng(5)
-    n = 4
-    terms = BarrierTerms(rng.normal(size=n), rng.normal(size=n), rng.uniform(size=n),
-                         rng.normal(size=(n, 2)))
-    live = [LivenessTerms(0.7, 0.0, np.array([0.0, 2.0]), -1.0),
-            LivenessTerms(0.2, 0.0, np.array([0.0, -1.5]), 1.0)]
-    p1, p2, ps, pf, margin = 0.8, 1.7, 0.3, 2.5, 0.9
-    shifted = []
-    p_live = []
-    for lt in live:
-        b, p = liveness_row_terms(lt.b, lt.delta, ps, pf, margin)
-        shifted.append(LivenessTerms(b, lt.lf, lt.lg, lt.delta))
-        p_live.append(p)
-    problem = build_cbf_qp(np.zeros(2), terms, p1, p2,
-                           (np.array([-1.0, -1.0]), np.array([1.0, 1.0])),
-                           liveness_rows(shifted, np.array(p_live)))
-    tt = BarrierTerms(*(torch.tensor(np.asarray(a)) for a in (terms.b, terms.lf, terms.lf2,
-                                                               terms.lglf)))
-    f64 = torch.float64
-    G_o, h_o = hocbf_rows(tt, torch.tensor(p1, dtype=f64), torch.tensor(p2, dtype=f64))
-    b_t = torch.tensor([lt.b for lt in live], dtype=f64)
-    d_t = torch.tensor([lt.delta for lt in live], dtype=f64)
-    b_s, p_t = liveness_row_terms(b_t, d_t, torch.tensor(ps, dtype=f64),
-                                  torch.tensor(pf, dtype=f64), margin)
-    lg_t = torch.tensor(np.array([lt.lg for lt in live]))
-    G = torch.cat([G_o, -lg_t]).numpy()
-    h = torch.cat([h_o, torch.zeros(2, dtype=torch.float64) + p_t * b_s]).numpy()
-    assert problem.G is not None and problem.h is not None
-    np.testing.assert_allclose(problem.G, G, rtol=0, atol=1e-15)
-    np.testing.assert_allclose(problem.h, h, rtol=0, atol=1e-15)
-    assert np.isclose(shifted[0].b, 0.7 - margin) and np.isclose(shifted[1].b, 0.2)
-    assert p_live == [ps, pf]
-
-
-def test_saturated_liveness_rows_are_the_same_in_numpy_and_torch() -> None:
-    from distill.qp_spec import saturate_rows
-
+def test_saturation_is_the_same_in_numpy_and_torch() -> None:
     G = np.array([[0.0, 2.0], [0.0, -3.0], [1.0, 0.5]])
     h = np.array([-1.0, -1.0, 5.0])
     lb, ub = np.array([-0.5, -0.1]), np.array([0.5, 0.1])
     np.testing.assert_allclose(saturate_rows(G, h, lb, ub), [-0.2, -0.3, 5.0], atol=1e-15)
     t = saturate_rows(*(torch.tensor(a)[None] for a in (G, h, lb, ub)))
     np.testing.assert_allclose(t[0].numpy(), [-0.2, -0.3, 5.0], atol=1e-15)
-    # with saturation an impossible yield row becomes "brake as hard as allowed" (stage 0)
-    base = {
-        "obs_b": [[1.0]], "obs_lf": [[0.0]], "obs_lf2": [[0.0]], "obs_lglf": [[[0.0, 0.0]]],
-        "obs_mask": [[0.0]], "live_b": [[-5.0]], "live_lf": [[0.0]],
-        "live_lg": [[[0.0, -1.0]]], "live_delta": [[-1.0]], "live_mask": [[1.0]],
-        "lb": [[-0.5, -0.1]], "ub": [[0.5, 0.1]],
-    }
-    tt = {k: torch.tensor(v, dtype=torch.float64) for k, v in base.items()}
-    one = torch.ones(1, dtype=torch.float64)
-    u, code = policy_qp(torch.zeros(1, 2, dtype=torch.float64), one, one, one, one, tt,
-                        QpSpec(liveness_margin=0.0, saturate_liveness=True))
-    assert int(code[0]) == 0 and abs(float(u[0, 1]) + 0.1) < 1e-12
+
+
+def _random_step_terms(rng: np.random.Generator, spec: FeatureSpec) -> StepTerms:
+    K, M = spec.n_capsules, spec.n_robots
+    n_caps, n_rob = int(rng.integers(0, K + 1)), int(rng.integers(0, M + 1))
+    n = n_caps + n_rob
+    ob = BarrierTerms(rng.uniform(-0.02, 0.5, n), rng.normal(scale=0.1, size=n),
+                      rng.uniform(0.0, 0.2, n), rng.normal(scale=0.3, size=(n, 2)))
+    slots = sorted(rng.choice(n_rob, size=int(rng.integers(0, n_rob + 1)),
+                              replace=False).tolist()) if n_rob else []
+    live = [LivenessTerms(float(rng.normal()), 0.0, np.array([0.0, rng.normal(scale=5.0)]),
+                          float(rng.choice([-1.0, 1.0]))) for _ in slots]
+    v = rng.uniform(0.0, 0.3)
+    lb = np.array([-0.5, max(-0.1, -v / 0.2)])
+    ub = np.array([0.5, max(lb[1], rng.uniform(-0.1, 0.1))])
+    return StepTerms(ob, n_caps, live, slots, (lb, ub))
+
+
+def test_the_training_layer_is_the_runtime_shield_wherever_the_invariant_holds(tmp_path) -> None:
+    """Random steps through the runtime's production path (:meth:`Policy.shield` with an
+    invariant that always holds, the exact solver) and through the torch layer on the same
+    padded terms: the same stage and the same control."""
+    from _distill_models import write_random_model
+
+    from distill.runtime import Policy, get_model
+
+    policy = Policy(get_model(write_random_model(tmp_path / "m.npz")), "exact")
+    spec = policy.model.features
+    rng = np.random.default_rng(8)
+    codes = set()
+    for _ in range(400):
+        terms = _random_step_terms(rng, spec)
+        u_ref = rng.normal(scale=[0.5, 0.1])
+        p = rng.uniform(0.2, 5.0, 4)
+        out = policy.shield(u_ref, p, terms, lambda u: True)
+        t = {k: torch.tensor(v)[None] for k, v in pad_terms(terms, spec).as_dict().items()}
+        pt = [torch.tensor([x], dtype=torch.float64) for x in p]
+        u, code = policy_qp(torch.tensor(u_ref)[None], *pt, t, policy.model.qp,
+                            policy.model.safety)
+        assert int(code[0]) == out.fallback
+        np.testing.assert_allclose(u[0].numpy(), out.u, atol=1e-9)
+        codes.add(int(code[0]))
+    assert {Fallback.NONE, Fallback.LIVENESS_SATURATED} <= codes and len(codes) >= 3

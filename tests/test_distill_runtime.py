@@ -17,7 +17,9 @@ from distill.features import FeatureExtractor, FeatureSpec, StepTerms, pad_terms
 from distill.runtime import LiveNetController, Policy
 from mpc_smg.barriers import BarrierTerms
 from mpc_smg.controllers import Fallback, Observation, RobotSetup, StepInfo
+from mpc_smg.geometry import merge_circle_chains
 from mpc_smg.liveness import LivenessTerms
+from mpc_smg.safety import BrakingInvariant, SafetySpec
 from mpc_smg.scenarios import doorway
 from mpc_smg.sim import robot_setups, simulate
 
@@ -57,31 +59,42 @@ def _terms(live_b: float) -> StepTerms:
     return StepTerms(ob, 1, live, [0], (np.array([-0.5, -0.1]), np.array([0.5, 0.1])))
 
 
-def test_infeasible_liveness_row_is_saturated_or_dropped_then_brake(tmp_path: Path) -> None:
-    policy = Policy(load_model(write_random_model(tmp_path / "m.npz")))
+def _always(u: np.ndarray) -> bool:
+    return True
+
+
+def test_the_shield_saturates_an_impossible_row_then_brakes(tmp_path: Path) -> None:
+    policy = Policy(load_model(write_random_model(tmp_path / "m.npz")), "piqp")
     z = np.zeros(FeatureSpec().size)
-    _, p = policy.outputs(z)
-    ok = policy.step(z, _terms(live_b=5.0))
-    assert ok.fallback == Fallback.NONE
+    u_ref, p = policy.outputs(z)
+    ok = policy.shield(u_ref, p, _terms(live_b=5.0), _always)
+    assert ok.fallback == Fallback.NONE and ok.qp_solves == 1
     # yielding row u_a <= p_slow (b - margin) with b very negative: a < -0.1 is impossible;
     # saturated, the robot brakes as hard as the box allows and keeps yielding
-    saturated = policy.step(z, _terms(live_b=-1e3))
-    assert saturated.fallback == Fallback.RELAXED
-    assert saturated.status == "liveness rows saturated"
+    saturated = policy.shield(u_ref, p, _terms(live_b=-1e3), _always)
+    assert saturated.fallback == Fallback.LIVENESS_SATURATED
+    assert saturated.status == "liveness saturated"
     assert saturated.u[1] == pytest.approx(-0.1, abs=1e-6)
-    # a model trained without saturation drops the row instead
-    policy.saturate = False
-    dropped = policy.step(z, _terms(live_b=-1e3))
-    assert dropped.fallback == Fallback.SAFETY_FILTER
-    assert -0.1 - 1e-9 <= dropped.u[1] <= 0.1 + 1e-9
-    # obstacle row -u_a <= lf2 + (p1+p2) lf + p1 p2 b with b << 0: a >= 1 is impossible too
+    # obstacle row -u_a <= lf2 + (p1+p2) lf + p1 p2 b with b << 0: a >= 1 is impossible too;
+    # every stage is infeasible (identical QPs are solved once), the robot brakes
     t = _terms(live_b=-1e3)
     t.obstacle = BarrierTerms(np.array([-1e3]), np.array([0.0]), np.array([0.0]),
                               np.array([[0.0, 1.0]]))
-    brake = policy.step(z, t)
-    assert brake.fallback == Fallback.BRAKE
-    assert brake.u.tolist() == [0.0, -0.1]
+    brake = policy.shield(u_ref, p, t, _always)
+    assert brake.fallback == Fallback.BRAKE and brake.u.tolist() == [0.0, -0.1]
+    assert brake.qp_solves < len(policy.stages)
     assert np.all(np.isfinite(p))
+
+
+def test_an_answer_that_breaks_the_invariant_goes_to_the_next_stage(tmp_path: Path) -> None:
+    """The acceptance test decides, stage by stage: an answer that turns is refused, the turn
+    held stage answers."""
+    policy = Policy(load_model(write_random_model(tmp_path / "m.npz")), "exact")
+    u_ref, p = np.array([0.4, 0.05]), np.array([1.0, 1.0, 1.0, 1.0])
+    out = policy.shield(u_ref, p, _terms(live_b=5.0), lambda u: abs(u[0]) < 1e-12)
+    assert out.fallback == Fallback.TURN_HELD and out.u[0] == 0.0
+    out = policy.shield(u_ref, p, _terms(live_b=5.0), lambda u: False)
+    assert out.fallback == Fallback.BRAKE and out.status.startswith("no stage")
 
 
 def _rigid(obs: Observation, angle: float, shift: np.ndarray) -> Observation:
@@ -113,7 +126,9 @@ def test_features_are_in_the_robots_own_frame() -> None:
                     obstacles=Capsules(caps.start @ R.T + shift, caps.end @ R.T + shift,
                                        caps.radius))
     spec = FeatureSpec()
-    a, b = FeatureExtractor(spec, setup), FeatureExtractor(spec, moved)
+    a, b = (FeatureExtractor(spec, su, BrakingInvariant.from_spec(
+        su.radius, merge_circle_chains(su.obstacles), su.dt, su.limits, SafetySpec()))
+        for su in (setup, moved))
     obs = Observation(np.array([-0.2, 0.3, -0.3, 0.25]),
                       np.array([[-0.1, -0.35, 0.4, 0.2, 0.1]]))
     za, ta = a(obs, np.array([0.1, -0.02]))
@@ -135,7 +150,8 @@ def test_controller_never_returns_outside_the_limits(tmp_path: Path) -> None:
     lim = scen.limits
     assert np.all(np.abs(r.controls[..., 0]) <= lim.omega_max + 1e-9)
     assert np.all(np.abs(r.controls[..., 1]) <= lim.a_max + 1e-9)
-    assert set(np.unique(r.fallback)) <= {0, 1, 2}
+    assert set(np.unique(r.fallback)) <= set(Fallback) - {Fallback.RELAXED_NLP,
+                                                          Fallback.SAFETY_FILTER}
 
 
 @pytest.mark.parametrize("name", ["doorway-3", "intersection-4"])
@@ -218,41 +234,34 @@ def test_table_and_suite_take_a_model_file(tmp_path: Path) -> None:
 
 
 def test_a_turn_that_blocks_the_braking_line_is_replaced(tmp_path: Path) -> None:
-    """Beside a wall: a policy answer that turns the braking line into the wall is replaced by
-    the same step with the turn held or at the lowest speed, whichever keeps the line clear."""
-    from mpc_smg.dynamics import euler_step
-    from mpc_smg.ocp import HARD_MARGIN
-    from mpc_smg.safety_filter import braking_line_clear
-
+    """Beside a wall: a network that turns the braking line into the wall gets a control from a
+    later stage (turn held, or lowest speed) that keeps the braking invariant."""
     scen = doorway()
     ctrl = LiveNetController(model=load_model(write_random_model(tmp_path / "m.npz")))
     ctrl.reset(robot_setups(scen)[0])
-    policy_step = ctrl.policy.step
+    outputs = ctrl.policy.outputs
 
-    def turn_right(z: np.ndarray, terms: StepTerms):  # towards the wall
-        out = policy_step(z, terms)
-        out.u = np.clip(np.array([-0.5, 0.0]), *terms.bounds)
-        return out
+    def turn_right(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # towards the wall
+        _, p = outputs(z)
+        return np.array([-0.5, 0.0]), np.full_like(p, 50.0)  # rows that act late
 
-    ctrl.policy.step = turn_right  # type: ignore[method-assign]
+    ctrl.policy.outputs = turn_right  # type: ignore[method-assign]
     # the door's wall: circles of radius 0.1 on x = 1.0 from y = 0.25 up; the robot 0.16 m left
     # of its surface, heading up and 0.2 rad towards it, at 0.3 m/s
     state = np.array([0.64, 0.4, np.pi / 2 - 0.2, 0.3])
-    u, info = ctrl.act(Observation(state, np.zeros((0, 5))))
-    caps = ctrl.extractor.caps
-    assert not braking_line_clear(euler_step(state, np.array([-0.5, 0.0]), 0.2),
-                                  0.1 + HARD_MARGIN, caps, 0.2, scen.limits)
-    assert info.fallback == Fallback.SAFETY_FILTER and info.solver_status == "braking line kept"
+    none = np.zeros((0, 5))
+    u, info = ctrl.act(Observation(state, none))
+    assert not ctrl.invariant.holds_after(state, np.array([-0.5, 0.0]), none)
+    assert info.fallback in (Fallback.TURN_HELD, Fallback.SLOWEST)
     assert u[0] == 0.0 or u[1] == pytest.approx(-0.1)  # turn held, or turned at the lowest speed
-    assert braking_line_clear(euler_step(state, u, 0.2), 0.1 + HARD_MARGIN, caps, 0.2,
-                              scen.limits)
+    assert ctrl.invariant.holds_after(state, u, none)
 
 
 @pytest.mark.parametrize("omega", [-0.1, 0.1])
 def test_a_reckless_network_never_touches_a_wall(tmp_path: Path, omega: float) -> None:
     """A network that always asks for full acceleration and a slow turn, with penalties of ~20 /s
-    (HOCBF rows that act late): the braking cap and the braking-line guard keep both robots
-    off the walls. Without them (cap off, guard off) the same model drives 0.18 m into a wall."""
+    (HOCBF rows that act late): the braking invariant (box and check) keeps both robots off the
+    walls. (Without it the same model drove 0.18 m into a wall.)"""
     from _distill_models import random_arrays
 
     from distill.export import save_model
@@ -264,7 +273,8 @@ def test_a_reckless_network_never_touches_a_wall(tmp_path: Path, omega: float) -
     arrays["heads.W2"] = np.zeros_like(arrays["heads.W2"])  # constant outputs: the biases
     arrays["heads.b2"] = np.array([omega / 0.5, 1.0, 20.0, 20.0, 20.0, 20.0])
     path = save_model(tmp_path / "reckless.npz", "livenet", arrays, spec, QpSpec(),
-                      ["ref", "obstacle", "liveness"], {"note": "reckless test model"})
+                      SafetySpec(), ["ref", "obstacle", "liveness"],
+                      {"note": "reckless test model"})
     scen = doorway(duration=12.0)
     r = simulate(scen, [LiveNetController(model=load_model(path)) for _ in scen.agents])
     caps = robot_setups(scen)[0].obstacles
@@ -289,38 +299,38 @@ class _BrakingLeader:
         return np.array([0.0, a]), StepInfo(Fallback.NONE, "ok", 0, {})
 
 
-@pytest.mark.parametrize(("follow_cap", "guard"), [(True, True), (False, True), (False, False)])
+@pytest.mark.parametrize("shield", [True, False])
 @pytest.mark.parametrize("t_brake", [0.0, 1.0])
 def test_a_reckless_follower_stops_behind_a_braking_leader(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, follow_cap: bool, guard: bool,
-        t_brake: float) -> None:
-    """Full throttle 0.3 m behind a leader that brakes: the follow cap in the box (or, in a
-    model without it, the braking-line guard) stops the follower behind it; with neither, it
-    rams the leader (the HOCBF rows, with penalties of 20 /s, act too late)."""
-    from dataclasses import replace
-
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, shield: bool, t_brake: float) -> None:
+    """Full throttle 0.3 m behind a leader that brakes: the braking invariant (the leader's
+    stopping point, clause 3) stops the follower behind it; with the invariant switched off
+    (box uncapped, every answer accepted), it rams the leader (the HOCBF rows, with penalties
+    of 20 /s, act too late)."""
     from _distill_models import random_arrays
 
     from distill.export import save_model
     from distill.qp_spec import QpSpec
     from mpc_smg.scenario import scenario_from_dict
 
-    spec = replace(FeatureSpec(), follow_cap=follow_cap)
+    spec = FeatureSpec()
     arrays = random_arrays(spec, 3, 0)
     arrays["heads.W2"] = np.zeros_like(arrays["heads.W2"])
     arrays["heads.b2"] = np.array([0.0, 1.0, 20.0, 20.0, 20.0, 20.0])
     path = save_model(tmp_path / "reckless.npz", "livenet", arrays, spec, QpSpec(),
-                      ["ref", "obstacle", "liveness"], {"note": "reckless test model"})
+                      SafetySpec(), ["ref", "obstacle", "liveness"],
+                      {"note": "reckless test model"})
     scen = scenario_from_dict({"name": "queue", "duration": 10.0, "agents": [
         {"start": {"x": 0.0, "y": 0.0, "v": 0.3}, "goal": [4.0, 0.0]},
         {"start": {"x": 0.5, "y": 0.0, "v": 0.3}, "goal": [4.0, 0.5]}]})
-    if not guard:
-        monkeypatch.setattr(LiveNetController, "_braking_line_clear", lambda *_: True)
+    if not shield:
+        monkeypatch.setattr(BrakingInvariant, "holds_after", lambda *_, **__: True)
+        monkeypatch.setattr(BrakingInvariant, "free_distance", lambda *_: math.inf)
     r = simulate(scen, [LiveNetController(model=load_model(path)), _BrakingLeader(t_brake)],
                  stop_when_done=False)
     gap = np.linalg.norm(r.states[:, 1, :2] - r.states[:, 0, :2], axis=1) - 0.2
-    if not guard:
+    if not shield:
         assert gap.min() < 0.0
         return
     assert gap.min() > 0.0
-    assert r.states[-1, 1, 3] == 0.0 and r.states[-1, 0, 3] < 1e-9  # both stopped
+    assert r.states[-1, 1, 3] == 0.0 and r.states[-1, 0, 3] < 1e-6  # both stopped

@@ -12,7 +12,6 @@ from mpc_smg.liveness import (
     decide_order,
     liveness_terms,
     liveness_value,
-    queued,
     ray_conflict,
 )
 
@@ -113,37 +112,28 @@ def test_liveness_value_is_small_head_on_and_pi_without_relative_motion():
     assert liveness_value(row(0, 0, 0, 0.3), row(1, 0, 0, 0.3)) == pytest.approx(np.pi)
 
 
-def test_a_queue_is_no_conflict_when_queues_are_skipped():
-    """A follower in the leader's lane, headings 0.02 rad apart: the rays cross ahead, so the
-    plain rule finds a conflict; skipping queues removes it, for both robots."""
-    leader = row(0.005, 1.2, np.pi / 2 + 0.01, 0.05)
-    follower = row(-0.005, 0.6, np.pi / 2 - 0.01, 0.28)
-    assert decide_order(follower, leader, V_FLOOR) is not None
-    assert decide_order(follower, leader, V_FLOOR, skip_queues=True) is None
-    assert decide_order(leader, follower, V_FLOOR, skip_queues=True) is None
-    assert queued(leader, follower, 1.0, 1.0) and queued(follower, leader, 1.0, 1.0)
-
-
-def test_skipping_queues_keeps_crossings_and_the_doorway_pair():
+def test_crossings_and_the_doorway_pair_are_conflicts():
     crossing = (row(-1.0, 0.0, 0.0, 0.3), row(0.0, -1.0, np.pi / 2, 0.2))
     upper, lower = row(-1.0, 0.5, -0.24, 0.3), row(-1.0, -0.5, 0.24, 0.3)  # doorway start
     for a, b in (crossing, (upper, lower)):
-        plain, skipped = decide_order(a, b, V_FLOOR), decide_order(a, b, V_FLOOR, True)
-        assert plain is not None and skipped is not None
-        assert (skipped.t_ego, skipped.ego_first) == (plain.t_ego, plain.ego_first)
+        c = decide_order(a, b, V_FLOOR)
+        assert c is not None and c.t_ego > 0.0
 
 
-def test_skipping_queues_is_symmetric():
+def test_a_queue_is_a_conflict_like_any_other_and_the_pair_agrees():
+    """The one conflict rule: a follower in the leader's lane whose ray crosses the leader's
+    ahead has a conflict; over random near-queues, the pair always agrees."""
+    leader = row(0.005, 1.2, np.pi / 2 + 0.01, 0.05)
+    follower = row(-0.005, 0.6, np.pi / 2 - 0.01, 0.28)
+    cf, cl = decide_order(follower, leader, V_FLOOR), decide_order(leader, follower, V_FLOOR)
+    assert cf is not None and cl is not None and cf.ego_first != cl.ego_first
     rng = np.random.default_rng(4)
-    dropped = 0
     for _ in range(2000):
         a = row(*rng.uniform(-1, 1, 2), rng.uniform(-np.pi, np.pi), rng.uniform(0, 0.3))
         heading = a[2] + rng.normal(0.0, 0.05)
         ahead = a[:2] + rng.uniform(0.2, 1.0) * np.array([np.cos(a[2]), np.sin(a[2])])
         b = row(*(ahead + rng.normal(0.0, 0.05, 2)), heading, rng.uniform(0, 0.3))
-        ca_, cb = decide_order(a, b, V_FLOOR, True), decide_order(b, a, V_FLOOR, True)
-        assert (ca_ is None) == (cb is None)
+        ca_, cb = decide_order(a, b, V_FLOOR), decide_order(b, a, V_FLOOR)
+        assert (ca_ is None) == (cb is None) == (not ray_conflict(a, b))
         if ca_ is not None and cb is not None:
             assert ca_.ego_first != cb.ego_first
-        dropped += decide_order(a, b, V_FLOOR) is not None and ca_ is None
-    assert dropped > 100

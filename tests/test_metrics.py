@@ -345,6 +345,7 @@ def test_cycle_time_fallbacks_and_setup_time() -> None:
     assert m.cycle_time_ms["p95"] == pytest.approx(19.05)  # linear interpolation: 1 + 0.95 * 19
     assert m.fallback_steps == 3
     assert [a.fallback_steps for a in m.per_agent] == [2, 1]
+    assert m.fallback_counts == {"NONE": 2 * T - 3, "RELAXED_NLP": 2, "LIVENESS_SATURATED": 1}
     assert m.setup_time_s == pytest.approx(2.0)
 
 
@@ -381,6 +382,7 @@ _KEYS = [
     "cycle_time_ms",
     "setup_time_s",
     "fallback_steps",
+    "fallback_counts",
     "per_agent",
 ]
 _AGENT_KEYS = ["reached_time", "collided", "min_clearance", "fallback_steps"]

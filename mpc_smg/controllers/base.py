@@ -4,31 +4,15 @@ with its own robot's data only, and at each step observes the others' ``(x, y, t
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from enum import IntEnum
 from typing import Protocol
 
 import numpy as np
 
 from mpc_smg.geometry import Capsules
+from mpc_smg.safety.shield import Fallback
 from mpc_smg.scenario import GoalTolerance, Limits
 
 __all__ = ["Controller", "Fallback", "Observation", "RobotSetup", "StepInfo"]
-
-
-class Fallback(IntEnum):
-    """Which action a controller applied at a step (recorded per robot and step)."""
-
-    NONE = 0
-    """The controller's own solution."""
-    RELAXED = 1
-    """The controller's problem was infeasible and a relaxed version chose the control. Experts:
-    the NLP re-solved with hard robot clearance at the next controllable plan step only (static
-    obstacles stay hard). Distilled controllers: liveness rows saturated to the actuator box."""
-    SAFETY_FILTER = 2
-    """That failed too; a one-step CBF-QP safety filter chose the control (distilled
-    controllers: the QP without some or all liveness rows)."""
-    BRAKE = 3
-    """The filter was infeasible too; braking along the heading."""
 
 
 @dataclass(frozen=True)
@@ -62,6 +46,7 @@ class StepInfo:
     """What happened inside one controller call."""
 
     fallback: Fallback = Fallback.NONE
+    """The shield stage that chose the control (:class:`mpc_smg.safety.Fallback`)."""
     solver_status: str = "ok"
     iterations: int = 0
     extras: dict[str, float] = field(default_factory=dict)

@@ -3,15 +3,19 @@ discrete-time CBF rows for every static obstacle and every other robot.
 
 Per step: build the stage parameters (reference along the preferred path, the nearest
 obstacles, the other robots predicted at constant velocity), solve the NLP that was built once at
-``reset`` from the shifted previous solution, and check the solver status. When the solve fails,
-the documented fallback chain applies: the same NLP with the robot clearance rows made soft (the
-constant-velocity prediction of a robot that will itself react is what makes a step
-infeasible), then the one-step CBF-QP safety filter around the shifted previous plan, then
-braking along the heading. Each fallback is reported in the step info.
+``reset`` from the shifted previous solution, and check the solver status. The step's control is
+chosen by the shield (:func:`mpc_smg.safety.shield.first_safe`): the first of these stages whose
+answer exists and keeps the braking invariant (:class:`mpc_smg.safety.BrakingInvariant`) is
+applied: the NLP; the same NLP with the robot clearance rows made soft (the constant-velocity
+prediction of a robot that will itself react is what makes a step infeasible); the backup
+safety filter around the rest of the last accepted plan (:func:`mpc_smg.safety.filter_qp`), in
+the invariant's box, then with the turn held and at the lowest speed; else braking along the
+heading. The stage is reported in the step info.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,8 +33,9 @@ from mpc_smg.ocp import (
     StageOcp,
     build_stage_ocp,
 )
-from mpc_smg.paths import polyline_length, project_on_polyline, resample_polyline
-from mpc_smg.safety_filter import safety_filter
+from mpc_smg.paths import Polyline
+from mpc_smg.safety import BrakingInvariant, SafetySpec, filter_qp, first_safe, solve_exact
+from mpc_smg.safety.shield import Attempt, Box, stage_box
 from mpc_smg.solvers import DEFAULT_BACKEND, NlpBackend, NlpResult, make_backend
 
 __all__ = ["FAR_AWAY", "MpcCbfController", "PathReference"]
@@ -52,12 +57,13 @@ class PathReference:
     progress: float = 0.0
 
     def __post_init__(self) -> None:
-        self.length = polyline_length(self.path)
+        self.polyline = Polyline(self.path)
+        self.length = self.polyline.length
 
     def points(self, position: np.ndarray, speed: float, horizon: int, dt: float,
                v_max: float, a_max: float) -> tuple[np.ndarray, np.ndarray]:
         """Reference positions (N, 2) and speeds (N,) for plan steps 1..N."""
-        s, _ = project_on_polyline(self.path, position, s_min=max(0.0, self.progress - 0.05))
+        s, _ = self.polyline.project(position, s_min=max(0.0, self.progress - 0.05))
         self.progress = max(self.progress, s)
         s_k, v_k = s, speed
         ss, vs = np.zeros(horizon), np.zeros(horizon)
@@ -66,7 +72,7 @@ class PathReference:
             v_k = float(min(v_k + a_max * dt, v_max, v_stop))
             s_k = min(s_k + v_k * dt, self.length)
             ss[k], vs[k] = s_k, v_k
-        return resample_polyline(self.path, ss), vs
+        return self.polyline.points(ss), vs
 
 
 class MpcCbfController:
@@ -91,6 +97,10 @@ class MpcCbfController:
                             info: dict[str, float]) -> dict[str, np.ndarray | float]:
         return {}
 
+    def _led(self) -> frozenset[int]:
+        """Rows of the observation this robot goes first before (MPC-CBF: none)."""
+        return frozenset()
+
     def _robot_row_steps(self, others: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per slot: plan steps with a robot decay row, and steps with a hard clearance row."""
         n = len(others)
@@ -109,6 +119,8 @@ class MpcCbfController:
                                              n_extra_slacks=n_slack, extra_rows=rows)
         self.backend: NlpBackend = make_backend(self.backend_name, self.ocp, self.max_iter)
         self.reference = PathReference(np.asarray(setup.preferred_path, float))
+        self.invariant = BrakingInvariant.from_spec(setup.radius, self.caps, setup.dt,
+                                                    setup.limits, SafetySpec())
         self.u_prev = np.zeros(2)
         self.plan_x: np.ndarray | None = None
         self.plan_u: np.ndarray | None = None
@@ -121,32 +133,66 @@ class MpcCbfController:
 
     def act(self, obs: Observation) -> tuple[np.ndarray, StepInfo]:
         p, setup = self.params, self.setup
-        lim, dt, _N = setup.limits, setup.dt, p.horizon
+        lim, dt = setup.limits, setup.dt
         state = np.asarray(obs.state, float)
         others = self._nearest_others(state, obs.others)
         extras: dict[str, float] = {}
         thetas = self._stage_parameters(state, obs, others, extras)
         x0 = np.concatenate([state, self.u_prev, [0.0]])
         x_guess, u_guess = self._initial_guess(x0)
-        result = self.backend.solve(x0, thetas, x_guess, u_guess)
-        fallback = Fallback.NONE
-        if not self._usable(result):
-            # A robot predicted at constant velocity for a whole second can sweep through every
-            # place we could reach. Keep clearance hard at plan step 2 only (0.4 s ahead, where
-            # the prediction is good) and let the slacked decay rows do the rest.
-            thetas[2:, self._hard_robot_columns] = 0.0
-            result = self.backend.solve(x0, thetas, x_guess, u_guess)
-            fallback = Fallback.RELAXED
-        if self._usable(result):
-            self.plan_x, self.plan_u, self._plan_age = result.x, result.u, 0
-            u = result.u[0, :2]
-            extras["slack"] = float(np.max(result.u[:, 2:]))
-            info = StepInfo(fallback, result.status, result.iterations, extras)
-        else:
-            u, info = self._fallback(state, obs.others, result, extras)
+        results: list[NlpResult] = []
+
+        def nlp(relaxed: bool) -> np.ndarray | None:
+            th = thetas
+            if relaxed:
+                # A robot predicted at constant velocity for a whole second can sweep through
+                # every place we could reach. Keep clearance hard at plan step 2 only (0.4 s
+                # ahead, where the prediction is good) and let the slacked decay rows do the rest.
+                th = thetas.copy()
+                th[2:, self._hard_robot_columns] = 0.0
+            results.append(self.backend.solve(x0, th, x_guess, u_guess))
+            return results[-1].u[0, :2] if self._usable(results[-1]) else None
+
+        nominal = self._nominal(state)
+
+        def safety_filter(box: Box) -> np.ndarray | None:
+            lb, ub = stage_box(box, *self.invariant.bounds(state, obs.others), np)
+            return solve_exact(filter_qp(state, setup.radius, self.caps, obs.others,
+                                         nominal(), p.filter_p1, p.filter_p2, (lb, ub)))
+
+        attempts: list[Attempt] = [
+            (Fallback.NONE, "nlp", lambda: nlp(False)),
+            (Fallback.RELAXED_NLP, "relaxed nlp", lambda: nlp(True)),
+            (Fallback.SAFETY_FILTER, "safety filter", lambda: safety_filter("full")),
+            (Fallback.TURN_HELD, "safety filter, turn held", lambda: safety_filter("turn_held")),
+            (Fallback.SLOWEST, "safety filter, slowest", lambda: safety_filter("slowest"))]
+        u, code, _, _ = first_safe(
+            attempts, lambda u: self.invariant.holds_after(state, u, obs.others, self._led()),
+            braking_control(float(state[3]), dt, lim.a_max))
+        last = results[-1]
+        if code <= Fallback.RELAXED_NLP:
+            self.plan_x, self.plan_u, self._plan_age = last.x, last.u, 0
+            extras["slack"] = float(np.max(last.u[:, 2:]))
         u = clip_control(u, float(state[3]), dt, lim.a_max, lim.omega_max, lim.v_max)
         self.u_prev = u
-        return u, info
+        return u, StepInfo(code, last.status, last.iterations, extras)
+
+    def _nominal(self, state: np.ndarray) -> Callable[[], np.ndarray]:
+        """The safety filter's nominal input, made on first use: what is left of the last
+        accepted plan (which then ages by a step), or braking once it is used up."""
+        memo: list[np.ndarray] = []
+
+        def nominal() -> np.ndarray:
+            if not memo:
+                u = braking_control(float(state[3]), self.setup.dt, self.setup.limits.a_max)
+                if self.plan_x is not None and self.plan_u is not None:
+                    self._plan_age += 1
+                    if self._plan_age < len(self.plan_u):
+                        u = self.plan_u[self._plan_age, :2]
+                memo.append(u)
+            return memo[0]
+
+        return nominal
 
     # Pieces -------------------------------------------------------------------------------
     @staticmethod
@@ -218,19 +264,3 @@ class MpcCbfController:
         for k in range(N):
             xs[k + 1] = np.asarray(self.ocp.dynamics(xs[k], us[k])).ravel()
         return xs, us
-
-    def _fallback(self, state: np.ndarray, others: np.ndarray, result: NlpResult,
-                  extras: dict[str, float]) -> tuple[np.ndarray, StepInfo]:
-        """Safety filter around the shifted previous plan, else braking along the heading."""
-        p, setup = self.params, self.setup
-        brake = braking_control(float(state[3]), setup.dt, setup.limits.a_max)
-        nominal = brake
-        if self.plan_x is not None and self.plan_u is not None:
-            self._plan_age += 1
-            if self._plan_age < len(self.plan_u):  # follow what is left of the last plan
-                nominal = self.plan_u[self._plan_age, :2]
-        u = safety_filter(state, setup.radius, self.caps, others, nominal, setup.limits,
-                          setup.dt, p.filter_p1, p.filter_p2)
-        if u is not None:
-            return u, StepInfo(Fallback.SAFETY_FILTER, result.status, result.iterations, extras)
-        return brake, StepInfo(Fallback.BRAKE, result.status, result.iterations, extras)

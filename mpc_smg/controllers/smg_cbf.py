@@ -41,7 +41,7 @@ from pydantic import Field
 from mpc_smg.controllers.base import Observation, RobotSetup
 from mpc_smg.controllers.mpc_cbf import MpcCbfController
 from mpc_smg.controllers.params import MpcCbfParams
-from mpc_smg.liveness import decide_order, liveness_value
+from mpc_smg.liveness import TIME_MARGIN, decide_order, liveness_value
 from mpc_smg.ocp import ExtraRows, StageLayout
 
 __all__ = ["SmgCbfController", "SmgCbfParams", "speed_rows"]
@@ -55,7 +55,7 @@ class SmgCbfParams(MpcCbfParams):
 
     kind: Literal["smg-cbf"] = "smg-cbf"  # type: ignore[assignment]
     strategy: Literal["time_to_conflict", "threshold"] = "time_to_conflict"
-    time_margin: float = Field(0.8, ge=0, le=10, allow_inf_nan=False)
+    time_margin: float = Field(TIME_MARGIN, ge=0, le=10, allow_inf_nan=False)
     """s between the leader's and the yielder's arrival at the conflict point."""
     gamma_liveness: float = Field(0.5, gt=0, le=1, allow_inf_nan=False)
     """Discrete CBF decay rate of the liveness row."""
@@ -137,6 +137,9 @@ class SmgCbfController(MpcCbfController):
         for index in [i for i in self.roles if i not in conflicts]:
             del self.roles[index]
         return conflicts
+
+    def _led(self) -> frozenset[int]:
+        return frozenset(i for i, first in self.roles.items() if first)
 
     def _robot_row_steps(self, others: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         decay, hard = super()._robot_row_steps(others)

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mpc_smg.oracle.plan import Plan
-from mpc_smg.paths import polyline_length, resample_polyline
+from mpc_smg.paths import Polyline
 from mpc_smg.scenario import Scenario
 
 __all__ = ["Guess", "fastest_profile", "order_guesses", "path_guess", "stretch"]
@@ -56,15 +56,16 @@ def path_guess(scenario: Scenario, paths: list[np.ndarray], n_reach: int, n_step
     states = np.zeros((n_steps + 1, n, 4))
     t = np.arange(n_steps + 1, dtype=float)
     for i in range(n):
-        length = polyline_length(paths[i])
+        line = Polyline(paths[i])
+        length = line.length
         prof = fastest_profile(length, x0s[i, 3], dt, lim.v_max, lim.a_max)
         n_fast = len(prof) - 1
         d = min(float(delays[i]), max(n_reach - 1.0, 0.0))
         rate = max(1.0, n_fast / max(n_reach - d, 1.0))
         tau = np.clip((t - d) * rate, 0.0, n_fast)
         s = np.interp(tau, np.arange(n_fast + 1), prof)
-        pos = resample_polyline(paths[i], s)
-        ahead = resample_polyline(paths[i], np.minimum(s + 1e-3, length)) - pos
+        pos = line.points(s)
+        ahead = line.points(np.minimum(s + 1e-3, length)) - pos
         ahead[np.linalg.norm(ahead, axis=1) < 1e-12] = [math.cos(x0s[i, 2]),
                                                       math.sin(x0s[i, 2])]
         if bulges is not None and bulges[i]:

@@ -28,7 +28,7 @@ from typing import Any, Literal
 import casadi as ca
 import numpy as np
 
-from mpc_smg.barriers import capsule_barrier_casadi, robot_barrier_casadi
+from mpc_smg.barriers import capsule_barrier, casadi_ops, disc_barrier
 from mpc_smg.dynamics import euler_step_casadi
 from mpc_smg.geometry import Capsules, point_distances
 from mpc_smg.oracle.plan import Plan
@@ -102,6 +102,7 @@ class JointProblem:
         reach_goal = tol.position - GOAL_EPS
         reach = _reach_radii(x0s, T, N, dt, lim.v_max, lim.a_max, reach_goal)
         rows = _Rows()
+        ops = casadi_ops()
         cost = ca.SX(0)
         for i in range(n):
             for k in range(N):
@@ -109,9 +110,9 @@ class JointProblem:
             inflate = radii[i] + margin + CLEARANCE_GUARD
             for k in range(1, N + 1):
                 for m in _needed_capsules(caps, x0s[i, :2], goals[i], reach[i, k], inflate):
-                    rows.at_least(capsule_barrier_casadi(
-                        X[i][:2, k], ca.DM(caps.start[m]), ca.DM(caps.end[m]),
-                        inflate + caps.radius[m]))
+                    rows.at_least(capsule_barrier(
+                        X[i][:2, k], caps.start[m].tolist(), caps.end[m].tolist(),
+                        inflate + float(caps.radius[m]), ops))
             for k in range(T, N + 1):
                 rows.at_most(ca.sumsqr(X[i][:2, k] - ca.DM(goals[i])), reach_goal**2)
             if self.objective == "time":
@@ -126,7 +127,7 @@ class JointProblem:
                 rsum = radii[i] + radii[j] + margin + CLEARANCE_GUARD
                 for k in range(1, N + 1):
                     if _balls_may_meet(x0s, goals, reach, i, j, k, rsum):
-                        rows.at_least(robot_barrier_casadi(X[i][:2, k], X[j][:2, k], rsum))
+                        rows.at_least(disc_barrier(X[i][:2, k], X[j][:2, k], rsum))
         self._lbx, self._ubx = self._variable_bounds(len(S))
         self._lbg, self._ubg = np.array(rows.lb), np.array(rows.ub)
         w = ca.vertcat(*[ca.vec(x) for x in X], *[ca.vec(u) for u in U], *S)

@@ -1,16 +1,12 @@
 r"""The distilled controller's per-step QP, recorded from closed-loop states and timed per solver.
 
 Recording (:func:`closed_loop_qps`): at every step and robot of an expert's rollout, the QP a
-distilled controller would solve there, built by :func:`mpc_smg.cbf_qp.build_cbf_qp` from the
-same barrier and liveness terms the toolbox uses everywhere, with ``u_ref`` the expert's applied
+distilled controller would solve there, built by :func:`mpc_smg.safety.step_qp` from the same
+barrier and liveness rows the toolbox uses everywhere, with ``u_ref`` the expert's applied
 input and, in a second set, that input perturbed (so that rows are active more often). The bench
 (:func:`bench_qps`) takes any list of ``qpsolvers.Problem``: LiveNet's own QPs can be fed to it.
 
-Reference (:func:`exact_qp_2d`): with two variables the optimum is the minimiser over the affine
-set of its active rows, and at most two independent rows are active, so enumerating the
-unconstrained minimiser, the projection on every single row and the intersection of every pair,
-and keeping the feasible candidate of least cost, is exact (to round-off); no feasible
-candidate means the QP is infeasible.
+Reference: the exact solver of :mod:`mpc_smg.safety.qp` (:func:`mpc_smg.safety.solve_exact`).
 """
 
 from __future__ import annotations
@@ -26,15 +22,14 @@ import numpy as np
 import qpsolvers
 
 from mpc_smg.barriers import obstacle_barrier_terms
-from mpc_smg.cbf_qp import build_cbf_qp, control_bounds, liveness_rows
 from mpc_smg.geometry import merge_circle_chains
 from mpc_smg.liveness import decide_order, liveness_terms
 from mpc_smg.reports.qp_native import NATIVE
+from mpc_smg.safety import StepQp, control_bounds, hocbf_rows, liveness_rows, solve_exact, step_qp
 from mpc_smg.sim import Rollout
 
 __all__ = [
     "CHUNK",
-    "FEASIBILITY_TOLERANCE",
     "TOLERANCE_LADDER",
     "WRONG_ANSWER",
     "QpBench",
@@ -52,9 +47,6 @@ loop that calls one solver keeps warm, and still spreads the machine's load over
 WRONG_ANSWER = 1e-4
 """Largest acceptable |u - u_exact| (rad/s, m/s^2): 0.1 % of the doorway's a_max of 0.1 m/s^2."""
 
-FEASIBILITY_TOLERANCE = 1e-9
-"""Relative row violation up to which a candidate of the exact enumeration counts as feasible."""
-
 TOLERANCE_LADDER: dict[str, list[dict[str, Any]]] = {
     "proxqp": [{"eps_abs": 1e-6, "eps_rel": 0.0}, {"eps_abs": 1e-9, "eps_rel": 0.0}],
     "osqp": [{"eps_abs": 1e-6, "eps_rel": 0.0}, {"eps_abs": 1e-9, "eps_rel": 0.0,
@@ -67,39 +59,9 @@ TOLERANCE_LADDER: dict[str, list[dict[str, Any]]] = {
 
 
 def exact_qp_2d(problem: qpsolvers.Problem) -> np.ndarray | None:
-    """The exact solution of a two-variable QP with inequality rows and a box, or ``None``."""
-    P = np.asarray(problem.P, float)
-    q = np.asarray(problem.q, float)
-    if q.shape != (2,) or problem.A is not None or problem.lb is None or problem.ub is None:
-        raise ValueError("exact_qp_2d: expects 2 variables, a box and no equality rows")
-    rows = [np.eye(2), -np.eye(2)]
-    rhs = [np.asarray(problem.ub, float), -np.asarray(problem.lb, float)]
-    if problem.G is not None:
-        rows.insert(0, np.asarray(problem.G, float))
-        rhs.insert(0, np.asarray(problem.h, float))
-    A, b = np.vstack(rows), np.concatenate(rhs)
-    P_inv = np.linalg.inv(P)
-    u0 = -P_inv @ q
-    # one active row: u0 - P^-1 a (a.u0 - b) / (a' P^-1 a)
-    Pa = A @ P_inv
-    denom = np.einsum("ij,ij->i", Pa, A)
-    ok = denom > 1e-300
-    single = u0 - Pa[ok] * ((A[ok] @ u0 - b[ok]) / denom[ok])[:, None]
-    # two active rows: the intersection of every independent pair
-    i, j = np.triu_indices(len(b), k=1)
-    det = A[i, 0] * A[j, 1] - A[i, 1] * A[j, 0]
-    indep = np.abs(det) > 1e-12 * np.linalg.norm(A[i], axis=1) * np.linalg.norm(A[j], axis=1)
-    i, j, det = i[indep], j[indep], det[indep]
-    pair = np.column_stack([(b[i] * A[j, 1] - b[j] * A[i, 1]) / det,
-                            (A[i, 0] * b[j] - A[j, 0] * b[i]) / det])
-    cand = np.vstack([u0[None], single, pair])
-    slack = (A @ cand.T - b[:, None]) / (1.0 + np.abs(b)[:, None])
-    feasible = np.all(slack <= FEASIBILITY_TOLERANCE, axis=0)
-    if not feasible.any():
-        return None
-    cand = cand[feasible]
-    cost = 0.5 * np.einsum("ij,jk,ik->i", cand, P, cand) + cand @ q
-    return np.asarray(cand[int(np.argmin(cost))])
+    """The exact solution of a two-variable QP (``P = I``, a box, no equality rows), or ``None``
+    if it is infeasible: :func:`mpc_smg.safety.solve_exact`."""
+    return solve_exact(StepQp.from_problem(problem))
 
 
 def closed_loop_qps(rollout: Rollout, v_floor: float, p1: float = 1.0, p2: float = 1.0,
@@ -126,13 +88,19 @@ def closed_loop_qps(rollout: Rollout, v_floor: float, p1: float = 1.0, p2: float
             terms = obstacle_barrier_terms(ego[:4], float(radii[i]), caps, others)
             conflicts = [c for c in (decide_order(ego, o, v_floor) for o in others)
                          if c is not None]
-            live = liveness_rows([liveness_terms(c, float(ego[3]), v_floor)
-                                  for c in conflicts], p_live)
-            bounds = control_bounds(float(ego[3]), dt, lim)
+            lts = [liveness_terms(c, float(ego[3]), v_floor) for c in conflicts]
+            G, h = hocbf_rows(terms.b, terms.lf, terms.lf2, terms.lglf, p1, p2)
+            if lts:
+                G_l, h_l = liveness_rows(np.array([x.b for x in lts]),
+                                         np.array([x.lf for x in lts]),
+                                         np.array([x.lg for x in lts]),
+                                         np.array([x.delta for x in lts]), p_live, p_live, 0.0)
+                G, h = np.concatenate([G, G_l]), np.concatenate([h, h_l])
+            lb, ub = control_bounds(float(ego[3]), dt, lim)
             u = rollout.controls[t, i]
-            applied.append(build_cbf_qp(u, terms, p1, p2, bounds, live))
-            perturbed.append(build_cbf_qp(u + scale * rng.standard_normal(2), terms, p1, p2,
-                                          bounds, live))
+            applied.append(step_qp(u, G, h, lb, ub).problem())
+            perturbed.append(step_qp(u + scale * rng.standard_normal(2), G, h, lb,
+                                     ub).problem())
     return applied + perturbed
 
 
@@ -235,7 +203,7 @@ def bench_qps(problems: Sequence[qpsolvers.Problem], solvers: Sequence[str] | No
     for k, p in enumerate(problems):
         if p.q.shape != (2,) or p.A is not None or p.lb is None or p.ub is None:
             raise ValueError(f"problems[{k}]: expected 2 variables, a box and no equality rows "
-                             "(as build_cbf_qp makes)")
+                             "(as mpc_smg.safety.step_qp makes)")
     names = list(qpsolvers.available_solvers if solvers is None else solvers)
     exact = [exact_qp_2d(p) for p in problems]
     bench = QpBench(len(problems), sum(x is None for x in exact), [],

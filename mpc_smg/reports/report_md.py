@@ -333,9 +333,11 @@ def _recommendation_md(rec: dict[str, Any]) -> str:
                f"the toolbox default `DEFAULT_BACKEND = \"{nlp['default']}\"`.")
     if qp["qpsolvers"] is not None:
         verdict = "agrees with" if qp["agrees_with_default"] else "**differs from**"
-        out.append(f"- **QP through qpsolvers (safety filter): `{qp['qpsolvers']['solver']}`** "
-                   f"(median {qp['qpsolvers']['median_us']:.3g} µs, correct on every problem at "
-                   f"its defaults). This {verdict} `FILTER_QP_SOLVER = \"{qp['default']}\"`.")
+        out.append(f"- **QP through qpsolvers (distilled runtime): "
+                   f"`{qp['qpsolvers']['solver']}`** (median {qp['qpsolvers']['median_us']:.3g} "
+                   f"µs, correct on every problem at its defaults). This {verdict} "
+                   f"`DEFAULT_QP_SOLVER = \"{qp['default']}\"`; the infeasibility verdict and "
+                   f"the experts' safety filter use the exact solver (`mpc_smg.safety.qp`).")
     if qp["native"] is not None:
         opts = qp["native"]["options"] or "defaults"
         out.append(f"- **QP natively (a deployed distilled controller): "
@@ -394,7 +396,8 @@ def _markdown(data: dict[str, Any], command: str) -> str:
     if qp is None:
         out.append(f"Not measured: {data['qp_note']}.")
     else:
-        out += [f"{qp['problems']} QPs built by `build_cbf_qp` from the closed-loop states "
+        out += [f"{qp['problems']} QPs built by `mpc_smg.safety.step_qp` from the closed-loop "
+                f"states "
                 f"(half with the applied input as `u_ref`, half perturbed); {qp['infeasible']} "
                 f"are infeasible. Reference: {qp['reference']}. *Correct* = no missing or false "
                 f"answer and max |u − u_exact| ≤ {qp['wrong_answer_threshold']:g}. Native calls "

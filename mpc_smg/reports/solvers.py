@@ -30,7 +30,7 @@ from mpc_smg.reports.nlp_bench import (
     run_closed_loop,
 )
 from mpc_smg.reports.qp_bench import QpBench, QpRun, bench_qps, closed_loop_qps
-from mpc_smg.safety_filter import FILTER_QP_SOLVER
+from mpc_smg.safety import DEFAULT_QP_SOLVER
 from mpc_smg.scenario import Scenario
 from mpc_smg.solvers import BACKENDS, DEFAULT_BACKEND, backend_availability
 
@@ -195,10 +195,11 @@ def _fastest(runs: list[QpRun]) -> QpRun | None:
 
 
 def _recommend_qp(bench: QpBench | None) -> dict[str, Any]:
-    """Fastest correct solver through ``qpsolvers`` at its defaults (what the safety filter
-    calls), and fastest correct native configuration (what a deployed controller can use)."""
+    """Fastest correct solver through ``qpsolvers`` at its defaults (a back-end for the distilled
+    runtime, whose default is :data:`mpc_smg.safety.DEFAULT_QP_SOLVER`; the verdict and the
+    experts' safety filter are the exact solver's), and fastest correct native configuration."""
     if bench is None:
-        return {"qpsolvers": None, "native": None, "default": FILTER_QP_SOLVER,
+        return {"qpsolvers": None, "native": None, "default": DEFAULT_QP_SOLVER,
                 "agrees_with_default": False}
     via = _fastest([r for r in bench.runs if r.path == "qpsolvers" and not r.options])
     native = _fastest([r for r in bench.runs if r.path == "native"])
@@ -208,8 +209,8 @@ def _recommend_qp(bench: QpBench | None) -> dict[str, Any]:
         "native": None if native is None else {
             "solver": native.solver, "options": native.options,
             "median_us": float(np.median(native.times_ms)) * 1e3},
-        "default": FILTER_QP_SOLVER,
-        "agrees_with_default": via is not None and via.solver == FILTER_QP_SOLVER,
+        "default": DEFAULT_QP_SOLVER,
+        "agrees_with_default": via is not None and via.solver == DEFAULT_QP_SOLVER,
     }
 
 

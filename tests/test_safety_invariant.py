@@ -1,6 +1,7 @@
-"""The braking cap of the distilled controllers' QP box: free distance along the heading (exact
-ray cast against grown capsules; up to the goal), the largest next speed that still stops in
-time, and the box."""
+"""The braking invariant of :mod:`mpc_smg.safety.invariant`, clause by clause as its docstring
+states it: the free distance along the heading (exact ray cast against grown capsules, stopped
+robots, leaders' stopping points), the largest next speed that still stops in time (the box
+face), the braking paths against crossing robots, the check face, and the distilled goal cap."""
 
 from __future__ import annotations
 
@@ -9,17 +10,21 @@ import math
 import numpy as np
 import pytest
 
-from mpc_smg.cbf_qp import (
-    braking_paths_clear,
-    control_bounds,
-    free_distance_ahead,
-    free_distance_to_goal,
-)
+from distill.features import free_distance_to_goal
 from mpc_smg.dynamics import braking_control, braking_speed_cap, euler_step
 from mpc_smg.geometry import Capsules, point_distances, ray_free_distance
+from mpc_smg.safety import BrakingInvariant, braking_paths_clear, control_bounds
+from mpc_smg.safety import free_distance_ahead as _free_distance_ahead
 from mpc_smg.scenario import Limits
 
 LIMITS = Limits(v_max=0.3, a_max=0.1, omega_max=0.5)
+STOPPED, FOLLOW_COS = 0.05, 0.5
+
+
+def free_distance_ahead(state: np.ndarray, radius: float, caps: Capsules,
+                        others: np.ndarray) -> float:
+    return _free_distance_ahead(state, radius, caps, others, STOPPED, FOLLOW_COS, 0.2,
+                                LIMITS.a_max)
 
 
 def _marched(origin: np.ndarray, heading: np.ndarray, radius: float, caps: Capsules,
@@ -93,14 +98,14 @@ def test_control_bounds_with_a_free_distance() -> None:
     assert ub_wall[1] == lb_wall[1] == pytest.approx(-0.1)  # only full braking is left
 
 
-def test_free_distance_ahead_counts_walls_and_stopped_robots_only() -> None:
+def test_free_distance_ahead_counts_walls_and_stopped_robots_but_not_oncoming_ones() -> None:
     wall = Capsules(np.array([[2.0, -1.0]]), np.array([[2.0, 1.0]]), np.array([0.0]))
     state = np.array([0.0, 0.0, 0.0, 0.2])
-    assert free_distance_ahead(state, 0.1, wall, np.zeros((0, 5)), 0.05) == pytest.approx(1.9)
+    assert free_distance_ahead(state, 0.1, wall, np.zeros((0, 5))) == pytest.approx(1.9)
     parked = np.array([[1.0, 0.0, 0.0, 0.0, 0.1]])
-    moving = np.array([[1.0, 0.0, 0.0, 0.2, 0.1]])
-    assert free_distance_ahead(state, 0.1, wall, parked, 0.05) == pytest.approx(0.8)
-    assert free_distance_ahead(state, 0.1, wall, moving, 0.05) == pytest.approx(1.9)
+    oncoming = np.array([[1.0, 0.0, math.pi, 0.2, 0.1]])
+    assert free_distance_ahead(state, 0.1, wall, parked) == pytest.approx(0.8)
+    assert free_distance_ahead(state, 0.1, wall, oncoming) == pytest.approx(1.9)
 
 
 def test_free_distance_to_goal_cases() -> None:
@@ -139,13 +144,11 @@ def test_free_distance_ahead_counts_a_leader_at_its_stopping_point() -> None:
     stop = np.array([1.0 + ahead * math.cos(0.2), ahead * math.sin(0.2)])
     expected = ray_free_distance(state[:2], np.array([1.0, 0.0]), r, empty,
                                  np.array([[*stop, r]]))
-    assert free_distance_ahead(state, r, empty, leader, 0.05, (dt, a_max)) == expected
-    assert free_distance_ahead(state, r, empty, leader, 0.05) == math.inf  # without brake
+    assert free_distance_ahead(state, r, empty, leader) == expected
     for other in ([-1.0, 0.0, 0.0, 0.2, r],      # behind us
                   [1.0, 0.0, math.pi, 0.2, r],   # oncoming
                   [1.0, 0.0, math.pi / 2, 0.2, r]):  # crossing
-        assert free_distance_ahead(state, r, empty, np.array([other]), 0.05,
-                                   (dt, a_max)) == math.inf
+        assert free_distance_ahead(state, r, empty, np.array([other])) == math.inf
 
 
 @pytest.mark.parametrize("brake_at", [0, 3, 8])
@@ -156,8 +159,7 @@ def test_a_follower_at_the_top_of_its_box_never_hits_its_leader(brake_at: int) -
     leader = np.array([0.5, 0.0, 0.0, LIMITS.v_max])
     follower = np.array([0.0, 0.0, 0.0, LIMITS.v_max])
     for k in range(60):
-        free = free_distance_ahead(follower, r, Capsules.empty(), np.array([[*leader, r]]),
-                                   0.05, (dt, LIMITS.a_max))
+        free = free_distance_ahead(follower, r, Capsules.empty(), np.array([[*leader, r]]))
         _, ub = control_bounds(follower[3], dt, LIMITS, free)
         a_lead = -LIMITS.a_max if k >= brake_at else 0.0
         leader = euler_step(leader, np.array([0.0, a_lead]), dt)
@@ -177,15 +179,20 @@ def test_braking_paths_clear_cases() -> None:
     coast = np.array([0.0, 0.0])
     crossing_far = np.array([_robot(0.0, -1.5, math.pi / 2, 0.1)])
     crossing_near = np.array([_robot(0.0, -0.6, math.pi / 2, 0.3)])
-    assert braking_paths_clear(ego, coast, r, crossing_far, dt, lim)
+    assert braking_paths_clear(ego, coast, r, crossing_far, dt, lim, STOPPED)
     near = np.array([-0.6, 0.0, 0.0, 0.3])  # both would stop ~0.09 m short of the crossing
-    assert not braking_paths_clear(near, coast, r, crossing_near, dt, lim)
-    assert braking_paths_clear(ego, coast, r, crossing_near, dt, lim)  # both stop far apart
+    assert not braking_paths_clear(near, coast, r, crossing_near, dt, lim, STOPPED)
+    # both stop far apart
+    assert braking_paths_clear(ego, coast, r, crossing_near, dt, lim, STOPPED)
     behind = np.array([_robot(-1.3, 0.0, 0.0, 0.3)])
-    assert braking_paths_clear(ego, coast, r, behind, dt, lim)  # a follower is its own task
-    parked = np.array([_robot(-0.5, 0.0, 0.0, 0.0)])  # 0.3 m ahead; braking takes 0.51 m
-    assert not braking_paths_clear(ego, coast, r, parked, dt, lim)
-    assert braking_paths_clear(np.array([-1.0, 0.0, 0.0, 0.0]), coast, r, parked, dt, lim)
+    # a follower is its own task
+    assert braking_paths_clear(ego, coast, r, behind, dt, lim, STOPPED)
+    slow = np.array([_robot(-0.5, 0.0, 0.0, 0.06)])  # 0.3 m ahead; braking takes 0.51 m
+    assert not braking_paths_clear(ego, coast, r, slow, dt, lim, STOPPED)
+    assert braking_paths_clear(np.array([-1.0, 0.0, 0.0, 0.0]), coast, r, slow, dt, lim,
+                               STOPPED)
+    parked = np.array([_robot(-0.5, 0.0, 0.0, 0.0)])  # clause 2's, not this one's
+    assert braking_paths_clear(ego, coast, r, parked, dt, lim, STOPPED)
 
 
 def test_robots_that_keep_their_braking_paths_clear_never_collide() -> None:
@@ -201,13 +208,62 @@ def test_robots_that_keep_their_braking_paths_clear_never_collide() -> None:
                       [rng.normal(0.0, 0.05), -rng.uniform(0.3, 1.5), math.pi / 2,
                        rng.uniform(0.0, LIMITS.v_max)]])
         rows = [np.array([[*x[1 - i], r]]) for i in range(2)]
-        if not all(braking_paths_clear(x[i], brake, r, rows[i], dt, LIMITS) for i in range(2)):
+        if not all(braking_paths_clear(x[i], brake, r, rows[i], dt, LIMITS, -1.0)
+                   for i in range(2)):
             continue  # already too late to brake
         tried += 1
         for _ in range(40):
             u = [accelerate if braking_paths_clear(x[i], accelerate, r,
-                                                   np.array([[*x[1 - i], r]]), dt, LIMITS)
+                                                   np.array([[*x[1 - i], r]]), dt, LIMITS, -1.0)
                  else brake for i in range(2)]
             x = euler_step(x, np.array(u), dt)
             x[:, 3] = np.clip(x[:, 3], 0.0, LIMITS.v_max)
             assert np.linalg.norm(x[0, :2] - x[1, :2]) >= 2 * r
+
+
+def test_the_check_face_agrees_with_the_box_face_when_the_heading_is_held() -> None:
+    """Clause 1-3: a control at the top of the invariant's box with no turn leads to a state the
+    check face accepts; one just above the cap (if the box is not at full braking) does not."""
+    rng = np.random.default_rng(11)
+    caps = Capsules(np.array([[1.0, -1.0], [-1.0, 1.2]]), np.array([[1.0, 1.0], [1.0, 1.2]]),
+                    np.array([0.0, 0.1]))
+    inv = BrakingInvariant(0.1, caps, 0.2, LIMITS, STOPPED, FOLLOW_COS)
+    checked = 0
+    for _ in range(400):
+        state = np.array([*rng.uniform(-0.8, 0.6, 2), rng.uniform(-np.pi, np.pi),
+                          rng.uniform(0.0, LIMITS.v_max)])
+        parked = np.array([[*rng.uniform(-1.0, 1.0, 2), 0.0, 0.0, 0.1]])
+        lb, ub = inv.bounds(state, parked)
+        if inv.free_distance(state, parked) <= state[3] * 0.2 + 1e-9 or ub[1] <= lb[1]:
+            continue  # braking is all that is left (or too late): nothing to compare
+        checked += 1
+        assert inv.holds_after(state, np.array([0.0, ub[1]]), parked)
+        if ub[1] < LIMITS.a_max - 1e-6 and state[3] + ub[1] * 0.2 < LIMITS.v_max - 1e-6:
+            assert not inv.holds_after(state, np.array([0.0, ub[1] + 1e-4]), parked)
+    assert checked > 100
+
+
+def test_braking_keeps_a_brake_safe_state_brake_safe() -> None:
+    """The guarantee: from a state the check face accepts, braking leads to states it accepts
+    again, and the robot never touches a wall or a parked robot on the way."""
+    rng = np.random.default_rng(12)
+    wall = Capsules(np.array([[1.0, -1.0]]), np.array([[1.0, 1.0]]), np.array([0.0]))
+    inv = BrakingInvariant(0.1, wall, 0.2, LIMITS, STOPPED, FOLLOW_COS)
+    parked = np.array([[0.4, 0.3, 0.0, 0.0, 0.1]])
+    tried = 0
+    while tried < 200:
+        x = np.array([rng.uniform(-1.0, 0.8), rng.uniform(-0.8, 0.8), rng.uniform(-1.5, 1.5),
+                      rng.uniform(0.0, LIMITS.v_max)])
+        u = np.array([rng.uniform(-0.5, 0.5), rng.uniform(-0.1, 0.1)])
+        if not inv.holds_after(x, u, parked):
+            continue
+        tried += 1
+        x = euler_step(x, u, 0.2)
+        x[3] = min(max(x[3], 0.0), LIMITS.v_max)
+        for _ in range(20):
+            brake = braking_control(float(x[3]), 0.2, LIMITS.a_max)
+            assert inv.holds_after(x, brake, parked)
+            x = euler_step(x, brake, 0.2)
+            assert point_distances(x[:2], wall)[0] >= 0.1
+            assert np.hypot(*(x[:2] - parked[0, :2])) >= 0.2
+        assert abs(x[3]) < 1e-12  # stopped

@@ -1,0 +1,81 @@
+"""The safety core shared by the experts, training and the distilled runtime.
+
+* :mod:`~mpc_smg.safety.tolerances`: the hard margin and the one feasibility tolerance;
+* :mod:`~mpc_smg.safety.invariant`: the braking invariant (box face and check face), with what
+  it guarantees and assumes;
+* :mod:`~mpc_smg.safety.rows`: the QP rows (HOCBF, liveness, saturation) and the penalty map,
+  in plain arithmetic for numpy and torch;
+* :mod:`~mpc_smg.safety.qp`: the per-step QP, its exact solver and the qpsolvers back-ends;
+* :mod:`~mpc_smg.safety.shield`: the ordered stages, their fallback codes, ``SafetySpec`` and
+  the loop that accepts a stage's answer only if the invariant holds;
+* :mod:`~mpc_smg.safety.filter`: the experts' backup safety filter.
+
+See docs/safety.md.
+"""
+
+from mpc_smg.safety.filter import filter_qp
+from mpc_smg.safety.invariant import (
+    BRAKING_LINE_FRACTIONS,
+    BrakingInvariant,
+    braking_paths_clear,
+    control_bounds,
+    free_distance_ahead,
+)
+from mpc_smg.safety.qp import (
+    DEFAULT_QP_SOLVER,
+    QP_SOLVER_OPTIONS,
+    QP_SOLVERS,
+    QpAnswer,
+    StepQp,
+    check_solver,
+    solve,
+    solve_exact,
+    step_qp,
+)
+from mpc_smg.safety.rows import hocbf_rows, liveness_rows, penalty, saturate_rows
+from mpc_smg.safety.shield import (
+    DEFAULT_STAGES,
+    STAGES,
+    Fallback,
+    SafetySpec,
+    Stage,
+    first_safe,
+    stage_box,
+    stage_keep,
+    stage_rows,
+)
+from mpc_smg.safety.tolerances import FEASIBILITY_TOL, HARD_MARGIN, row_violation
+
+__all__ = [
+    "BRAKING_LINE_FRACTIONS",
+    "DEFAULT_QP_SOLVER",
+    "DEFAULT_STAGES",
+    "FEASIBILITY_TOL",
+    "HARD_MARGIN",
+    "QP_SOLVERS",
+    "QP_SOLVER_OPTIONS",
+    "STAGES",
+    "BrakingInvariant",
+    "Fallback",
+    "QpAnswer",
+    "SafetySpec",
+    "Stage",
+    "StepQp",
+    "braking_paths_clear",
+    "check_solver",
+    "control_bounds",
+    "filter_qp",
+    "first_safe",
+    "free_distance_ahead",
+    "hocbf_rows",
+    "liveness_rows",
+    "penalty",
+    "row_violation",
+    "saturate_rows",
+    "solve",
+    "solve_exact",
+    "stage_box",
+    "stage_keep",
+    "stage_rows",
+    "step_qp",
+]

@@ -1,0 +1,216 @@
+r"""The braking invariant: from every state a robot is left in, braking along its heading is safe.
+
+**Statement.** A robot's state ``x = (p, theta, v)`` is *brake-safe* when braking fully along its
+heading from ``x`` (:func:`mpc_smg.dynamics.braking_control`, which covers at most
+:func:`mpc_smg.dynamics.braking_distance` ``(v)``) keeps its disc, grown by
+:data:`~mpc_smg.safety.tolerances.HARD_MARGIN`, clear of
+
+1. every static capsule of the map,
+2. every robot that is stopped (speed at most ``stopped_speed``), where it stands,
+3. every *leader* (a moving robot ahead whose heading is within ``arccos(follow_cos)`` of this
+   one's) at the nearest point where it could stop (:func:`mpc_smg.dynamics.braking_distance_min`),
+
+and when, in addition, for every other moving robot ahead (speed above ``stopped_speed``, its
+centre in front of this robot's heading normal) that this robot does not go first before (its
+liveness role, :func:`mpc_smg.liveness.decide_order`), this robot applying its control now and
+braking fully from the next step never touches that robot doing the same after its own control
+this step, for next speeds ``v_j - a dt``, ``v_j`` and ``v_j + a dt`` and next headings
+``theta_j`` and ``theta_j +- omega_max dt`` (clause 4, :func:`braking_paths_clear`).
+
+**Two faces.** :meth:`BrakingInvariant.bounds` is the box face: it caps the next speed so that
+the next state, if the robot holds its heading, is brake-safe against 1-3 (:func:`control_bounds`
+with :meth:`BrakingInvariant.free_distance`). :meth:`BrakingInvariant.holds_after` is the check
+face: it tells whether the state a control leads to is brake-safe, turn included.
+The distilled runtime's shield and the experts' fallback chain accept an answer only if
+:meth:`~BrakingInvariant.holds_after` holds (:mod:`mpc_smg.safety.shield`); the experts' NLP
+encodes the braking line by the points at :data:`BRAKING_LINE_FRACTIONS` of it.
+
+**What it guarantees, and what it assumes.** If a robot's state is brake-safe, braking keeps
+it brake-safe (it stays on its own braking line, which only shortens), so a robot that finds no
+acceptable control can always brake, and:
+
+* it never touches a wall (1 needs nothing of the others);
+* it never touches a stopped robot, *assuming* stopped robots stay where they are;
+* it never rear-ends a leader, *assuming* the leader's motion is at least as far along as its
+  nearest stopping point: it keeps moving or brakes, with the same ``a_max``, and does not
+  reverse (the robots cannot) or turn back across the follower's line;
+* against robots crossing ahead, the guarantee covers exactly the sampled next speeds and
+  turns of the other robot this step (the extremes and the middle), *assuming* that robot
+  brakes from its next step on when it must: the induction holds when every robot keeps the
+  invariant. In a pair with liveness roles only the robot that yields checks clause 4 (both
+  robots decide the roles identically, from the same two states), *assuming* the leader keeps
+  moving along its path: a leader that also braked for the yielder would stop both (it cost
+  the expert 4 s of intersection-4's makespan when both checked).
+
+Robots behind this one are not its concern (for a leader, braking only makes a follower's task
+harder; the follower keeps the leader clear). Observation noise or delay is outside the
+statement. ``tests/test_safety_invariant.py`` tests each clause as written.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from mpc_smg.dynamics import braking_distance, braking_distance_min, braking_speed_cap
+from mpc_smg.geometry import Capsules, ray_free_distance
+from mpc_smg.safety.shield import SafetySpec
+from mpc_smg.safety.tolerances import HARD_MARGIN, LENGTH_TOL
+from mpc_smg.scenario import Limits
+
+__all__ = [
+    "BRAKING_LINE_FRACTIONS",
+    "BrakingInvariant",
+    "braking_paths_clear",
+    "control_bounds",
+    "free_distance_ahead",
+]
+
+BRAKING_LINE_FRACTIONS = (0.5, 1.0)
+"""Where the experts' NLP samples the braking line of every planned state (a smooth encoding;
+the applied control is checked exactly by :meth:`BrakingInvariant.holds_after`)."""
+
+
+def control_bounds(v: float, dt: float, limits: Limits, free_distance: float = math.inf
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Box on ``(omega, a)`` that keeps the next speed within ``[0, v_max]`` and at or below the
+    speed from which braking still stops within ``free_distance`` along the heading
+    (:func:`mpc_smg.dynamics.braking_speed_cap`). When even full braking does not fit, the box
+    leaves full braking only."""
+    v = max(float(v), 0.0)
+    a_lo = max(-limits.a_max, -v / dt)
+    v_next = min(limits.v_max, braking_speed_cap(free_distance, v, dt, limits.a_max))
+    a_hi = max(min(limits.a_max, (v_next - v) / dt), a_lo)
+    return np.array([-limits.omega_max, a_lo]), np.array([limits.omega_max, a_hi])
+
+
+def free_distance_ahead(state: np.ndarray, radius: float, caps: Capsules, others: np.ndarray,
+                        stopped_speed: float, follow_cos: float, dt: float, a_max: float
+                        ) -> float:
+    """How far the robot can drive along its heading before it touches a static capsule, a
+    stopped robot or the nearest stopping point of a leader (clauses 1-3 of the module
+    docstring). ``others``: rows ``(x, y, theta, v, r)``.
+
+    Other moving robots (crossing, oncoming) are not obstacles on the ray: counting them made a
+    robot keep a braking distance to robots that would be gone by the time it got there, and
+    cost the doorway 2-4 s; :func:`braking_paths_clear` covers them instead.
+    """
+    px, py = float(state[0]), float(state[1])
+    c, s = math.cos(state[2]), math.sin(state[2])
+    discs = []
+    for x, y, th, v, r in np.asarray(others, dtype=float).reshape(-1, 5).tolist():
+        if v <= stopped_speed:
+            discs.append((x, y, r))
+        elif ((x - px) * c + (y - py) * s > 0.0
+              and c * math.cos(th) + s * math.sin(th) >= follow_cos):
+            ahead = braking_distance_min(v, dt, a_max)
+            discs.append((x + ahead * math.cos(th), y + ahead * math.sin(th), r))
+    return ray_free_distance(state[:2], np.array([c, s]), radius, caps,
+                             np.array(discs) if discs else None)
+
+
+def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others: np.ndarray,
+                        dt: float, limits: Limits, stopped_speed: float) -> bool:
+    """Clause 4 of the module docstring: this robot, applying ``u`` now and braking fully from
+    the next step, stays clear of every other moving robot ahead of it (speed above
+    ``stopped_speed``; clause 2 covers the others) that does the same after its own control this
+    step (which does not move it this step, under forward Euler), for next speeds
+    ``v - a_max dt``, ``v`` and ``v + a_max dt`` within ``[0, v_max]`` and next headings
+    ``theta - omega_max dt``, ``theta`` and ``theta + omega_max dt`` (nine samples of what it can
+    do this step).
+
+    Within a step every robot moves along a straight line at a constant speed (forward Euler),
+    so a pair's closest approach in each step is exact.
+    """
+    px, py, th, v = (float(x) for x in state)
+    c, s = math.cos(th), math.sin(th)
+    c_next, s_next = math.cos(th + float(u[0]) * dt), math.sin(th + float(u[0]) * dt)
+    v_next = min(max(v + float(u[1]) * dt, 0.0), limits.v_max)
+    step, turn = limits.a_max * dt, limits.omega_max * dt
+    for x, y, th_j, v_j, r_j in np.asarray(others, dtype=float).reshape(-1, 5).tolist():
+        if v_j <= stopped_speed or (x - px) * c + (y - py) * s <= 0.0:
+            continue
+        reach = radius + r_j
+        v_j_top = min(v_j + step, limits.v_max)
+        travel = (max(v, 0.0) * dt + braking_distance(v_next, dt, limits.a_max)
+                  + max(v_j, 0.0) * dt + braking_distance(v_j_top, dt, limits.a_max))
+        if math.hypot(x - px, y - py) >= reach + travel:
+            continue  # too far apart to meet before both have stopped
+        jc0, js0 = math.cos(th_j), math.sin(th_j)
+        turns = [(math.cos(th_j + w * turn), math.sin(th_j + w * turn)) for w in (-1.0, 0.0, 1.0)]
+        for vj_next, (jc_next, js_next) in itertools.product(
+                {max(v_j - step, 0.0), v_j, v_j_top}, turns):
+            ex, ey, ec, es, ev = px, py, c, s, max(v, 0.0)
+            jx, jy, jc, js, jv = x, y, jc0, js0, max(v_j, 0.0)
+            for k in itertools.count():  # ends: both speeds fall by a_max dt a step
+                dx, dy = jx - ex, jy - ey
+                wx, wy = jv * jc - ev * ec, jv * js - ev * es
+                w2 = wx * wx + wy * wy
+                t = min(max(-(dx * wx + dy * wy) / w2, 0.0), dt) if w2 > 0.0 else 0.0
+                if (dx + wx * t) ** 2 + (dy + wy * t) ** 2 < reach * reach:
+                    return False
+                if k > 0 and ev <= 0.0 and jv <= 0.0:
+                    break
+                ex, ey = ex + ev * ec * dt, ey + ev * es * dt
+                jx, jy = jx + jv * jc * dt, jy + jv * js * dt
+                if k == 0:
+                    ec, es, ev, jc, js, jv = c_next, s_next, v_next, jc_next, js_next, vj_next
+                else:
+                    ev, jv = max(ev - step, 0.0), max(jv - step, 0.0)
+    return True
+
+
+@dataclass(frozen=True)
+class BrakingInvariant:
+    """The invariant for one robot on one map (see the module docstring); made once per episode."""
+
+    radius: float
+    """The robot's radius, m (the hard margin is added here)."""
+    caps: Capsules
+    dt: float
+    limits: Limits
+    stopped_speed: float
+    """m/s; robots at or below it count as stopped (clause 2)."""
+    follow_cos: float
+    """Cosine of the largest heading difference of a leader (clause 3)."""
+
+    @classmethod
+    def from_spec(cls, radius: float, caps: Capsules, dt: float, limits: Limits,
+                  spec: SafetySpec) -> BrakingInvariant:
+        """The invariant of a robot of ``radius`` on the (merged) map ``caps``, under ``spec``."""
+        return cls(radius, caps, dt, limits, spec.stopped_speed, spec.follow_cos)
+
+    @property
+    def reach(self) -> float:
+        return self.radius + HARD_MARGIN
+
+    def free_distance(self, state: np.ndarray, others: np.ndarray) -> float:
+        """:func:`free_distance_ahead` for this robot."""
+        return free_distance_ahead(state, self.reach, self.caps, others, self.stopped_speed,
+                                   self.follow_cos, self.dt, self.limits.a_max)
+
+    def bounds(self, state: np.ndarray, others: np.ndarray, free: float = math.inf
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """The box face: :func:`control_bounds` within the free distance (and within ``free``,
+        a further cap of the caller's)."""
+        free = min(free, self.free_distance(state, others))
+        return control_bounds(float(state[3]), self.dt, self.limits, free)
+
+    def holds_after(self, state: np.ndarray, u: np.ndarray, others: np.ndarray,
+                    led: frozenset[int] = frozenset()) -> bool:
+        """The check face: whether the state that ``u`` leads to is brake-safe. ``led``: rows
+        of ``others`` that this robot goes first before (a liveness role), left out of clause 4:
+        the robot that yields keeps that pair's braking paths apart."""
+        dt, a_max = self.dt, self.limits.a_max
+        px, py, theta, v = (float(x) for x in state)
+        v_next = min(max(v + float(u[1]) * dt, 0.0), self.limits.v_max)
+        after = np.array([px + v * math.cos(theta) * dt, py + v * math.sin(theta) * dt,
+                          theta + float(u[0]) * dt, v_next])
+        return (braking_distance(v_next, dt, a_max) <= self.free_distance(after, others)
+                + LENGTH_TOL
+                and braking_paths_clear(state, u, self.reach,
+                                        others if not led else np.delete(others, list(led), 0),
+                                        dt, self.limits, self.stopped_speed))
