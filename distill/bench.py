@@ -41,9 +41,9 @@ from mpc_smg.cbf_qp import build_cbf_qp, solve_cbf_qp
 from mpc_smg.controllers import make_controller
 from mpc_smg.controllers.base import Observation, RobotSetup, StepInfo
 from mpc_smg.metrics import compute_metrics
+from mpc_smg.nlp import backend_availability
 from mpc_smg.scenario import Scenario
 from mpc_smg.sim import simulate
-from mpc_smg.solvers import backend_availability
 
 __all__ = ["BenchReport", "BenchRow", "NativePiqp", "bench_distilled"]
 

@@ -8,9 +8,9 @@ import numpy as np
 
 from mpc_smg.controllers import make_controller
 from mpc_smg.errors import SolverUnavailable
+from mpc_smg.nlp import backend_availability
 from mpc_smg.scenario import Scenario
 from mpc_smg.sim import simulate
-from mpc_smg.solvers import backend_availability
 
 __all__ = ["BackendTiming", "bench_expert"]
 

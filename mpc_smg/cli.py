@@ -79,13 +79,13 @@ def run_cmd(
     """Run one closed-loop episode and write a run folder."""
     from mpc_smg.controllers import EXPERTS, make_controller, read_params_for
     from mpc_smg.metrics import compute_metrics
+    from mpc_smg.nlp import DEFAULT_BACKEND, check_backend
     from mpc_smg.plots import animate as write_gif
     from mpc_smg.plots import plot_barrier_values, plot_speed_profiles, plot_trajectories
     from mpc_smg.reference import desired_paths
     from mpc_smg.runio import staged_folder, write_rollout
     from mpc_smg.scenarios import get_scenario
     from mpc_smg.sim import simulate
-    from mpc_smg.solvers import DEFAULT_BACKEND, check_backend
 
     scen = get_scenario(scenario)
     param_obj = read_params_for(controller, params) if params is not None else None
@@ -160,11 +160,11 @@ def table_cmd(
 ) -> None:
     """The paper's Table 1 over seeded perturbed runs (Markdown + JSON + figures)."""
     from mpc_smg.controllers import CONTROLLERS
+    from mpc_smg.nlp import DEFAULT_BACKEND
     from mpc_smg.reports.episodes import model_for
     from mpc_smg.reports.table import table_markdown, table_rows
     from mpc_smg.runio import staged_folder, write_json
     from mpc_smg.scenarios import get_scenario
-    from mpc_smg.solvers import DEFAULT_BACKEND
 
     names = {"all": ["doorway", "intersection"]}.get(scenario, [scenario])
     scens = [get_scenario(n) for n in names]
@@ -213,11 +213,11 @@ def suite_cmd(
 ) -> None:
     """Run a controller on every configuration of a suite; one row each and a pass count."""
     from mpc_smg.controllers import CONTROLLERS
+    from mpc_smg.nlp import DEFAULT_BACKEND
     from mpc_smg.reports.episodes import model_for
     from mpc_smg.reports.suite import suite_markdown, suite_rows
     from mpc_smg.runio import staged_folder, write_json
     from mpc_smg.scenarios import get_suite
-    from mpc_smg.solvers import DEFAULT_BACKEND
 
     if controller not in CONTROLLERS:
         raise SmgError(f"--controller: unknown controller {controller!r}")

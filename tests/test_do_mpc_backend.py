@@ -9,10 +9,10 @@ import pytest
 
 from mpc_smg.controllers import MpcCbfController, MpcCbfParams, Observation
 from mpc_smg.controllers.mpc_cbf import FAR_AWAY
+from mpc_smg.nlp import NlpBackend, make_backend
 from mpc_smg.ocp import StageOcp, build_stage_ocp
 from mpc_smg.scenario import Limits, scenario_from_dict
 from mpc_smg.sim import simulate
-from mpc_smg.solvers import NlpBackend, make_backend
 
 N, DT, RADIUS = 10, 0.2, 0.1
 DOOR_WALLS = np.array([[1.0, 0.25, 1.0, 1.05, 0.1], [1.0, -0.25, 1.0, -1.05, 0.1]])

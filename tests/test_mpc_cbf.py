@@ -9,10 +9,10 @@ import pytest
 from mpc_smg.controllers import Fallback, MpcCbfController, MpcCbfParams
 from mpc_smg.controllers.base import Observation
 from mpc_smg.metrics import compute_metrics
+from mpc_smg.nlp import NlpResult, make_backend
 from mpc_smg.scenario import scenario_from_dict
 from mpc_smg.scenarios import doorway, intersection
 from mpc_smg.sim import robot_setups, simulate
-from mpc_smg.solvers import NlpResult, make_backend
 
 BACKEND = "fatrop"
 

@@ -13,6 +13,7 @@ import typer
 from typer.testing import CliRunner
 
 from mpc_smg.controllers import SmgCbfController, SmgCbfParams
+from mpc_smg.nlp import BACKENDS
 from mpc_smg.reports import nlp_bench, solvers
 from mpc_smg.reports.qp_bench import bench_qps, closed_loop_qps, exact_qp_2d
 from mpc_smg.reports.qp_native import NATIVE
@@ -20,7 +21,6 @@ from mpc_smg.reports.report_md import FIGURES, summary
 from mpc_smg.reports.solvers_cli import register
 from mpc_smg.scenarios import get_scenario
 from mpc_smg.sim import simulate
-from mpc_smg.solvers import BACKENDS
 
 
 def _problem(q, G=None, h=None, lb=(-1.0, -1.0), ub=(1.0, 1.0)):
@@ -187,7 +187,7 @@ def test_unavailable_or_failing_backend_is_listed_with_its_reason(monkeypatch):
     availability = {name: "not on this machine" for name in BACKENDS}
     availability.update(ipopt=None, fatrop=None)
     monkeypatch.setattr(solvers, "backend_availability", lambda: availability)
-    monkeypatch.setitem(BACKENDS, "fatrop", broken)
+    monkeypatch.setattr("mpc_smg.nlp.fatrop.make", broken)
     scen = get_scenario("doorway")
     report = solvers.build_solver_report(scen, horizons=[4], controllers=["smg-cbf"], steps=3)
     rows = {r["backend"]: r for r in summary(report)["nlp"]["closed_loop"]}

@@ -13,7 +13,7 @@ from mpc_smg.controllers.mpc_cbf import MpcCbfController
 from mpc_smg.controllers.params import MpcCbfParams, load_params, parse_params, save_params
 from mpc_smg.controllers.smg_cbf import SmgCbfController, SmgCbfParams
 from mpc_smg.errors import ParamsError
-from mpc_smg.solvers import DEFAULT_BACKEND
+from mpc_smg.nlp import DEFAULT_BACKEND
 
 __all__ = [
     "CONTROLLERS",

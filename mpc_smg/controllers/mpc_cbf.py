@@ -20,6 +20,7 @@ from mpc_smg.controllers.base import Fallback, Observation, RobotSetup, StepInfo
 from mpc_smg.controllers.params import MpcCbfParams
 from mpc_smg.dynamics import braking_control, clip_control
 from mpc_smg.geometry import Capsules, merge_circle_chains, point_distances
+from mpc_smg.nlp import DEFAULT_BACKEND, NlpBackend, NlpResult, make_backend
 from mpc_smg.ocp import (
     NX_AUG,
     OTHER_FIELDS,
@@ -31,7 +32,6 @@ from mpc_smg.ocp import (
 )
 from mpc_smg.paths import polyline_length, project_on_polyline, resample_polyline
 from mpc_smg.safety_filter import safety_filter
-from mpc_smg.solvers import DEFAULT_BACKEND, NlpBackend, NlpResult, make_backend
 
 __all__ = ["FAR_AWAY", "MpcCbfController", "PathReference"]
 
@@ -70,7 +70,7 @@ class PathReference:
 
 
 class MpcCbfController:
-    """One robot's MPC-CBF expert. ``backend`` picks the NLP solver (see :mod:`mpc_smg.solvers`)."""
+    """One robot's MPC-CBF expert. ``backend`` picks the NLP solver (see :mod:`mpc_smg.nlp`)."""
 
     name = "mpc-cbf"
 

@@ -12,10 +12,10 @@ from pydantic import BaseModel
 from mpc_smg.controllers import make_controller, read_params_for
 from mpc_smg.errors import ParamsError
 from mpc_smg.metrics import EpisodeMetrics, compute_metrics
+from mpc_smg.nlp import DEFAULT_BACKEND
 from mpc_smg.reference import desired_paths
 from mpc_smg.scenario import Scenario
 from mpc_smg.sim import Rollout, simulate
-from mpc_smg.solvers import DEFAULT_BACKEND
 
 __all__ = ["PERTURBATION", "Episode", "model_for", "params_for", "perturb_starts", "run_episode"]
 

@@ -32,9 +32,9 @@ from mpc_smg.controllers import (
 )
 from mpc_smg.errors import SmgError
 from mpc_smg.metrics import compute_metrics
+from mpc_smg.nlp import NlpBackend, NlpResult
 from mpc_smg.scenario import Scenario
 from mpc_smg.sim import Rollout, simulate
-from mpc_smg.solvers import NlpBackend, NlpResult
 
 __all__ = ["COST_FLOOR_SHARE", "EPISODE_BUDGET_S", "OUTCOMES", "ClosedLoopRun", "NlpCall", "Replay",
            "replay", "run_closed_loop"]

@@ -22,6 +22,7 @@ import numpy as np
 import qpsolvers
 
 from mpc_smg.controllers import SmgCbfParams
+from mpc_smg.nlp import BACKENDS, DEFAULT_BACKEND, backend_availability
 from mpc_smg.reports.nlp_bench import (
     EPISODE_BUDGET_S,
     ClosedLoopRun,
@@ -32,7 +33,6 @@ from mpc_smg.reports.nlp_bench import (
 from mpc_smg.reports.qp_bench import QpBench, QpRun, bench_qps, closed_loop_qps
 from mpc_smg.safety_filter import FILTER_QP_SOLVER
 from mpc_smg.scenario import Scenario
-from mpc_smg.solvers import BACKENDS, DEFAULT_BACKEND, backend_availability
 
 __all__ = ["QP_DISTRIBUTIONS", "REFERENCE_BACKEND", "SolverReport", "build_solver_report",
            "machine_info", "package_versions", "recommend"]

@@ -1,7 +1,8 @@
-r"""The OCP solved through do-mpc's :class:`do_mpc.controller.MPC` (IPOPT), for comparison.
+r"""``do-mpc``: the OCP solved through do-mpc's :class:`do_mpc.controller.MPC` (IPOPT).
 
 do-mpc is the framework the paper's experts were written in; this back-end states the same
-:class:`~mpc_smg.ocp.StageOcp` in do-mpc's terms and must give :class:`CasadiBackend`'s answer:
+:class:`~mpc_smg.ocp.StageOcp` in do-mpc's terms and must give the ``ipopt`` back-end's answer
+(:class:`~mpc_smg.nlp.nlpsol.CasadiBackend`):
 
 .. math::
 
@@ -23,32 +24,51 @@ How each piece maps onto do-mpc 5 (checked in its source, ``MPC._prepare_nlp``):
   set, since ``use_terminal_bounds`` is off by default), ``x_0`` is free: both are set here.
 - Scaling stays at do-mpc's default of 1, so ``opt_x`` holds physical values.
 
-Only the order of variables and rows differs from :class:`CasadiBackend`, and IPOPT's iterates do
+Only the order of variables and rows differs from ``CasadiBackend``, and IPOPT's iterates do
 not depend on it: with the same IPOPT options both take the same iterations to the same solution
 (to ~1e-16 on the doorway problems of the tests).
 
 Per step the parameters (``x0``, every stage's tvp) and the warm start we are given (already
 shifted) are written into ``opt_p_num`` and ``opt_x_num``, and the multipliers are reset to zero
-as :class:`CasadiBackend` passes none: do-mpc would otherwise start from its previous, unshifted
+as ``CasadiBackend`` passes none: do-mpc would otherwise start from its previous, unshifted
 solution and multipliers, which ``warm_start_init_point`` would use.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import warnings
+from types import ModuleType
 
 import casadi as ca
 import numpy as np
 
+from mpc_smg.nlp.base import IPOPT_SUCCESS, NlpBackend, NlpResult
+from mpc_smg.nlp.ipopt import IPOPT_OPTIONS
+from mpc_smg.nlp.nlpsol import casadi_unavailable
 from mpc_smg.ocp import StageOcp
-from mpc_smg.solvers import IPOPT_OPTIONS, IPOPT_SUCCESS, NlpResult
 
-with warnings.catch_warnings():
-    # do-mpc announces every optional feature it cannot load (ONNX, opcua, PyTorch).
-    warnings.simplefilter("ignore", UserWarning)
-    import do_mpc
+__all__ = ["DoMpcBackend", "make", "unavailable"]
 
-__all__ = ["DoMpcBackend"]
+
+def unavailable() -> str | None:
+    """Checked without importing do-mpc (a second or so): :func:`make` imports it."""
+    if importlib.util.find_spec("do_mpc") is None:
+        return "do-mpc is not installed (pip install 'do-mpc>=5.0')"
+    return casadi_unavailable("nlpsol", "ipopt")
+
+
+def make(ocp: StageOcp, max_iter: int) -> NlpBackend:
+    return DoMpcBackend(ocp, max_iter=max_iter)
+
+
+def _do_mpc() -> ModuleType:
+    with warnings.catch_warnings():
+        # do-mpc announces every optional feature it cannot load (ONNX, opcua, PyTorch).
+        warnings.simplefilter("ignore", UserWarning)
+        import do_mpc
+    return do_mpc
+
 
 class DoMpcBackend:
     """``StageOcp`` as a do-mpc MPC, built once; each step is one ``MPC.solve``."""
@@ -56,6 +76,7 @@ class DoMpcBackend:
     name = "do-mpc"
 
     def __init__(self, ocp: StageOcp, max_iter: int = 100) -> None:
+        do_mpc = _do_mpc()
         self.ocp = ocp
         N, nx, nu, npar = ocp.horizon, ocp.nx, ocp.nu, ocp.layout.size
         model = do_mpc.model.Model("discrete")
