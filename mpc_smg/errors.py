@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["ParamsError", "ScenarioError", "SmgError", "SolverFailure", "SolverUnavailable"]
+__all__ = ["ParamsError", "ScenarioError", "SmgError", "SolverUnavailable"]
 
 
 class SmgError(Exception):
@@ -19,7 +19,3 @@ class ParamsError(SmgError, ValueError):
 
 class SolverUnavailable(SmgError, RuntimeError):
     """A requested NLP or QP back-end cannot be loaded on this machine."""
-
-
-class SolverFailure(SmgError, RuntimeError):
-    """A solver returned without a usable solution (reported, then handled by a fallback)."""

@@ -20,7 +20,7 @@ import numpy as np
 from mpc_smg.metrics import EpisodeMetrics
 from mpc_smg.sim import Rollout
 
-__all__ = ["load_rollout_arrays", "staged_folder", "write_json", "write_rollout"]
+__all__ = ["staged_folder", "write_json", "write_rollout"]
 
 
 @contextmanager
@@ -64,8 +64,3 @@ def write_rollout(folder: Path, rollout: Rollout, metrics: EpisodeMetrics) -> No
     write_json(folder / "step_info.json", {"controller": rollout.controller,
                                            "extras": rollout.extras})
     write_json(folder / "metrics.json", metrics.to_json_dict())
-
-
-def load_rollout_arrays(folder: Path) -> dict[str, np.ndarray]:
-    with np.load(Path(folder) / "rollout.npz", allow_pickle=False) as data:
-        return {k: data[k] for k in data.files}
