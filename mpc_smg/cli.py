@@ -77,9 +77,8 @@ def run_cmd(
         help="Model file of a distilled controller (default: the shipped one).")] = None,
 ) -> None:
     """Run one closed-loop episode and write a run folder."""
-    from mpc_smg.controllers import EXPERTS, make_controller, read_params_for
+    from mpc_smg.controllers import make_controller, read_params_for
     from mpc_smg.metrics import compute_metrics
-    from mpc_smg.nlp import DEFAULT_BACKEND, check_backend
     from mpc_smg.plots import animate as write_gif
     from mpc_smg.plots import plot_barrier_values, plot_speed_profiles, plot_trajectories
     from mpc_smg.reference import desired_paths
@@ -90,10 +89,8 @@ def run_cmd(
     scen = get_scenario(scenario)
     param_obj = read_params_for(controller, params) if params is not None else None
     options = {"model": model} if model is not None else {}
-    # an expert's NLP back-end is checked here; a distilled controller checks its QP solver
-    chosen_backend = (check_backend(backend or DEFAULT_BACKEND) if controller in EXPERTS
-                      else backend)
-    ctrls = [make_controller(controller, param_obj, backend=chosen_backend, **options)
+    # an expert checks its NLP back-end, a distilled controller its QP solver, before any step
+    ctrls = [make_controller(controller, param_obj, backend=backend, **options)
              for _ in range(scen.n_agents)]
     target = out or Path("runs") / f"{scen.name}-{controller}-{datetime.now():%Y%m%d-%H%M%S}"
     with staged_folder(target) as folder:
@@ -258,12 +255,12 @@ def bench_expert_cmd(
     the ratio of robots: 1.0 means the per-robot time grows linearly with the number of robots.
     """
     from mpc_smg.bench import bench_expert
-    from mpc_smg.controllers import PARAMS
+    from mpc_smg.controllers import EXPERTS, params_type
     from mpc_smg.scenarios import get_scenario
 
     scens = [get_scenario(s) for s in scenarios.split(",")]
     for name in controllers.split(","):
-        if name not in PARAMS:
+        if name not in EXPERTS:
             raise SmgError(f"--controllers: unknown controller {name!r}")
     table = Table("scenario", "controller", "back-end", "median ms", "p95 ms", "x fastest",
                   "x per robot", "set-up s", "fallback share", "note",
@@ -271,7 +268,8 @@ def bench_expert_cmd(
     base: dict[tuple[str, str], tuple[float, int]] = {}
     for scen in scens:
         for name in controllers.split(","):
-            rows = bench_expert(scen, name, backends.split(","), PARAMS[name](horizon=horizon))
+            rows = bench_expert(scen, name, backends.split(","),
+                                params_type(name)(horizon=horizon))
             fastest = min((r.median_ms for r in rows if r.median_ms is not None), default=None)
             for r in rows:
                 ratio = per_robot = "-"

@@ -22,7 +22,7 @@ import yaml
 from optuna.distributions import FloatDistribution
 from optuna.trial import TrialState, create_trial
 
-from mpc_smg.controllers import PARAMS, SmgCbfParams, read_params_for, save_params
+from mpc_smg.controllers import EXPERTS, SmgCbfParams, params_type, read_params_for, save_params
 from mpc_smg.errors import SmgError
 from mpc_smg.scenarios import get_scenario, get_suite
 from tuning import (
@@ -87,9 +87,9 @@ def _space_fixing_all_but(keep: set[str], tmp_path: Path, base: dict[str, float]
 
 
 # Search space ----------------------------------------------------------------------------------
-@pytest.mark.parametrize("controller", sorted(PARAMS))
+@pytest.mark.parametrize("controller", sorted(EXPERTS))
 def test_bounds_are_valid_values_and_contain_the_defaults(controller: str) -> None:
-    model = PARAMS[controller]
+    model = params_type(controller)
     space = build_space(controller)
     assert space.base == model()
     for dim in space.dimensions:
@@ -144,13 +144,13 @@ def test_bad_space_file_is_a_clear_error(tmp_path: Path, text: str) -> None:
         load_space("smg-cbf", path)
 
 
-@pytest.mark.parametrize("controller", sorted(PARAMS))
+@pytest.mark.parametrize("controller", sorted(EXPERTS))
 def test_interaction_preset_keeps_a_lone_robot_on_the_baseline_path(controller: str) -> None:
     space = load_space(controller, "interaction")
     names = {d.name for d in space.dimensions}
     assert "gamma_robot" in names and names <= PRESETS["interaction"]
-    assert space.base == PARAMS[controller]()
-    base = PARAMS[controller](q_position=20.0)
+    assert space.base == params_type(controller)()
+    base = params_type(controller)(q_position=20.0)
     assert load_space(controller, "interaction", base).base == base
 
 

@@ -28,7 +28,7 @@ import optuna
 import yaml
 from pydantic import BaseModel
 
-from mpc_smg.controllers import PARAMS, parse_params
+from mpc_smg.controllers import EXPERTS, params_type, parse_params
 from tuning.errors import TuningError
 
 __all__ = ["PRESETS", "SPECS", "Dimension", "ParamSpec", "SearchSpace", "build_space", "load_space"]
@@ -179,10 +179,10 @@ def build_space(controller: str, base: BaseModel | None = None, data: Any = None
     the reason: an unknown or inactive name, a bad entry, an empty or widened range, a fixed
     value the controller rejects, or a range that excludes the baseline's value.
     """
-    if controller not in PARAMS:
+    if controller not in EXPERTS:
         raise TuningError(f"--controller: unknown controller {controller!r}; choose one of "
-                          f"{', '.join(PARAMS)}")
-    base = base if base is not None else PARAMS[controller]()
+                          f"{', '.join(EXPERTS)}")
+    base = base if base is not None else params_type(controller)()
     specs = _tunable(base)
     strategy = getattr(base, "strategy", None)
     label = controller + (f" (strategy {strategy})" if strategy else "")

@@ -1,25 +1,38 @@
 """Controllers by name. Each module holds one controller; :func:`make_controller` builds one
-instance per robot from a name, an optional parameter object and an NLP back-end."""
+instance per robot from a name, an optional parameter object and an NLP back-end.
+
+The names come from the ``mpc_smg.controllers`` entry points (:mod:`~mpc_smg.controllers.registry`):
+the experts of this package and the plugins' controllers (``livenet``, ``barriernet`` of
+``distill``) alike. Importing this package is light: the expert classes below, and with them
+CasADi, are imported on first access (``from mpc_smg.controllers import SmgCbfController``).
+"""
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from pathlib import Path
-
-from pydantic import BaseModel
+from importlib import import_module
+from typing import TYPE_CHECKING, Any
 
 from mpc_smg.controllers.base import Controller, Fallback, Observation, RobotSetup, StepInfo
-from mpc_smg.controllers.mpc_cbf import MpcCbfController
+from mpc_smg.controllers.experts import EXPERTS
 from mpc_smg.controllers.params import MpcCbfParams, load_params, parse_params, save_params
-from mpc_smg.controllers.smg_cbf import SmgCbfController, SmgCbfParams
-from mpc_smg.errors import ParamsError
-from mpc_smg.nlp import DEFAULT_BACKEND
+from mpc_smg.controllers.registry import (
+    CONTROLLERS,
+    ControllerPlugin,
+    controller_for_model,
+    make_controller,
+    params_type,
+    read_params_for,
+)
+
+if TYPE_CHECKING:
+    from mpc_smg.controllers.mpc_cbf import MpcCbfController
+    from mpc_smg.controllers.smg_cbf import SmgCbfController, SmgCbfParams
 
 __all__ = [
     "CONTROLLERS",
     "EXPERTS",
-    "PARAMS",
     "Controller",
+    "ControllerPlugin",
     "Fallback",
     "MpcCbfController",
     "MpcCbfParams",
@@ -28,63 +41,24 @@ __all__ = [
     "SmgCbfController",
     "SmgCbfParams",
     "StepInfo",
+    "controller_for_model",
     "load_params",
     "make_controller",
+    "params_type",
     "parse_params",
     "read_params_for",
     "save_params",
 ]
 
-def _distilled(kind: str) -> Callable[..., Controller]:
-    """A factory that imports :mod:`distill` only when a distilled controller is built, so that
-    ``mpc_smg`` never imports ``distill`` at module level (DESIGN.md's one-way rule)."""
-
-    def make(params: BaseModel | None = None, backend: str | None = None,
-             model: str | Path | None = None) -> Controller:
-        from distill.runtime import make_distilled
-
-        return make_distilled(kind, params, backend, model=model)
-
-    return make
-
-
-CONTROLLERS: dict[str, Callable[..., Controller]] = {
-    "mpc-cbf": MpcCbfController,
-    "smg-cbf": SmgCbfController,
-    "livenet": _distilled("livenet"),
-    "barriernet": _distilled("barriernet"),
+_ON_ACCESS = {
+    "MpcCbfController": "mpc_smg.controllers.mpc_cbf",
+    "SmgCbfController": "mpc_smg.controllers.smg_cbf",
+    "SmgCbfParams": "mpc_smg.controllers.smg_cbf",
 }
-PARAMS: dict[str, type[BaseModel]] = {
-    "mpc-cbf": MpcCbfParams,
-    "smg-cbf": SmgCbfParams,
-}
-"""Parameter models of the experts (the distilled controllers' are resolved lazily)."""
-EXPERTS = tuple(PARAMS)
+"""Names whose modules import CasADi: imported when first accessed (PEP 562)."""
 
 
-def _params_model(name: str) -> type[BaseModel]:
-    if name in PARAMS:
-        return PARAMS[name]
-    from distill.runtime import BarrierNetParams, LiveNetParams
-
-    return {"livenet": LiveNetParams, "barriernet": BarrierNetParams}[name]
-
-
-def _check(name: str) -> None:
-    if name not in CONTROLLERS:
-        raise ParamsError(f"controller: unknown controller {name!r}; "
-                          f"choose one of {', '.join(CONTROLLERS)}")
-
-
-def read_params_for(name: str, path: str | Path) -> BaseModel:
-    """Read a parameter file for controller ``name`` (its ``kind`` field must match)."""
-    _check(name)
-    return load_params(path, _params_model(name))
-
-
-def make_controller(name: str, params: BaseModel | None = None,
-                    backend: str | None = DEFAULT_BACKEND, **options: object) -> Controller:
-    """A fresh controller for one robot; ``options`` go to its factory (e.g. ``model=FILE`` for
-    the distilled controllers)."""
-    _check(name)
-    return CONTROLLERS[name](params, backend=backend, **options)
+def __getattr__(name: str) -> Any:
+    if name in _ON_ACCESS:
+        return getattr(import_module(_ON_ACCESS[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

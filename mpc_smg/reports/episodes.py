@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 from pydantic import BaseModel
 
-from mpc_smg.controllers import make_controller, read_params_for
+from mpc_smg.controllers import controller_for_model, make_controller, read_params_for
 from mpc_smg.errors import ParamsError
 from mpc_smg.metrics import EpisodeMetrics, compute_metrics
 from mpc_smg.nlp import DEFAULT_BACKEND
@@ -44,13 +44,14 @@ def run_episode(label: str, scenario: Scenario, controller: str, params: BaseMod
 
 
 def model_for(model: Path | None, controllers: Iterable[str]) -> dict[str, Path]:
-    """Which of ``controllers`` runs the model file ``model``: the distilled controller of the
-    file's kind (``livenet`` or ``barriernet``), which must be among them."""
+    """Which of ``controllers`` runs the model file ``model``: the controller whose plugin claims
+    the file (e.g. ``livenet`` or ``barriernet``, by the file's kind), which must be among them."""
     if model is None:
         return {}
-    from distill.runtime import get_model  # the distilled runtime: numpy + qpsolvers only
-
-    kind = get_model(model).kind
+    controllers = list(controllers)
+    kind = controller_for_model(model, prefer=controllers)
+    if kind is None:
+        raise ParamsError(f"--model: no installed controller runs the model file {model}")
     if kind not in controllers:
         raise ParamsError(f"--model: {model} is a {kind} model, but {kind} is not among the "
                           f"controllers ({', '.join(controllers)})")

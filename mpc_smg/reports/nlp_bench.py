@@ -22,14 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from mpc_smg.controllers import (
-    PARAMS,
-    MpcCbfController,
-    Observation,
-    RobotSetup,
-    StepInfo,
-    make_controller,
-)
+from mpc_smg.controllers import Observation, RobotSetup, StepInfo, make_controller, params_type
+from mpc_smg.controllers.mpc_cbf import MpcCbfController
 from mpc_smg.errors import SmgError
 from mpc_smg.metrics import compute_metrics
 from mpc_smg.nlp import NlpBackend, NlpResult
@@ -163,7 +157,7 @@ def run_closed_loop(scenario: Scenario, controller: str, backend: str, horizon: 
     """Run one episode; a back-end that fails to load or build, or that needs more than
     ``budget_s`` of wall time, is returned with the reason (and, if stopped, its solves)."""
     run = ClosedLoopRun(controller, backend, horizon)
-    params = PARAMS[controller](horizon=horizon)
+    params = params_type(controller)(horizon=horizon)
     recorded = []
     for i in range(scenario.n_agents):
         ctrl = make_controller(controller, params, backend=backend)
