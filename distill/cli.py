@@ -1,5 +1,7 @@
 """``smg dataset``, ``smg train``, ``smg retrain`` and ``smg bench distilled``, mounted by
-:mod:`mpc_smg.cli`."""
+:mod:`mpc_smg.cli` through :func:`register` (the ``distill`` entry point of the
+``mpc_smg.commands`` group). This module imports only typer, rich and
+:mod:`mpc_smg.cli_support`; each command imports what it runs in its body."""
 
 from __future__ import annotations
 
@@ -9,6 +11,9 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+from rich.progress import TimeElapsedColumn, TimeRemainingColumn
+
+from mpc_smg.cli_support import console, err_console, progress_bar, subgroup, user_errors
 
 __all__ = ["register"]
 
@@ -19,7 +24,7 @@ def _command_line() -> str:
 
 def register(app: typer.Typer) -> None:
     """Add the distillation commands to the ``smg`` app (and its ``bench`` group)."""
-    from mpc_smg.cli import bench_app, console, err_console, user_errors
+    bench_app = subgroup(app, "bench")
 
     @app.command("dataset")
     @user_errors
@@ -40,15 +45,6 @@ def register(app: typer.Typer) -> None:
             help="Redraw perturbations near this suite's configurations (hold-out).")] = None,
     ) -> None:
         """Run the expert over perturbations; one Parquet shard per successful episode."""
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeElapsedColumn,
-            TimeRemainingColumn,
-        )
-
         from distill.dataset import generate, make_tasks
         from distill.errors import DatasetError
         from distill.features import FeatureSpec
@@ -62,9 +58,7 @@ def register(app: typer.Typer) -> None:
         tasks = make_tasks(out, FeatureSpec(), seed, suite=suite, random=random, families=fams,
                            params_dir=params, exclude_suite=exclude_suite)
         stats = {"ok": 0, "failed": 0, "rows": 0}
-        with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                      TimeElapsedColumn(), TimeRemainingColumn(), console=err_console,
-                      transient=True) as bar:
+        with progress_bar(TimeElapsedColumn(), TimeRemainingColumn()) as bar:
             task = bar.add_task("perturbations", total=len(tasks))
 
             def progress(done: int, total: int, summary: dict[str, Any]) -> None:
@@ -105,8 +99,6 @@ def register(app: typer.Typer) -> None:
                  "is feasible).")] = True,
     ) -> None:
         """Train LiveNet/BarrierNet through the QP layer and export the best epoch."""
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
-
         from distill.errors import TrainingError
 
         try:
@@ -119,8 +111,7 @@ def register(app: typer.Typer) -> None:
                              penalty_floor=penalty_floor,
                              penalty_max=penalty_max if penalty_max > 0 else None,
                              saturate_liveness=saturate_liveness)
-        with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                      console=err_console, transient=True) as bar:
+        with progress_bar() as bar:
             task = bar.add_task("training", total=1)
 
             def progress(desc: str, done: int, total: int) -> None:

@@ -1,50 +1,37 @@
-"""The ``smg`` command. Every user error exits with status 2 and one line on stderr."""
+"""The ``smg`` command. Every user error exits with status 2 and one line on stderr.
+
+The commands defined here are the core's; the others (``oracle``, ``report solvers``, ``tune``,
+``dataset``, ``train``, ...) are found through the ``mpc_smg.commands`` entry points and added by
+:func:`smg_app`. Every command imports its heavy modules in its body, so ``smg --help`` loads no
+solver, torch or matplotlib.
+"""
 
 from __future__ import annotations
 
-import functools
-import sys
-from collections.abc import Callable
 from datetime import datetime
 from pathlib import Path
-from typing import Annotated, Any, TypeVar
+from typing import Annotated, Any
 
 import typer
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import Progress, TimeElapsedColumn
 from rich.table import Table
 
+from mpc_smg.cli_support import console, progress_bar, subgroup, user_errors
 from mpc_smg.errors import SmgError
+from mpc_smg.plugins import plugin_entry_points
 
-__all__ = ["app", "main"]
+__all__ = ["COMMANDS_GROUP", "app", "main", "smg_app"]
+
+COMMANDS_GROUP = "mpc_smg.commands"
+"""Entry-point group of sub-commands: each names a ``register(app: typer.Typer)``."""
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Safe and live multi-robot navigation in constrained spaces.")
-bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks: figures and ratios, side by side.")
-app.add_typer(bench_app, name="bench")
-console = Console(width=None if sys.stdout.isatty() else 200)
-err_console = Console(stderr=True)
-
-F = TypeVar("F", bound=Callable[..., Any])
-
-
-def user_errors(func: F) -> F:
-    """Turn our own errors into one line on stderr and exit status 2 (no traceback)."""
-
-    @functools.wraps(func)
-    def wrapper(*args: Any, **kwargs: Any) -> Any:
-        try:
-            return func(*args, **kwargs)
-        except (SmgError, FileExistsError) as exc:
-            err_console.print(f"error: {exc}", markup=False, highlight=False, soft_wrap=True)
-            raise typer.Exit(2) from None
-
-    return wrapper  # type: ignore[return-value]
+bench_app = subgroup(app, "bench")
 
 
 def _progress() -> Progress:
-    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                    TimeElapsedColumn(), console=err_console, transient=True)
+    return progress_bar(TimeElapsedColumn())
 
 
 @app.command("scenarios")
@@ -287,21 +274,29 @@ def bench_expert_cmd(
     console.print(table)
 
 
-def _mount_optional() -> None:
-    """Sub-commands of other modules, mounted lazily so a missing part never breaks ``smg``."""
-    from importlib import import_module
+_mounted = False
 
-    for module in ("mpc_smg.oracle_cli", "mpc_smg.reports.solvers_cli", "tuning.cli",
-                   "distill.cli"):
-        try:
-            import_module(module).register(app)
-        except ModuleNotFoundError:
-            continue
+
+def smg_app() -> typer.Typer:
+    """:data:`app` with the sub-commands of every ``mpc_smg.commands`` entry point (added once).
+
+    A plugin whose module cannot be imported (a missing optional part) is left out, so that it
+    never breaks ``smg``.
+    """
+    global _mounted
+    if not _mounted:
+        _mounted = True
+        for point in plugin_entry_points(COMMANDS_GROUP):
+            try:
+                register = point.load()
+            except ModuleNotFoundError:
+                continue
+            register(app)
+    return app
 
 
 def main() -> None:
-    _mount_optional()
-    app(prog_name="smg")
+    smg_app()(prog_name="smg")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
 """``smg oracle SCENARIO``: the centralized optimum of one scenario, as a table and a run folder.
 
-Mounted by :mod:`mpc_smg.cli` through :func:`register`. Bad input (unknown scenario, invalid
+Mounted by :mod:`mpc_smg.cli` through :func:`register` (the ``oracle`` entry point of
+``mpc_smg.commands``). Bad input (unknown scenario, invalid
 file, negative margin, a non-empty ``--out``) prints one line and exits with status 2 before
 anything is written.
 """

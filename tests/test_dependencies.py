@@ -47,6 +47,13 @@ def test_mpc_smg_imports_neither_distill_nor_tuning():
     assert not {f: n for f, n in bad.items() if n}
 
 
+@pytest.mark.parametrize("package", ["distill", "tuning"])
+def test_plugins_import_the_cli_helpers_not_the_cli(package):
+    """``mpc_smg.cli`` loads the plugins' commands; a plugin importing it back would be a cycle."""
+    bad = [f for f, names in _imports(package).items() if "mpc_smg.cli" in names]
+    assert not bad
+
+
 def _fresh(code: str) -> list[str]:
     """The heavy modules loaded by ``code`` in a fresh interpreter."""
     probe = textwrap.dedent(code) + textwrap.dedent("""
@@ -60,7 +67,8 @@ def _fresh(code: str) -> list[str]:
 
 
 @pytest.mark.parametrize("module", ["mpc_smg.controllers", "mpc_smg.controllers.base",
-                                    "mpc_smg.nlp", "distill.plugin"])
+                                    "mpc_smg.nlp", "mpc_smg.cli", "tuning", "tuning.cli",
+                                    "distill.cli", "distill.plugin"])
 def test_light_modules_import_no_solver_torch_or_matplotlib(module):
     assert _fresh(f"import {module}") == []
 

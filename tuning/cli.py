@@ -1,6 +1,8 @@
 """``smg tune``: one Optuna study per configuration of a scenario or a suite.
 
-Mounted by :mod:`mpc_smg.cli` through :func:`register`. Every input is checked (trial and
+Mounted by :mod:`mpc_smg.cli` through :func:`register` (the ``tune`` entry point of the
+``mpc_smg.commands`` group); this module imports only typer, rich and the shared helpers of
+:mod:`mpc_smg.cli_support`, the command's body the rest. Every input is checked (trial and
 worker counts, scenario or suite, controller, ``--base``, ``--space``, ``--storage``) before
 anything is written: bad input prints one line and exits with status 2. Ctrl-C exits with status
 130; the same command then resumes.
@@ -14,16 +16,10 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    TextColumn,
-    TimeElapsedColumn,
-)
+from rich.progress import Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from mpc_smg.cli import console, err_console, user_errors
+from mpc_smg.cli_support import console, err_console, progress_bar, user_errors
 from tuning.errors import TuningError
 
 if TYPE_CHECKING:
@@ -55,9 +51,7 @@ def _configurations(scenario: str | None, suite: str | None) -> tuple[str, list[
 
 
 def _progress() -> Progress:
-    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                    TextColumn("{task.fields[best]}"), TimeElapsedColumn(),
-                    console=err_console)
+    return progress_bar(TextColumn("{task.fields[best]}"), TimeElapsedColumn(), transient=False)
 
 
 def _results_table(results: list[StudyResult], title: str) -> Table:

@@ -1,6 +1,7 @@
 """``smg report solvers``: the solver comparison report of one scenario, as a folder.
 
-Mounted by :mod:`mpc_smg.cli` through :func:`register`, under a ``report`` group shared with
+Mounted by :mod:`mpc_smg.cli` through :func:`register` (the ``report-solvers`` entry point of
+``mpc_smg.commands``), under a ``report`` group shared with
 any other report command. Bad input prints one line and exits with status 2 before anything
 is written; the folder appears only once the whole report is written.
 """
@@ -14,6 +15,7 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
+from mpc_smg.cli_support import subgroup
 from mpc_smg.errors import SmgError
 
 __all__ = ["QUICK_HORIZONS", "QUICK_STEPS", "register", "solvers_cmd"]
@@ -34,12 +36,7 @@ class _UsageError(SmgError, ValueError):
 
 def register(app: typer.Typer) -> None:
     """Add ``report solvers`` to ``app``, creating the ``report`` group if it is not there."""
-    group = next((g.typer_instance for g in app.registered_groups
-                  if g.name == "report" and g.typer_instance is not None), None)
-    if group is None:
-        group = typer.Typer(no_args_is_help=True, help="Reports: figures and recommendations.")
-        app.add_typer(group, name="report")
-    group.command("solvers")(solvers_cmd)
+    subgroup(app, "report").command("solvers")(solvers_cmd)
 
 
 def _horizons(text: str) -> list[int]:
