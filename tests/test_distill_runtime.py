@@ -189,19 +189,16 @@ def test_table_and_suite_take_a_model_file(tmp_path: Path) -> None:
     """`smg table` / `smg suite` run the given model for the controller of its kind; a model of
     a kind not among the controllers is one error line, exit 2, no folder."""
     import json
-    import subprocess
+
+    from _cli import smg
 
     model = write_random_model(tmp_path / "b.npz", kind="barriernet", seed=5)
-
-    def smg(*args: str) -> subprocess.CompletedProcess[str]:
-        return subprocess.run([sys.executable, "-m", "mpc_smg.cli", *args], capture_output=True,
-                              text=True, timeout=600)
 
     def barriernet_row(*extra: str) -> dict[str, object]:
         out = tmp_path / f"table{len(extra)}"
         res = smg("table", "--scenario", "doorway", "--controllers", "livenet,barriernet",
                   "--runs", "1", "--no-oracle", "--out", str(out), *extra)
-        assert res.returncode == 0, res.stderr
+        assert res.exit_code == 0, res.stderr
         rows = json.loads((out / "table.json").read_text())["rows"]
         return next(r for r in rows if r["controller"] == "barriernet")
 
@@ -210,11 +207,11 @@ def test_table_and_suite_take_a_model_file(tmp_path: Path) -> None:
     assert (random_row["successes"], shipped_row["successes"]) == (0, 1)
     bad = smg("table", "--scenario", "doorway", "--controllers", "livenet", "--runs", "1",
               "--model", str(model), "--out", str(tmp_path / "t2"))
-    assert bad.returncode == 2 and "barriernet model" in bad.stderr
+    assert bad.exit_code == 2 and "barriernet model" in bad.stderr
     assert len(bad.stderr.strip().splitlines()) == 1 and not (tmp_path / "t2").exists()
     bad = smg("suite", "doorway-28", "--controller", "livenet", "--model", str(model),
               "--out", str(tmp_path / "s"))
-    assert bad.returncode == 2 and not (tmp_path / "s").exists()
+    assert bad.exit_code == 2 and not (tmp_path / "s").exists()
 
 
 def test_a_turn_that_blocks_the_braking_line_is_replaced(tmp_path: Path) -> None:

@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
+from _cli import smg
 
 from mpc_smg.controllers import SmgCbfController, SmgCbfParams
 from mpc_smg.metrics import compute_metrics
@@ -76,10 +75,9 @@ def test_suite_rows_use_one_tuned_file_per_configuration(tmp_path, monkeypatch):
 
 def test_table_command_writes_markdown_json_and_figures(tmp_path):
     out = tmp_path / "t"
-    res = subprocess.run([sys.executable, "-m", "mpc_smg.cli", "table", "--scenario", "doorway",
-                          "--controllers", "smg-cbf", "--runs", "2", "--no-oracle", "--out",
-                          str(out)], capture_output=True, text=True, timeout=600)
-    assert res.returncode == 0, res.stderr
+    res = smg("table", "--scenario", "doorway", "--controllers", "smg-cbf", "--runs", "2",
+              "--no-oracle", "--out", str(out))
+    assert res.exit_code == 0, res.stderr
     data = json.loads((out / "table.json").read_text())
     (row,) = data["rows"]
     assert row["runs"] == 2 and row["collisions"] == 0 and row["deadlocks"] == 0

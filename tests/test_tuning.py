@@ -19,6 +19,7 @@ from pathlib import Path
 import optuna
 import pytest
 import yaml
+from _cli import smg, smg_process
 from optuna.distributions import FloatDistribution
 from optuna.trial import TrialState, create_trial
 
@@ -46,11 +47,6 @@ optuna.logging.set_verbosity(optuna.logging.WARNING)
 FAST_CONFIG = "x-0.5_y0.4_g0.15_facing"
 DEADLOCK_BASE = {"gamma_robot": 0.03}
 """Robot decay rate so small that the yielding pair never gets through the doorway."""
-
-
-def smg(*args: str, timeout: float = 600) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "mpc_smg.cli", *args], capture_output=True,
-                          text=True, timeout=timeout)
 
 
 def popen(*args: str) -> subprocess.Popen[str]:
@@ -230,7 +226,7 @@ def test_study_from_a_deadlocking_base_finds_a_feasible_set(tmp_path: Path,
     out = tmp_path / "out"
     res = smg("tune", str(fast_scenario), "--trials", "5", "--seed", "0", "--base", str(base),
               "--space", str(space), "--out", str(out))
-    assert res.returncode == 0, res.stderr
+    assert res.exit_code == 0, res.stderr
     summary = json.loads((out / "summary.json").read_text())
     row = summary["configurations"][0]
     assert row["default"]["outcome"] == "deadlock" and not row["default"]["feasible"]
@@ -350,8 +346,8 @@ def test_interrupted_and_killed_runs_lose_nothing_and_repeat_nothing(
 
 def test_two_local_workers_share_one_study(tmp_path: Path, fast_scenario: Path) -> None:
     out = tmp_path / "out"
-    res = smg("tune", str(fast_scenario), "--trials", "4", "--workers", "2", "--seed", "3",
-              "--out", str(out))
+    res = smg_process("tune", str(fast_scenario), "--trials", "4", "--workers", "2", "--seed",
+                      "3", "--out", str(out))  # worker processes: in a process of its own
     assert res.returncode == 0, res.stderr
     trials = _study(out, "smg-cbf-fast-doorway/fast-doorway").get_trials()
     assert [t.state for t in trials] == [TrialState.COMPLETE] * 4
@@ -390,7 +386,7 @@ def test_bad_inputs_exit_2_with_one_line_and_write_nothing(tmp_path: Path,
     for args, word in cases:
         res = smg("tune", *args, "--out", str(out))
         lines = res.stderr.strip().splitlines()
-        assert res.returncode == 2, (args, res.stderr)
+        assert res.exit_code == 2, (args, res.stderr)
         assert len(lines) == 1 and lines[0].startswith("error: ") and word in lines[0], args
         assert not out.exists(), args
     assert sorted(p.name for p in tmp_path.iterdir()) == ["space.yaml"]
