@@ -44,9 +44,9 @@ from mpc_smg.controllers.base import Observation, RobotSetup, StepInfo
 from mpc_smg.geometry import merge_circle_chains
 from mpc_smg.metrics import compute_metrics
 from mpc_smg.safety import QP_SOLVER_OPTIONS, BrakingInvariant, solve
+from mpc_smg.nlp import backend_availability
 from mpc_smg.scenario import Scenario
 from mpc_smg.sim import simulate
-from mpc_smg.solvers import backend_availability
 
 __all__ = ["BenchReport", "BenchRow", "NativePiqp", "bench_distilled"]
 

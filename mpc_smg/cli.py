@@ -1,50 +1,37 @@
-"""The ``smg`` command. Every user error exits with status 2 and one line on stderr."""
+"""The ``smg`` command. Every user error exits with status 2 and one line on stderr.
+
+The commands defined here are the core's; the others (``oracle``, ``report solvers``, ``tune``,
+``dataset``, ``train``, ...) are found through the ``mpc_smg.commands`` entry points and added by
+:func:`smg_app`. Every command imports its heavy modules in its body, so ``smg --help`` loads no
+solver, torch or matplotlib.
+"""
 
 from __future__ import annotations
 
-import functools
-import sys
-from collections.abc import Callable
 from datetime import datetime
 from pathlib import Path
-from typing import Annotated, Any, TypeVar
+from typing import Annotated, Any
 
 import typer
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import Progress, TimeElapsedColumn
 from rich.table import Table
 
+from mpc_smg.cli_support import console, progress_bar, subgroup, user_errors
 from mpc_smg.errors import SmgError
+from mpc_smg.plugins import plugin_entry_points
 
-__all__ = ["app", "main"]
+__all__ = ["COMMANDS_GROUP", "app", "main", "smg_app"]
+
+COMMANDS_GROUP = "mpc_smg.commands"
+"""Entry-point group of sub-commands: each names a ``register(app: typer.Typer)``."""
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Safe and live multi-robot navigation in constrained spaces.")
-bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks: figures and ratios, side by side.")
-app.add_typer(bench_app, name="bench")
-console = Console(width=None if sys.stdout.isatty() else 200)
-err_console = Console(stderr=True)
-
-F = TypeVar("F", bound=Callable[..., Any])
-
-
-def user_errors(func: F) -> F:
-    """Turn our own errors into one line on stderr and exit status 2 (no traceback)."""
-
-    @functools.wraps(func)
-    def wrapper(*args: Any, **kwargs: Any) -> Any:
-        try:
-            return func(*args, **kwargs)
-        except (SmgError, FileExistsError) as exc:
-            err_console.print(f"error: {exc}", markup=False, highlight=False, soft_wrap=True)
-            raise typer.Exit(2) from None
-
-    return wrapper  # type: ignore[return-value]
+bench_app = subgroup(app, "bench")
 
 
 def _progress() -> Progress:
-    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                    TimeElapsedColumn(), console=err_console, transient=True)
+    return progress_bar(TimeElapsedColumn())
 
 
 @app.command("scenarios")
@@ -77,7 +64,7 @@ def run_cmd(
         help="Model file of a distilled controller (default: the shipped one).")] = None,
 ) -> None:
     """Run one closed-loop episode and write a run folder."""
-    from mpc_smg.controllers import EXPERTS, make_controller, read_params_for
+    from mpc_smg.controllers import make_controller, read_params_for
     from mpc_smg.metrics import compute_metrics
     from mpc_smg.plots import animate as write_gif
     from mpc_smg.plots import plot_barrier_values, plot_speed_profiles, plot_trajectories
@@ -85,15 +72,12 @@ def run_cmd(
     from mpc_smg.runio import staged_folder, write_rollout
     from mpc_smg.scenarios import get_scenario
     from mpc_smg.sim import simulate
-    from mpc_smg.solvers import DEFAULT_BACKEND, check_backend
 
     scen = get_scenario(scenario)
     param_obj = read_params_for(controller, params) if params is not None else None
     options = {"model": model} if model is not None else {}
-    # an expert's NLP back-end is checked here; a distilled controller checks its QP solver
-    chosen_backend = (check_backend(backend or DEFAULT_BACKEND) if controller in EXPERTS
-                      else backend)
-    ctrls = [make_controller(controller, param_obj, backend=chosen_backend, **options)
+    # an expert checks its NLP back-end, a distilled controller its QP solver, before any step
+    ctrls = [make_controller(controller, param_obj, backend=backend, **options)
              for _ in range(scen.n_agents)]
     target = out or Path("runs") / f"{scen.name}-{controller}-{datetime.now():%Y%m%d-%H%M%S}"
     with staged_folder(target) as folder:
@@ -160,11 +144,11 @@ def table_cmd(
 ) -> None:
     """The paper's Table 1 over seeded perturbed runs (Markdown + JSON + figures)."""
     from mpc_smg.controllers import CONTROLLERS
+    from mpc_smg.nlp import DEFAULT_BACKEND
     from mpc_smg.reports.episodes import model_for
     from mpc_smg.reports.table import table_markdown, table_rows
     from mpc_smg.runio import staged_folder, write_json
     from mpc_smg.scenarios import get_scenario
-    from mpc_smg.solvers import DEFAULT_BACKEND
 
     names = {"all": ["doorway", "intersection"]}.get(scenario, [scenario])
     scens = [get_scenario(n) for n in names]
@@ -213,11 +197,11 @@ def suite_cmd(
 ) -> None:
     """Run a controller on every configuration of a suite; one row each and a pass count."""
     from mpc_smg.controllers import CONTROLLERS
+    from mpc_smg.nlp import DEFAULT_BACKEND
     from mpc_smg.reports.episodes import model_for
     from mpc_smg.reports.suite import suite_markdown, suite_rows
     from mpc_smg.runio import staged_folder, write_json
     from mpc_smg.scenarios import get_suite
-    from mpc_smg.solvers import DEFAULT_BACKEND
 
     if controller not in CONTROLLERS:
         raise SmgError(f"--controller: unknown controller {controller!r}")
@@ -258,12 +242,12 @@ def bench_expert_cmd(
     the ratio of robots: 1.0 means the per-robot time grows linearly with the number of robots.
     """
     from mpc_smg.bench import bench_expert
-    from mpc_smg.controllers import PARAMS
+    from mpc_smg.controllers import EXPERTS, params_type
     from mpc_smg.scenarios import get_scenario
 
     scens = [get_scenario(s) for s in scenarios.split(",")]
     for name in controllers.split(","):
-        if name not in PARAMS:
+        if name not in EXPERTS:
             raise SmgError(f"--controllers: unknown controller {name!r}")
     table = Table("scenario", "controller", "back-end", "median ms", "p95 ms", "x fastest",
                   "x per robot", "set-up s", "fallback share", "note",
@@ -271,7 +255,8 @@ def bench_expert_cmd(
     base: dict[tuple[str, str], tuple[float, int]] = {}
     for scen in scens:
         for name in controllers.split(","):
-            rows = bench_expert(scen, name, backends.split(","), PARAMS[name](horizon=horizon))
+            rows = bench_expert(scen, name, backends.split(","),
+                                params_type(name)(horizon=horizon))
             fastest = min((r.median_ms for r in rows if r.median_ms is not None), default=None)
             for r in rows:
                 ratio = per_robot = "-"
@@ -289,21 +274,29 @@ def bench_expert_cmd(
     console.print(table)
 
 
-def _mount_optional() -> None:
-    """Sub-commands of other modules, mounted lazily so a missing part never breaks ``smg``."""
-    from importlib import import_module
+_mounted = False
 
-    for module in ("mpc_smg.oracle_cli", "mpc_smg.reports.solvers_cli", "tuning.cli",
-                   "distill.cli"):
-        try:
-            import_module(module).register(app)
-        except ModuleNotFoundError:
-            continue
+
+def smg_app() -> typer.Typer:
+    """:data:`app` with the sub-commands of every ``mpc_smg.commands`` entry point (added once).
+
+    A plugin whose module cannot be imported (a missing optional part) is left out, so that it
+    never breaks ``smg``.
+    """
+    global _mounted
+    if not _mounted:
+        _mounted = True
+        for point in plugin_entry_points(COMMANDS_GROUP):
+            try:
+                register = point.load()
+            except ModuleNotFoundError:
+                continue
+            register(app)
+    return app
 
 
 def main() -> None:
-    _mount_optional()
-    app(prog_name="smg")
+    smg_app()(prog_name="smg")
 
 
 if __name__ == "__main__":
