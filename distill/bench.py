@@ -43,8 +43,8 @@ from mpc_smg.controllers import make_controller
 from mpc_smg.controllers.base import Observation, RobotSetup, StepInfo
 from mpc_smg.geometry import merge_circle_chains
 from mpc_smg.metrics import compute_metrics
-from mpc_smg.safety import QP_SOLVER_OPTIONS, BrakingInvariant, solve
 from mpc_smg.nlp import backend_availability
+from mpc_smg.safety import QP_SOLVER_OPTIONS, BrakingInvariant, solve
 from mpc_smg.scenario import Scenario
 from mpc_smg.sim import simulate
 
@@ -77,7 +77,7 @@ class BenchReport:
 
 
 class NativePiqp:
-    """PIQP's dense solver, set up once and updated per step with a ``build_cbf_qp`` problem.
+    """PIQP's dense solver, set up once and updated per step with a step's ``qpsolvers.Problem``.
 
     The problem's rows are padded to ``n_rows`` with inactive rows (``0 u <= 1``) so that the
     solver's dimensions never change.

@@ -69,7 +69,7 @@ class LiveNet(nn.Module):
         return lin
 
     def _penalty(self, raw: torch.Tensor) -> torch.Tensor:
-        return penalty(raw, self.qp.penalty_floor, self.qp.penalty_max, torch)  # type: ignore[no-any-return]
+        return penalty(raw, self.qp.penalty_floor, self.qp.penalty_max, torch)
 
     def outputs(self, z: torch.Tensor) -> dict[str, torch.Tensor]:
         """Head outputs in physical units: ``u_ref`` (B, 2), ``p1, p2, p_slow, p_fast`` (B,)."""

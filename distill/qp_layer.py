@@ -109,8 +109,7 @@ def policy_qp(u_ref: torch.Tensor, p1: torch.Tensor, p2: torch.Tensor,
     G_o, h_o = hocbf_rows(t["obs_b"], t["obs_lf"], t["obs_lf2"], t["obs_lglf"], p1[:, None],
                           p2[:, None])
     G_o, h_o = G_o * m_o[..., None], h_o * m_o + (1.0 - m_o)  # padding: 0 u <= 1
-    live = qp.liveness and p_slow is not None and p_fast is not None
-    if live:
+    if qp.liveness and p_slow is not None and p_fast is not None:
         G_l, h_l = liveness_rows(t["live_b"], t["live_lf"], t["live_lg"], t["live_delta"],
                                  p_slow[:, None], p_fast[:, None], qp.liveness_margin)
         m_l = t["live_mask"]

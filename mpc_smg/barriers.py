@@ -88,7 +88,8 @@ Pair = tuple[float, float]
 
 
 def _terms(state: list[float], points: list[Pair], velocities: list[Pair],
-           radius_sum: list[float], tangents: list[Pair]) -> list[tuple[float, ...]]:
+           radius_sum: list[float], tangents: list[Pair]
+           ) -> list[tuple[float, float, float, float, float]]:
     """``(b, lf, lf2, lglf_omega, lglf_a)`` per point (the module docstring), in plain floats:
     a handful of rows per call, on which numpy's per-call overhead would cost more than the
     arithmetic."""

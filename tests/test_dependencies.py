@@ -83,8 +83,6 @@ def test_the_registry_names_every_controller_without_importing_one():
     assert _fresh(code) == []
 
 
-@pytest.mark.xfail(strict=False,
-                   reason="until the safety core drops casadi from the runtime's imports")
 def test_the_distilled_runtime_imports_neither_casadi_nor_torch():
     assert _fresh("import distill.runtime") == []
 

@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 import qpsolvers
@@ -44,7 +44,7 @@ __all__ = [
 ]
 
 QP_SOLVERS = ("exact", "piqp", "clarabel")
-DEFAULT_QP_SOLVER = "piqp"
+DEFAULT_QP_SOLVER: Final = "piqp"
 """The distilled runtime's default back-end (through qpsolvers); the verdict stays exact."""
 QP_SOLVER_OPTIONS: dict[str, dict[str, float]] = {
     "exact": {},
