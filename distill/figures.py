@@ -80,24 +80,31 @@ def _outcome(m: EpisodeMetrics) -> str:
     return next(k for k in ("success", "collision", "deadlock", "timeout") if getattr(m, k))
 
 
-def _run(model: ModelFile, scen: Scenario) -> EpisodeMetrics:
+def _run(model: ModelFile, scen: Scenario, solves: list[float] | None = None
+         ) -> EpisodeMetrics:
+    """One closed-loop episode; ``solves`` collects the QP solves of every robot-step."""
     ctrl = LiveNetController if model.kind == "livenet" else BarrierNetController
-    return compute_metrics(simulate(scen, [ctrl(model=model) for _ in scen.agents]), None)
+    rollout = simulate(scen, [ctrl(model=model) for _ in scen.agents])
+    if solves is not None:
+        solves += [info["qp_solves"] for step in rollout.extras for info in step]
+    return compute_metrics(rollout, None)
 
 
 def evaluate(model_path: Path) -> str:
-    """Markdown rows: the four scenarios, then the two suites (counts and worst clearance)."""
+    """Markdown rows: the four scenarios, then the two suites (counts and worst clearance), and
+    the QP solves per robot-step over all of them (median and max)."""
     model = load_model(model_path)
+    solves: list[float] = []
     lines = [f"| {model.kind} | scenario | outcome | makespan (s) | ΔV (m/s per step) | "
              "min clearance (m) | fallback steps |", "|---|---|---|---|---|---|---|"]
     for name in SCENARIOS:
-        m = _run(model, get_scenario(name))
+        m = _run(model, get_scenario(name), solves)
         clear = min(a.min_clearance for a in m.per_agent if a.min_clearance is not None)
         lines.append(f"| | {name} | {_outcome(m)} | "
                      f"{'-' if m.makespan is None else f'{m.makespan:.1f}'} | "
                      f"{m.delta_v:.4f} | {clear:.3f} | {m.fallback_steps} |")
     for suite in ("doorway-28", "intersection-9"):
-        ms = [(label, _run(model, scen)) for label, scen in get_suite(suite)]
+        ms = [(label, _run(model, scen, solves)) for label, scen in get_suite(suite)]
         outs = [_outcome(m) for _, m in ms]
         solved = outs.count("success")
         clear = min(a.min_clearance for _, m in ms for a in m.per_agent
@@ -109,6 +116,9 @@ def evaluate(model_path: Path) -> str:
                      f"{outs.count('collision')} collisions{'; ' + failed if failed else ''} | "
                      f"{'-' if not spans else f'mean {sum(spans) / len(spans):.1f}'} | | "
                      f"{clear:.3f} | {sum(m.fallback_steps for _, m in ms)} |")
+    ordered = sorted(solves)
+    lines.append(f"\nQP solves per robot-step over these episodes ({len(ordered)} steps): "
+                 f"median {ordered[len(ordered) // 2]:g}, max {ordered[-1]:g}.")
     return "\n".join(lines)
 
 
