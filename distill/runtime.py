@@ -24,10 +24,11 @@ This module imports no deep-learning framework and no CasADi (a test checks both
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from functools import partial
 from importlib import resources
 from pathlib import Path
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict
@@ -172,8 +173,10 @@ class Policy:
         return step_qp(u_ref, G, h, lb, ub)
 
     def shield(self, u_ref: np.ndarray, p: np.ndarray, terms: StepTerms,
-               accept: Any) -> PolicyOutput:
-        """The first stage whose answer ``accept`` (the invariant) takes; else braking."""
+               accept: Callable[[np.ndarray], bool]) -> PolicyOutput:
+        """The first stage whose answer ``accept`` (the invariant's check face) takes; else
+        braking. A stage runs only when every earlier one was infeasible (the exact verdict: a
+        back-end's failure never counts) or its answer broke the invariant."""
         tried: list[StepQp] = []
         failures = [0]
 
