@@ -49,7 +49,7 @@ from distill.errors import ModelFileError
 from mpc_smg.barriers import BarrierTerms, obstacle_barrier_terms
 from mpc_smg.controllers.base import Observation, RobotSetup
 from mpc_smg.geometry import Capsules, segment_contacts
-from mpc_smg.liveness import LivenessTerms, decide_order, liveness_terms
+from mpc_smg.liveness import V_FLOOR, LivenessTerms, decide_order, liveness_terms
 from mpc_smg.paths import Polyline
 from mpc_smg.safety import BrakingInvariant
 
@@ -109,7 +109,7 @@ class FeatureSpec:
     """M: nearest other robots (more robots in the scene are ignored by features and QP)."""
     path_lookahead: tuple[float, ...] = (0.2, 0.5, 1.0)
     """m beyond the robot's projection on its preferred path."""
-    v_floor: float = 0.05
+    v_floor: float = V_FLOOR
     """m/s; the liveness guard of :mod:`mpc_smg.liveness` (the expert's default)."""
     time_cap: float = 10.0
     """s; arrival times beyond this are fed as this."""

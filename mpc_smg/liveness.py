@@ -46,6 +46,7 @@ __all__ = [
     "PARALLEL_TOLERANCE",
     "TIE_TOLERANCE",
     "TIME_MARGIN",
+    "V_FLOOR",
     "Conflict",
     "LivenessTerms",
     "decide_order",
@@ -58,6 +59,9 @@ PARALLEL_TOLERANCE = 1e-6
 """|sin| of the angle between headings below which the rays count as parallel (no conflict)."""
 TIE_TOLERANCE = 1e-6
 """s; arrival times closer than this are a tie, broken by the fixed convention."""
+V_FLOOR = 0.05
+"""m/s; the default speed floor of the ``v -> 0`` guard (:func:`liveness_terms`): the expert's
+``v_floor`` and the distilled features' alike."""
 TIME_MARGIN = 0.8
 """s; the default time between the leader's and the yielder's arrival at the conflict point:
 the expert's ``time_margin`` and the distilled QP's ``liveness_margin``."""

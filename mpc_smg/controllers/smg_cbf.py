@@ -41,7 +41,7 @@ from pydantic import Field
 from mpc_smg.controllers.base import Observation, RobotSetup
 from mpc_smg.controllers.mpc_cbf import MpcCbfController
 from mpc_smg.controllers.params import MpcCbfParams
-from mpc_smg.liveness import TIME_MARGIN, decide_order, liveness_value
+from mpc_smg.liveness import TIME_MARGIN, V_FLOOR, decide_order, liveness_value
 from mpc_smg.ocp import ExtraRows, StageLayout
 
 __all__ = ["SmgCbfController", "SmgCbfParams", "speed_rows"]
@@ -64,7 +64,7 @@ class SmgCbfParams(MpcCbfParams):
     their own weights, ``slack_l1`` and ``slack_l2``)."""
     leader_check_steps: int = Field(5, ge=1, le=60)
     """Plan steps over which the robot that goes first keeps robot rows for the yielder."""
-    v_floor: float = Field(0.05, gt=0, le=1, allow_inf_nan=False)
+    v_floor: float = Field(V_FLOOR, gt=0, le=1, allow_inf_nan=False)
     """m/s; speeds below it count as this when arrival times are compared (v -> 0 guard)."""
     liveness_threshold: float = Field(0.3, gt=0, le=np.pi, allow_inf_nan=False)
     """rad; ``threshold`` strategy: the liveness value below which the rule applies."""
