@@ -247,7 +247,10 @@ class LiveNetController:
         z, terms = self.extractor(obs, self.u_prev)
         u_ref, p = self.policy.outputs(z)
         state, others = obs.state, obs.others
-        led = frozenset(i for i, first in self.extractor.memory.roles.items() if first)
+        # a leader may leave the pair to its yielder only if the yielder is bound to yield:
+        # BarrierNet has no liveness rows, so its roles bind no one
+        led = (frozenset(i for i, first in self.extractor.memory.roles.items() if first)
+               if self.policy.qp.liveness else frozenset())
         out = self.policy.shield(u_ref, p, terms,
                                  lambda u: self.invariant.holds_after(state, u, others, led))
         self.u_prev = out.u

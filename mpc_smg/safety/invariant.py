@@ -38,9 +38,13 @@ acceptable control can always brake, and:
   turns of the other robot this step (the extremes and the middle), *assuming* that robot
   brakes from its next step on when it must: the induction holds when every robot keeps the
   invariant. In a pair with liveness roles only the robot that yields checks clause 4 (both
-  robots decide the roles identically, from the same two states), *assuming* the leader keeps
-  moving along its path: a leader that also braked for the yielder would stop both (it cost
-  the expert 4 s of intersection-4's makespan when both checked).
+  robots decide the roles identically, from the same two states), *assuming* the yielder is
+  bound to yield by liveness constraints (SMG-CBF, LiveNet; not MPC-CBF or BarrierNet, whose
+  roles bind no one and which pass no ``led`` rows) and the leader keeps moving along its
+  path: a leader that also braked for the yielder would stop both (it cost the expert 4 s of
+  intersection-4's makespan when both checked); a leader that left the pair to a BarrierNet
+  "yielder" was rammed by it once it stopped in the leader's lane (validation perturbation 3
+  of seed 99, -52 mm).
 
 Robots behind this one are not its concern (for a leader, braking only makes a follower's task
 harder; the follower keeps the leader clear). Observation noise or delay is outside the

@@ -109,9 +109,12 @@ class SafetySpec:
 
     stages: tuple[str, ...] = DEFAULT_STAGES
     """Stage names in order (:data:`STAGES`); braking follows the last."""
-    stopped_speed: float = 0.05
-    """m/s; other robots at or below it are stopped obstacles for the braking invariant (the
-    goal tolerance's speed)."""
+    stopped_speed: float = 0.0
+    """m/s; other robots at or below it are stopped obstacles for the braking invariant (clause
+    2, which assumes they stay where they are); faster ones are checked by their braking paths
+    (clause 4). At rest only: with the goal tolerance's 0.05 m/s, a robot creeping at 0.04 m/s
+    counted as parked, and a BarrierNet robot that started up beside it skipped its braking
+    paths and touched it (-5 mm, validation perturbation 35 of seed 99)."""
     follow_cos: float = 0.5
     """A moving robot ahead whose heading is within 60 degrees of the robot's is a leader."""
     version: int = SAFETY_SPEC_VERSION
