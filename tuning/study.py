@@ -2,19 +2,24 @@
 
 * **Storage.** Any Optuna RDB URL. The default is an SQLite file inside ``--out`` (embedded,
   nothing to start); SQLite is opened in WAL mode with a long busy timeout, so local workers
-  writing at once wait instead of failing. PostgreSQL or MySQL let machines share studies.
+  writing at once wait instead of failing. PostgreSQL or MySQL let machines share studies; a
+  bare ``postgresql://`` or ``mysql://`` URL uses whichever driver is installed
+  (:func:`with_installed_driver`).
 * **Resume.** Every finished trial is committed when it ends. A study is created or loaded by
   name; only COMPLETE trials count toward ``trials``; a configuration that has them and its
   parameter file is skipped (``force`` starts it again). Every trial sends a heartbeat: a RUNNING
-  trial whose process was killed goes silent and, after ``grace_period`` seconds, the next trial
-  start (in any worker, on any machine) marks it FAIL and queues its parameters once more.
-  Ctrl-C marks the running trial FAIL at once. Nothing is ever counted twice.
-* **Workers.** ``workers`` processes (this one and ``workers - 1`` spawned ones) share the
-  remaining trials; each has its own sampler seed, and TPE's constant liar keeps them from
-  sampling next to each other's running trials. Each also stops once the study has ``trials``
-  complete trials, so machines started with the same command stop together.
-* **Result.** The baseline is enqueued as trial 0 and runs alone before any other trial, so
-  every later one is judged against it; :func:`tuning.objective.choose` picks the
+  trial whose process was killed goes silent and, after ``grace_period`` seconds, the next
+  process that starts or waits for a trial (in any worker, on any machine) marks it FAIL and
+  queues its parameters once more. Ctrl-C marks the running trial FAIL at once. Nothing is ever
+  counted twice.
+* **Workers.** ``workers`` processes (this one and ``workers - 1`` spawned ones), and any other
+  process or machine on the same storage, run trials until the study has exactly ``trials``
+  COMPLETE ones (:mod:`tuning.runner` admits a trial only while the budget has room, counting
+  the running trials of every process), so machines started with the same command stop
+  together. Each has its own sampler seed, and TPE's constant liar keeps them from sampling next
+  to each other's running trials.
+* **Result.** The baseline is enqueued as trial 0 and runs alone before any other trial (in any
+  process), so every later one is judged against it; :func:`tuning.objective.choose` picks the
   parameters, written with :func:`mpc_smg.controllers.save_params` (the format ``--params``
   reads) to ``<out>/params/<config>.json``.
 """
@@ -28,7 +33,7 @@ import signal
 import sqlite3
 import time
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from contextlib import closing, suppress
 from dataclasses import dataclass, field
 from multiprocessing.process import BaseProcess
@@ -41,7 +46,7 @@ import sqlalchemy.exc
 from optuna.exceptions import DuplicatedStudyError, ExperimentalWarning
 from optuna.samplers import TPESampler
 from optuna.storages import RDBStorage, RetryHeartbeatStaleTrialCallback
-from optuna.study import MaxTrialsCallback, StudyDirection
+from optuna.study import StudyDirection
 from optuna.trial import FrozenTrial, TrialState
 from sqlalchemy.engine import make_url
 
@@ -58,6 +63,7 @@ from tuning.objective import (
     Objective,
     choose,
 )
+from tuning.runner import Budget, run_to_budget
 from tuning.space import SearchSpace
 
 __all__ = [
@@ -70,6 +76,7 @@ __all__ = [
     "open_storage",
     "safe_url",
     "tune_configuration",
+    "with_installed_driver",
 ]
 
 HEARTBEAT_INTERVAL = 5
@@ -155,9 +162,44 @@ def safe_url(url: str) -> str:
         return url
 
 
+_DRIVERS = {"postgresql": ("psycopg", "psycopg2"), "mysql": ("mysqldb", "pymysql")}
+"""DB-API drivers SQLAlchemy can use for a bare ``postgresql://`` or ``mysql://`` URL, in order
+of preference."""
+
+
+def with_installed_driver(url: str) -> str:
+    """``url`` with an installed database driver, when its bare scheme's default is missing.
+
+    SQLAlchemy maps a bare ``postgresql://`` to one driver (psycopg 3 from SQLAlchemy 2.1,
+    psycopg2 before) and a bare ``mysql://`` to mysqlclient. Where that driver is not installed
+    but another one is (psycopg2-binary, pymysql), the URL names it: ``postgresql+psycopg2://``.
+    A URL that names its driver, or one whose default driver is installed, is returned as given.
+    """
+    try:
+        parsed = make_url(url)
+    except sqlalchemy.exc.ArgumentError:
+        return url  # open_storage reports it
+    if parsed.drivername not in _DRIVERS:
+        return url
+    for driver in (None, *_DRIVERS[parsed.drivername]):
+        candidate = parsed if driver is None else parsed.set(
+            drivername=f"{parsed.drivername}+{driver}")
+        try:
+            candidate.get_dialect().import_dbapi()
+        except (ImportError, sqlalchemy.exc.NoSuchModuleError):
+            continue
+        return url if driver is None else candidate.render_as_string(hide_password=False)
+    return url
+
+
 def open_storage(url: str, grace_period: int = GRACE_PERIOD) -> RDBStorage:
-    """An Optuna RDB storage with heartbeats; every failure is one :class:`TuningError`."""
+    """An Optuna RDB storage with heartbeats; every failure is one :class:`TuningError`.
+
+    A bare ``postgresql://`` or ``mysql://`` URL uses whichever driver is installed
+    (:func:`with_installed_driver`).
+    """
     shown = safe_url(url)
+    url = with_installed_driver(url)
     engine_kwargs: dict[str, Any] = {}
     try:
         parsed = make_url(url)
@@ -179,7 +221,8 @@ def open_storage(url: str, grace_period: int = GRACE_PERIOD) -> RDBStorage:
                 heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback(max_retry=1))
     except ImportError as exc:
         raise TuningError(f"--storage: cannot open {shown}: {exc}; install the database "
-                          f"driver (psycopg2-binary for PostgreSQL, pymysql for MySQL)") from exc
+                          f"driver: pip install 'mpc-smg[postgres]' (psycopg) for PostgreSQL, "
+                          f"'mpc-smg[mysql]' (pymysql) for MySQL") from exc
     except (ValueError, RuntimeError, sqlite3.Error, sqlalchemy.exc.SQLAlchemyError) as exc:
         if isinstance(exc, TuningError):
             raise
@@ -225,30 +268,29 @@ def _baseline(study: optuna.Study) -> Evaluation | None:
         deepcopy=False, states=(TrialState.COMPLETE,)) if t.user_attrs.get(BASELINE_ATTR)), None)
 
 
-def _optimize(study: optuna.Study, plan: _Plan, worker: int, share: int,
-              callbacks: Sequence[Callable[[optuna.Study, FrozenTrial], None]] = ()) -> None:
+def _objective_factory(study: optuna.Study, plan: _Plan) -> Callable[[], Objective]:
+    """The objective of the next trial, judged against the baseline as the study has it then."""
+    return lambda: Objective(plan.space, plan.scenario, plan.desired_paths, plan.multi,
+                             baseline=_baseline(study))
+
+
+def _take_part(study: optuna.Study, storage: RDBStorage, plan: _Plan, worker: int,
+               on_trial: Callable[[optuna.Study], None] | None = None) -> None:
+    """Run trials of ``study`` until it has ``plan.trials`` complete ones (any process's)."""
     study.sampler = _sampler(plan.seed, worker, len(study.get_trials(deepcopy=False)))
-    objective = Objective(plan.space, plan.scenario, plan.desired_paths, plan.multi,
-                          baseline=_baseline(study))
-    # catch: a trial that raises is recorded as FAIL (with Optuna's warning) and not counted
-    study.optimize(objective, n_trials=share, catch=(Exception,), gc_after_trial=True,
-                   callbacks=[MaxTrialsCallback(plan.trials, states=(TrialState.COMPLETE,)),
-                              *callbacks])
+    run_to_budget(study, storage, Budget(plan.name, plan.trials),
+                  _objective_factory(study, plan), on_trial)
 
 
-def _worker_main(plan: _Plan, worker: int, share: int) -> None:
+def _worker_main(plan: _Plan, worker: int) -> None:
     """Entry point of a spawned worker process."""
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     try:
-        study = optuna.load_study(study_name=plan.name,
-                                  storage=open_storage(plan.storage, plan.grace_period))
-        _optimize(study, plan, worker, share)
+        storage = open_storage(plan.storage, plan.grace_period)
+        study = optuna.load_study(study_name=plan.name, storage=storage)
+        _take_part(study, storage, plan, worker)
     except KeyboardInterrupt:
         raise SystemExit(130) from None
-
-
-def _shares(n: int, k: int) -> list[int]:
-    return [n // k + (1 if i < n % k else 0) for i in range(k)]
 
 
 def _join(procs: list[BaseProcess], interrupted: bool) -> None:
@@ -266,34 +308,24 @@ def _join(procs: list[BaseProcess], interrupted: bool) -> None:
             p.join()
 
 
-def _run_trials(study: optuna.Study, plan: _Plan, workers: int,
+def _run_trials(study: optuna.Study, storage: RDBStorage, plan: _Plan, workers: int,
                 on_trial: Callable[[optuna.Study], None]) -> None:
     ctx = multiprocessing.get_context("spawn")  # never fork a process holding DB connections
-    while (remaining := plan.trials - _complete(study)) > 0:
-        before = remaining
-        # a queued baseline runs alone first: every later trial is then judged against it
-        queued = study.get_trials(deepcopy=False, states=(TrialState.WAITING,))
-        alone = any(t.user_attrs.get(BASELINE_ATTR) for t in queued)
-        shares = [1] if alone else _shares(remaining, workers)
-        procs: list[BaseProcess] = [ctx.Process(target=_worker_main, args=(plan, i, s),
-                                                name=f"tune-worker-{i}")
-                                    for i, s in enumerate(shares) if i > 0 and s > 0]
-        for p in procs:
-            p.start()
-        interrupted = True
-        try:
-            _optimize(study, plan, 0, shares[0], [lambda s, _t: on_trial(s)])
-            interrupted = False
-        finally:
-            _join(procs, interrupted)
-        failed = [p.name for p in procs if p.exitcode != 0]
-        if failed:
-            raise TuningError(f"study {plan.name}: worker(s) {', '.join(failed)} exited with an "
-                              f"error; run the same command again to resume")
-        on_trial(study)
-        if plan.trials - _complete(study) >= before:
-            raise TuningError(f"study {plan.name}: no trial completed in the last round (every "
-                              f"trial failed; see the warnings above)")
+    procs: list[BaseProcess] = [ctx.Process(target=_worker_main, args=(plan, i),
+                                            name=f"tune-worker-{i}") for i in range(1, workers)]
+    for p in procs:
+        p.start()
+    interrupted = True
+    try:
+        _take_part(study, storage, plan, 0, on_trial)
+        interrupted = False
+    finally:
+        _join(procs, interrupted)
+    failed = [p.name for p in procs if p.exitcode != 0]
+    if failed:
+        raise TuningError(f"study {plan.name}: worker(s) {', '.join(failed)} exited with an "
+                          f"error; run the same command again to resume")
+    on_trial(study)
 
 
 def _fingerprint(plan: _Plan) -> dict[str, Any]:
@@ -363,7 +395,7 @@ def tune_configuration(config: Configuration, space: SearchSpace, settings: Tune
 
     report(study)
     if not skipped:
-        _run_trials(study, plan, settings.workers, report)
+        _run_trials(study, storage, plan, settings.workers, report)
     trials = study.get_trials(deepcopy=True)
     choice = choose(trials)
     written = None
