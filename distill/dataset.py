@@ -21,7 +21,9 @@ row-major), ``obs_mask``, ``live_b, live_lf, live_delta, live_mask`` (M), ``live
 ``lb, ub`` (2). Only successful episodes (every robot at its goal, no collision) are written.
 
 Parallelism: one Dask task per perturbation, on a local cluster (2 single-threaded worker
-processes by default) or an existing one (``--scheduler ADDRESS``).
+processes by default) or an existing one (``--scheduler ADDRESS``). A task carries everything it
+needs (scenario, parameters as content, feature spec) and returns the shard's bytes; the
+submitting process writes every file, so workers on other machines need only the package.
 """
 
 from __future__ import annotations
@@ -53,7 +55,9 @@ __all__ = [
     "generate",
     "load_dataset",
     "make_tasks",
+    "record_task",
     "run_task",
+    "save_result",
 ]
 
 TERM_COLUMNS = ("obs_b", "obs_lf", "obs_lf2", "obs_lglf", "obs_mask", "live_b", "live_lf",
@@ -101,6 +105,7 @@ class Task:
     seed: int
     spec: dict[str, Any]
     out: str
+    """The dataset folder, where :func:`run_task` writes; a Dask worker never reads it."""
 
 
 def _shard(out: Path, label: str) -> Path:
@@ -118,11 +123,31 @@ def _atomic_write_text(path: Path, text: str) -> None:
 
 
 def run_task(task: Task) -> dict[str, Any]:
-    """Run the expert on one perturbation and write its shard or its failure marker."""
+    """Run the expert on one perturbation and write its shard or its failure marker into
+    ``task.out``."""
+    summary, shard = record_task(task)
+    save_result(Path(task.out), task.label, summary, shard)
+    return summary
+
+
+def save_result(out: Path, label: str, summary: dict[str, Any], shard: bytes | None) -> None:
+    """Write what :func:`record_task` returned: the shard, or the failure marker (atomic)."""
+    if shard is None:
+        _atomic_write_text(_failed(out, label), json.dumps(summary))
+        return
+    final = _shard(out, label)
+    tmp = final.with_name(f".{final.name}.tmp-{os.getpid()}")
+    tmp.write_bytes(shard)
+    os.replace(tmp, final)
+
+
+def record_task(task: Task) -> tuple[dict[str, Any], bytes | None]:
+    """Run the expert on one perturbation: its summary and, if it succeeded, its shard (the
+    Parquet file's bytes). Reads and writes no file: everything comes in ``task`` and goes back
+    in the result, so a Dask worker on any machine can run it."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    out = Path(task.out)
     t0 = time.perf_counter()
     scenario = scenario_from_dict(task.scenario, source=task.label)
     params = SmgCbfParams.model_validate(task.params) if task.params else None
@@ -134,16 +159,14 @@ def run_task(task: Task) -> dict[str, Any]:
     except Exception as exc:  # a broken episode is a counted failure, never a crash
         summary.update(success=False, outcome="error", reason=f"{type(exc).__name__}: {exc}",
                        seconds=time.perf_counter() - t0, rows=0)
-        _atomic_write_text(_failed(out, task.label), json.dumps(summary))
-        return summary
+        return summary, None
     m = compute_metrics(rollout, None)
     outcome = next(k for k in ("success", "collision", "deadlock", "timeout") if getattr(m, k))
     summary.update(success=m.success, outcome=outcome, makespan=m.makespan,
                    fallback_steps=m.fallback_steps, seconds=time.perf_counter() - t0)
     if not m.success:
         summary["rows"] = 0
-        _atomic_write_text(_failed(out, task.label), json.dumps(summary))
-        return summary
+        return summary, None
     cols: dict[str, list[Any]] = {k: [] for k in ("episode", "robot", "step", "z", "u",
                                                     "fallback", *TERM_COLUMNS)}
     for rec in recorders:
@@ -171,12 +194,10 @@ def run_task(task: Task) -> dict[str, Any]:
             "expert": "smg-cbf", "package_version": __version__, "feature_spec": task.spec,
             "metrics": m.to_json_dict(), "seconds": time.perf_counter() - t0}
     table = pa.table(arrays).replace_schema_metadata({_META_KEY: json.dumps(meta).encode()})
-    final = _shard(out, task.label)
-    tmp = final.with_name(f".{final.name}.tmp-{os.getpid()}")
-    pq.write_table(table, tmp, compression="zstd")
-    os.replace(tmp, final)
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink, compression="zstd")
     summary["rows"] = table.num_rows
-    return summary
+    return summary, sink.getvalue().to_pybytes()
 
 
 # Tasks -------------------------------------------------------------------------------------
@@ -270,7 +291,8 @@ def generate(tasks: list[Task], out: Path, scheduler: str | None = None, workers
         progress(finished, total, {})
     t0 = time.perf_counter()
     if todo:
-        for summary in _run_on_dask(todo, scheduler, workers):
+        for summary, shard in _run_on_dask(todo, scheduler, workers):
+            save_result(out, summary["label"], summary, shard)  # here: workers write nothing
             summaries[summary["label"]] = summary
             finished += 1
             if progress is not None:
@@ -297,9 +319,10 @@ def _check_spec(out: Path, spec: dict[str, Any]) -> None:
 
 
 def _run_on_dask(todo: list[Task], scheduler: str | None, workers: int
-                 ) -> Iterable[dict[str, Any]]:
+                 ) -> Iterable[tuple[dict[str, Any], bytes | None]]:
     import logging
 
+    from dask.base import tokenize
     from dask.distributed import Client, LocalCluster, as_completed
 
     logging.getLogger("distributed").setLevel(logging.ERROR)
@@ -315,7 +338,9 @@ def _run_on_dask(todo: list[Task], scheduler: str | None, workers: int
     else:
         client = Client(scheduler)
     try:
-        futures = [client.submit(run_task, t, key=f"distill-{t.label}", pure=False)
+        # the key names the task's content: on a shared scheduler, another run's task of the same
+        # label (other parameters, another folder) is never mistaken for this one
+        futures = [client.submit(record_task, t, key=f"distill-{t.label}-{tokenize(t)}")
                    for t in todo]
         for fut in as_completed(futures):
             yield fut.result()
