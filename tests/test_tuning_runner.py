@@ -15,6 +15,7 @@ from optuna.trial import TrialState
 
 import tuning.runner as runner
 from tuning.errors import TuningError
+from tuning.objective import BASELINE_ATTR
 from tuning.runner import NOT_RUN_ATTR, Budget, run_to_budget
 from tuning.study import open_storage, with_installed_driver
 
@@ -143,3 +144,74 @@ def test_no_driver_is_one_error_naming_the_extra(monkeypatch: pytest.MonkeyPatch
     assert with_installed_driver("postgresql://h/db") == "postgresql://h/db"
     with pytest.raises(TuningError, match=r"mpc-smg\[postgres\]"):
         open_storage("postgresql://h:1/db")
+
+
+def test_a_process_whose_trials_keep_failing_gives_up(
+        shared: tuple[optuna.Study, optuna.storages.RDBStorage]) -> None:
+    study, storage = shared
+
+    def broken() -> runner.ObjectiveFunc:
+        def objective(trial: optuna.Trial) -> float:
+            raise RuntimeError("broken")
+        return objective
+
+    with pytest.raises(TuningError, match="3 trials in a row failed"):
+        run_to_budget(study, storage, Budget("s", 5), broken)
+    assert _states(study) == [TrialState.FAIL] * 3
+
+
+def test_a_baseline_queued_twice_runs_once_and_first(
+        shared: tuple[optuna.Study, optuna.storages.RDBStorage]) -> None:
+    """Two processes opened a new study together and each queued the baseline."""
+    study, storage = shared
+    for _ in range(2):
+        study.enqueue_trial({"x": 0.5}, user_attrs={BASELINE_ATTR: True})
+    assert run_to_budget(study, storage, Budget("s", 3), _objective) == 3
+    trials = study.get_trials()
+    complete = [t for t in trials if t.state == TrialState.COMPLETE]
+    assert len(complete) == 3 and complete[0].user_attrs.get(BASELINE_ATTR)
+    assert sum(bool(t.user_attrs.get(BASELINE_ATTR)) for t in complete) == 1
+    assert trials[1].state == TrialState.FAIL
+    assert trials[1].user_attrs[NOT_RUN_ATTR] == "baseline twice"
+
+
+def test_other_trials_wait_for_a_baseline_running_elsewhere(
+        shared: tuple[optuna.Study, optuna.storages.RDBStorage]) -> None:
+    study, storage = shared
+    study.enqueue_trial({"x": 0.5}, user_attrs={BASELINE_ATTR: True})
+    baseline = _elsewhere(study, storage)  # popped by another process
+    assert baseline.user_attrs.get(BASELINE_ATTR)
+    worker = threading.Thread(target=run_to_budget,
+                              args=(study, storage, Budget("s", 3), _objective))
+    worker.start()
+    time.sleep(2.5 * runner.POLL_INTERVAL)
+    assert worker.is_alive() and len(study.get_trials()) == 1  # nothing asked meanwhile
+    study.tell(baseline, 0.3)
+    worker.join(timeout=30)
+    assert _states(study) == [TrialState.COMPLETE] * 3
+
+
+def test_a_second_baseline_taken_while_the_first_runs_goes_back_to_the_queue(
+        shared: tuple[optuna.Study, optuna.storages.RDBStorage],
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    study, storage = shared
+    for _ in range(2):
+        study.enqueue_trial({"x": 0.5}, user_attrs={BASELINE_ATTR: True})
+    first = _elsewhere(study, storage)  # another process took the first one
+    real_wait, seen = runner._wait_for_room, []
+
+    def racy_wait(*args: object) -> bool:
+        seen.append([t.state for t in study.get_trials()])
+        if len(seen) == 1:
+            return True  # counted before the other process took the first baseline
+        if len(seen) == 2:
+            study.tell(first, 0.3)
+        return real_wait(*args)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(runner, "_wait_for_room", racy_wait)
+    assert run_to_budget(study, storage, Budget("s", 2), _objective) == 1
+    assert seen[1] == [TrialState.RUNNING, TrialState.WAITING]  # put back, not closed
+    trials = study.get_trials()
+    assert [t.state for t in trials] == [TrialState.COMPLETE, TrialState.FAIL,
+                                         TrialState.COMPLETE]
+    assert trials[1].user_attrs[NOT_RUN_ATTR] == "baseline twice"

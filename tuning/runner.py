@@ -17,7 +17,9 @@ two processes can count at the same moment.
    counts again: if the *other* COMPLETE and RUNNING trials fill the budget, or the baseline
    runs or waits elsewhere, this trial is not run. A queued trial (a retry) goes back to the
    queue; a new one is closed FAIL with the user attribute ``not_run``. After a random pause the
-   process starts again at 1.
+   process starts again at 1. A baseline queued twice (processes that open a new study together
+   may each queue one) runs once: a second one goes back to the queue while the first runs, and
+   is closed once it has completed.
 
 This is exact whatever the interleaving, if the storage shows committed writes (the default of
 every SQL database): of the admitted trials, take the one admitted last; every other admitted
@@ -63,12 +65,15 @@ from tuning.objective import BASELINE_ATTR
 __all__ = ["NOT_RUN_ATTR", "POLL_INTERVAL", "Budget", "run_to_budget"]
 
 NOT_RUN_ATTR = "not_run"
-"""User attribute of a trial closed without running: why (``budget``, ``baseline first``)."""
+"""User attribute of a trial closed without running: why (``budget``, ``baseline first``,
+``baseline twice``)."""
 POLL_INTERVAL = 1.0
 """s between two looks at the study while waiting for other processes' trials."""
 MAX_FAILURES = 3
 """Trials in a row of one process that may fail (raise) before it gives up."""
 
+_PUT_BACK = ("budget", "baseline running")
+"""Reasons after which a queued trial goes back to the queue; after the others it is closed."""
 _log = logging.getLogger("tuning")
 ObjectiveFunc = Callable[[optuna.Trial], float | Sequence[float]]
 
@@ -173,8 +178,13 @@ def _admit(study: optuna.Study, trial: optuna.Trial, budget: Budget) -> str | No
     taken = sum(t.state in (TrialState.COMPLETE, TrialState.RUNNING) for t in others)
     if taken >= budget.trials:
         return "budget"
-    if not _is_baseline(me) and _baseline_pending(others, (TrialState.RUNNING,
-                                                            TrialState.WAITING)):
+    if _is_baseline(me):  # queued twice by processes that started together: run one
+        states = {t.state for t in others if _is_baseline(t)}
+        if TrialState.COMPLETE in states:
+            return "baseline twice"
+        if TrialState.RUNNING in states:
+            return "baseline running"
+    elif _baseline_pending(others, (TrialState.RUNNING, TrialState.WAITING)):
         return "baseline first"
     return None
 
@@ -182,7 +192,7 @@ def _admit(study: optuna.Study, trial: optuna.Trial, budget: Budget) -> str | No
 def _turn_away(study: optuna.Study, storage: RDBStorage, trial: optuna.Trial,
                reason: str) -> None:
     me = storage.get_trial(trial._trial_id)
-    if reason == "budget" and _queued(me):
+    if reason in _PUT_BACK and _queued(me):
         with suppress(UpdateFinishedTrialError):  # back in the queue (RUNNING -> WAITING)
             storage.set_trial_state_values(trial._trial_id, TrialState.WAITING)
     else:

@@ -341,10 +341,8 @@ def _open_study(storage: RDBStorage, plan: _Plan) -> optuna.Study:
     try:
         study = optuna.create_study(storage=storage, study_name=plan.name,
                                     directions=directions)
-        created = True
     except DuplicatedStudyError:
         study = optuna.load_study(study_name=plan.name, storage=storage)
-        created = False
     expected = _fingerprint(plan)
     stored = study.user_attrs.get(FINGERPRINT_ATTR)
     if stored is None:
@@ -359,9 +357,10 @@ def _open_study(storage: RDBStorage, plan: _Plan) -> optuna.Study:
     baselines = [t for t in study.get_trials(deepcopy=False) if t.user_attrs.get(BASELINE_ATTR)]
     alive = any(t.state in (TrialState.COMPLETE, TrialState.RUNNING, TrialState.WAITING)
                 for t in baselines)
-    # only the creator enqueues on a fresh study (machines starting together would each do it);
-    # anyone re-enqueues a baseline that failed
-    if created or (baselines and not alive):
+    # anyone enqueues it while none is alive: also a process that loaded the study before its
+    # creator enqueued one. Processes starting together may so queue two; tuning.runner runs
+    # only one of them.
+    if not alive:
         study.enqueue_trial(plan.space.baseline_values(), user_attrs={BASELINE_ATTR: True})
     return study
 
