@@ -22,6 +22,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Iterator
+from datetime import datetime, timedelta
 from pathlib import Path
 
 import optuna
@@ -30,6 +31,7 @@ from optuna.trial import TrialState
 
 from mpc_smg.scenarios import get_suite
 from tuning.runner import NOT_RUN_ATTR
+from tuning.study import open_storage
 
 pytestmark = pytest.mark.integration
 optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -111,32 +113,36 @@ def _tune(scenario: Path, url: str, out: Path) -> subprocess.Popen[str]:
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-def _trials(url: str) -> list[optuna.trial.FrozenTrial]:
+def _trials(storage: optuna.storages.RDBStorage) -> list[optuna.trial.FrozenTrial]:
     try:
-        return optuna.load_study(study_name=f"{STUDY}/fast-doorway", storage=url).get_trials()
+        return optuna.load_study(study_name=f"{STUDY}/fast-doorway",
+                                 storage=storage).get_trials()
     except KeyError:  # not created yet
         return []
 
 
 def test_two_tune_processes_end_at_the_budget_when_one_is_killed_mid_trial(
         postgres_url: str, scenario_file: Path, tmp_path: Path) -> None:
+    storage = open_storage(postgres_url)  # one connection pool: the test polls fast
     a = _tune(scenario_file, postgres_url, tmp_path / "a")
     b = _tune(scenario_file, postgres_url, tmp_path / "b")
     try:
         deadline = time.monotonic() + 300
         victim = None
-        while victim is None:  # a's trial in its episode, with the study under way
+        while victim is None:  # a's trial just into its episode (>= 1 s), the study under way
             assert a.poll() is None and b.poll() is None, (a.poll(), b.poll())
             assert time.monotonic() < deadline, "no trial of the first process started"
-            trials = _trials(postgres_url)
+            trials = _trials(storage)
             if sum(t.state == TrialState.COMPLETE for t in trials) >= 2:
                 victim = next((t for t in trials if t.state == TrialState.RUNNING
-                               and t.user_attrs.get("worker", "").endswith(f":{a.pid}")), None)
-            time.sleep(0.2)
-        time.sleep(0.5)  # past its suggestions, into the episode
+                               and t.user_attrs.get("worker", "").endswith(f":{a.pid}")
+                               and t.params and t.datetime_start is not None
+                               and datetime.now() - t.datetime_start < timedelta(seconds=0.6)),
+                              None)
+            time.sleep(0.05)
         a.send_signal(signal.SIGKILL)
         a.communicate()
-        assert {t.number: t.state for t in _trials(postgres_url)}[victim.number] == \
+        assert {t.number: t.state for t in _trials(storage)}[victim.number] == \
             TrialState.RUNNING  # killed mid-trial
         _, stderr = b.communicate(timeout=600)
         assert b.returncode == 0, stderr
@@ -146,7 +152,7 @@ def test_two_tune_processes_end_at_the_budget_when_one_is_killed_mid_trial(
                 p.kill()
                 p.communicate()
 
-    trials = _trials(postgres_url)
+    trials = _trials(storage)
     by_state: dict[TrialState, list[optuna.trial.FrozenTrial]] = {}
     for t in trials:
         by_state.setdefault(t.state, []).append(t)
