@@ -4,9 +4,11 @@ A trivial objective, so each test takes a second or two."""
 
 from __future__ import annotations
 
+import importlib.util
 import sys
 import threading
 import time
+import types
 from pathlib import Path
 
 import optuna
@@ -132,8 +134,9 @@ def test_queued_trials_left_at_the_budget_are_closed(
 def test_a_bare_url_names_an_installed_driver(monkeypatch: pytest.MonkeyPatch) -> None:
     for url in ("sqlite:///x.db", "postgresql+psycopg2://h/db", "nope://x"):
         assert with_installed_driver(url) == url
-    pytest.importorskip("psycopg2")
     monkeypatch.setitem(sys.modules, "psycopg", None)  # as if only psycopg2 were installed
+    if importlib.util.find_spec("psycopg2") is None:
+        monkeypatch.setitem(sys.modules, "psycopg2", types.ModuleType("psycopg2"))
     assert (with_installed_driver("postgresql://u:p%40ss@h:5432/db")
             == "postgresql+psycopg2://u:p%40ss@h:5432/db")
 
