@@ -62,8 +62,8 @@ def test_a_badly_scaled_feasible_qp_is_never_called_infeasible() -> None:
     """Rows with |h| ~ 1e5 (large learned penalties): whatever the back-end reports, the QP is
     never answered "infeasible", the answer keeps every row, and a back-end that fails
     (Clarabel: AlmostSolved here) is recorded while the exact optimum stands in. (An
-    interior-point answer stops ~sqrt(tol) inside the bound that ``u_ref`` was clipped to:
-    2.6e-6 for PIQP at 1e-10 on this problem.)"""
+    interior-point answer stops ~sqrt(tol) inside the bound that ``u_ref`` was clipped to, or
+    the back-end gives up on this scaling.)"""
     G = np.array([[0.0, 1.0], [0.0, -1.0], [1.0, 0.0], [-3e4, 1.0]])
     h = np.array([1e5, -0.05 + 1e-7, 2e5, 1.5e5])
     qp = step_qp(np.array([0.3, 0.1]), G, h, np.array([-0.5, -0.1]), np.array([0.5, 0.1]))

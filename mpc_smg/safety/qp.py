@@ -48,15 +48,17 @@ DEFAULT_QP_SOLVER: Final = "piqp"
 """The distilled runtime's default back-end (through qpsolvers); the verdict stays exact."""
 QP_SOLVER_OPTIONS: dict[str, dict[str, float]] = {
     "exact": {},
-    "piqp": {"eps_abs": 1e-10, "eps_rel": 1e-10, "eps_duality_gap_abs": 1e-10,
-             "eps_duality_gap_rel": 1e-10},
-    "clarabel": {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10},
+    "piqp": {"eps_abs": 1e-12, "eps_rel": 1e-12, "eps_duality_gap_abs": 1e-12,
+             "eps_duality_gap_rel": 1e-12},
+    "clarabel": {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12},
 }
-"""Tolerances passed to each back-end, chosen by measurement (docs/safety.md, measured by
-``tests/test_safety_qp.py::test_recorded_qps_agree``). ``u_ref`` is clipped into the box first, so
-a clipped input sits on a bound with a zero multiplier (no strict complementarity) and an
-interior-point method stops about ``sqrt(tol)`` inside it: 1e-10 keeps PIQP and Clarabel within
-1e-6 of the exact answer; 1e-12 made PIQP hit its iteration limit on ~14 % of recorded steps."""
+"""Tolerances passed to each back-end, chosen by measurement on 10,056 QPs recorded from the
+shipped LiveNet (``tests/test_safety_qp.py::test_recorded_qps_agree``, docs/safety.md). ``u_ref``
+is clipped into the box first, so a clipped input sits on a bound with a zero multiplier (no
+strict complementarity) and an interior-point method stops about ``sqrt(tol)`` inside it: at
+1e-10 PIQP and Clarabel were up to 9.7e-6 and 8.3e-6 off the exact answer (about 3,550 QPs
+beyond 1e-6), at 1e-11 PIQP 3.1e-6; at 1e-12 PIQP 9.7e-7 with no failure, Clarabel 8.3e-7 with
+2 failures (counted; the exact answer stands in)."""
 
 
 @dataclass(frozen=True)
