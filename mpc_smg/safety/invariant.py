@@ -62,7 +62,7 @@ import numpy as np
 from mpc_smg.dynamics import braking_distance, braking_distance_min, braking_speed_cap
 from mpc_smg.geometry import Capsules, ray_free_distance
 from mpc_smg.safety.shield import SafetySpec
-from mpc_smg.safety.tolerances import HARD_MARGIN, LENGTH_TOL
+from mpc_smg.safety.tolerances import HARD_MARGIN, LENGTH_TOL, SPEED_TOL
 from mpc_smg.scenario import Limits
 
 __all__ = [
@@ -106,7 +106,7 @@ def free_distance_ahead(state: np.ndarray, radius: float, caps: Capsules, others
     c, s = math.cos(state[2]), math.sin(state[2])
     discs = []
     for x, y, th, v, r in np.asarray(others, dtype=float).reshape(-1, 5).tolist():
-        if v <= stopped_speed:
+        if v <= stopped_speed + SPEED_TOL:
             discs.append((x, y, r))
         elif ((x - px) * c + (y - py) * s > 0.0
               and c * math.cos(th) + s * math.sin(th) >= follow_cos):
@@ -135,7 +135,7 @@ def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others:
     v_next = min(max(v + float(u[1]) * dt, 0.0), limits.v_max)
     step, turn = limits.a_max * dt, limits.omega_max * dt
     for x, y, th_j, v_j, r_j in np.asarray(others, dtype=float).reshape(-1, 5).tolist():
-        if v_j <= stopped_speed or (x - px) * c + (y - py) * s <= 0.0:
+        if v_j <= stopped_speed + SPEED_TOL or (x - px) * c + (y - py) * s <= 0.0:
             continue
         reach = radius + r_j
         v_j_top = min(v_j + step, limits.v_max)

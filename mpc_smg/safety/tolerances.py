@@ -3,7 +3,7 @@ when a QP row counts as satisfied."""
 
 from __future__ import annotations
 
-__all__ = ["FEASIBILITY_TOL", "HARD_MARGIN", "LENGTH_TOL", "row_violation"]
+__all__ = ["FEASIBILITY_TOL", "HARD_MARGIN", "LENGTH_TOL", "SPEED_TOL", "row_violation"]
 
 HARD_MARGIN = 1e-3
 """m; the hard rows (clearance, braking line) keep this much beyond contact, so a solver's
@@ -20,6 +20,11 @@ LENGTH_TOL = 1e-9
 """m; round-off allowed when the check face of the braking invariant compares a braking distance
 with a free distance that the box face computed along another route (a million times smaller
 than :data:`HARD_MARGIN`, which the distances already keep)."""
+
+SPEED_TOL = 1e-9
+"""m/s; a speed within this of the invariant's stopped speed is at rest: braking ends at a
+speed of a few 1e-17 m/s, which must not make a parked robot a moving one (clause 4, where a
+leader may leave it to the yielder) instead of an obstacle on the ray (clause 2)."""
 
 
 def row_violation(Gu: list[float], h: list[float]) -> float:
