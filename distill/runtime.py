@@ -111,11 +111,11 @@ def get_model(path: str | Path) -> ModelFile:
 class PolicyOutput:
     """What one policy step produced (kept small: it is built at every step)."""
 
-    __slots__ = ("fallback", "p", "qp_solves", "solver_failures", "status", "u", "u_ref")
+    __slots__ = ("fallback", "qp_solves", "solver_failures", "status", "u")
 
-    def __init__(self, u: np.ndarray, u_ref: np.ndarray, p: np.ndarray, fallback: Fallback,
-                 status: str, qp_solves: int, solver_failures: int) -> None:
-        self.u, self.u_ref, self.p, self.fallback, self.status = u, u_ref, p, fallback, status
+    def __init__(self, u: np.ndarray, fallback: Fallback, status: str, qp_solves: int,
+                 solver_failures: int) -> None:
+        self.u, self.fallback, self.status = u, fallback, status
         self.qp_solves, self.solver_failures = qp_solves, solver_failures
 
 
@@ -192,7 +192,7 @@ class Policy:
         brake = np.array([0.0, terms.bounds[0][1]])
         u, code, status, _ = first_safe(
             [(st.code, st.name, partial(propose, st)) for st in self.stages], accept, brake)
-        return PolicyOutput(u, u_ref, p, code, status, len(tried), failures[0])
+        return PolicyOutput(u, code, status, len(tried), failures[0])
 
 
 def _same(a: StepQp, b: StepQp) -> bool:

@@ -103,8 +103,6 @@ def test_shape_mismatch_names_the_array(tmp_path: Path) -> None:
 def test_a_model_file_written_before_the_safety_core_is_refused_with_one_line(
         tmp_path: Path) -> None:
     """Old files (no safety spec, feature spec 1 with its flags) say to run smg retrain."""
-    import json
-
     path = write_random_model(tmp_path / "m.npz")
     with np.load(path, allow_pickle=False) as data:
         content = {k: data[k] for k in data.files}
