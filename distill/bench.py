@@ -31,7 +31,6 @@ from typing import Any
 
 import numpy as np
 
-from distill.features import FeatureExtractor
 from distill.runtime import (
     BarrierNetController,
     BarrierNetParams,
@@ -41,10 +40,9 @@ from distill.runtime import (
 )
 from mpc_smg.controllers import make_controller
 from mpc_smg.controllers.base import Observation, RobotSetup, StepInfo
-from mpc_smg.geometry import merge_circle_chains
 from mpc_smg.metrics import compute_metrics
 from mpc_smg.nlp import backend_availability
-from mpc_smg.safety import QP_SOLVER_OPTIONS, BrakingInvariant, solve
+from mpc_smg.safety import QP_SOLVER_OPTIONS, solve
 from mpc_smg.scenario import Scenario
 from mpc_smg.sim import simulate
 
@@ -146,9 +144,11 @@ def _stats(us: np.ndarray) -> tuple[float | None, float | None]:
 def _replay(policy: Policy, setup: RobotSetup, observations: list[Observation],
             native: NativePiqp | None) -> dict[str, list[float]]:
     """Time the stages of every step of one robot's episode."""
-    invariant = BrakingInvariant.from_spec(setup.radius, merge_circle_chains(setup.obstacles),
-                                           setup.dt, setup.limits, policy.model.safety)
-    ext = FeatureExtractor(policy.model.features, setup, invariant)
+    runtime = LiveNetController(model=policy.model) if policy.model.kind == "livenet" else (
+        BarrierNetController(model=policy.model))
+    runtime.reset(setup)  # the runtime's own set-up: map, invariant, extractor
+    ext = runtime.extractor
+    assert ext is not None
     first = policy.stages[0]
     u_prev = np.zeros(2)
     clock = time.perf_counter
