@@ -7,8 +7,8 @@ controller call (one robot, one step, wall clock, set-up excluded):
 * LiveNet / BarrierNet through qpsolvers (``piqp``, ``clarabel``): the whole ``act`` call;
 * a breakdown of LiveNet's median step: features and QP terms, forward pass, the first shield
   stage's QP build (:meth:`distill.runtime.Policy.stage_qp`), its solve
-  (:func:`mpc_smg.safety.solve`: the exact verdict, then the back-end); measured by replaying
-  the episode's observations through the same code with a clock between the stages (the
+  (:func:`mpc_smg.control.safety.solve`: the exact verdict, then the back-end); measured by
+  replaying the episode's observations through the same code with a clock between the stages (the
   invariant check and later stages are left out of the breakdown);
 * the same replay with PIQP's native API on a preallocated solver (the same
   ``qpsolvers.Problem``, padded to a fixed row count, ``update`` + ``solve``): the "native"
@@ -38,11 +38,11 @@ from distill.runtime import (
     LiveNetParams,
     Policy,
 )
-from mpc_smg.controllers import make_controller
-from mpc_smg.controllers.base import Observation, RobotSetup, StepInfo
+from mpc_smg.control.controllers import make_controller
+from mpc_smg.control.controllers.base import Observation, RobotSetup, StepInfo
+from mpc_smg.control.nlp import backend_availability
+from mpc_smg.control.safety import QP_SOLVER_OPTIONS, solve
 from mpc_smg.metrics import compute_metrics
-from mpc_smg.nlp import backend_availability
-from mpc_smg.safety import QP_SOLVER_OPTIONS, solve
 from mpc_smg.scenario import Scenario
 from mpc_smg.sim import simulate
 

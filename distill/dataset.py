@@ -41,8 +41,8 @@ import numpy as np
 from distill.errors import DatasetError
 from distill.features import FeatureExtractor, FeatureSpec, PaddedTerms, pad_terms
 from mpc_smg import __version__
-from mpc_smg.controllers import SmgCbfController, SmgCbfParams, read_params_for
-from mpc_smg.controllers.base import Observation, RobotSetup, StepInfo
+from mpc_smg.control.controllers import SmgCbfController, SmgCbfParams, read_params_for
+from mpc_smg.control.controllers.base import Observation, RobotSetup, StepInfo
 from mpc_smg.metrics import compute_metrics
 from mpc_smg.scenario import Scenario, scenario_from_dict
 from mpc_smg.sim import simulate

@@ -41,7 +41,7 @@ import numpy as np
 from distill.errors import ModelFileError
 from distill.features import FeatureSpec
 from distill.qp_spec import QpSpec
-from mpc_smg.safety import SafetySpec
+from mpc_smg.control.safety import SafetySpec
 
 __all__ = ["ARRAY_KEYS", "FORMAT", "ModelFile", "load_model", "save_model"]
 

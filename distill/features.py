@@ -23,16 +23,16 @@ robots               12 M    per nearest other robot (by centre distance): ``x, 
 
 Absent capsules or robots are padded with zeros and mask 0. The previous control is part of the
 robot's own state as it knows it: the expert's cost penalises input rates, so its ``u*`` depends
-on it. The conflict entries are the ones :mod:`mpc_smg.liveness` computes from the same
+on it. The conflict entries are the ones :mod:`mpc_smg.model.liveness` computes from the same
 observation (no message): they also feed the liveness rows of the QP.
 
 QP data (:class:`StepTerms`): the obstacle barrier terms of
-:func:`mpc_smg.barriers.obstacle_barrier_terms` for the same ``K`` capsules and ``M`` robots (in
-that order), the liveness terms of :func:`mpc_smg.liveness.liveness_terms` for every robot slot
-in conflict (with the role kept for the whole conflict, as the expert does), and the actuator
-box: the braking invariant's box face (:meth:`mpc_smg.safety.BrakingInvariant.bounds`, against
-every wall, stopped robot and leader) with the goal cap (:func:`free_distance_to_goal`), the one
-part of the box that only the distilled controllers need. :func:`pad_terms` turns them into
+:func:`mpc_smg.model.barriers.obstacle_barrier_terms` for the same ``K`` capsules and ``M`` robots
+(in that order), the liveness terms of :func:`mpc_smg.model.liveness.liveness_terms` for every robot
+slot in conflict (with the role kept for the whole conflict, as the expert does), and the actuator
+box: the braking invariant's box face (:meth:`mpc_smg.control.safety.BrakingInvariant.bounds`,
+against every wall, stopped robot and leader) with the goal cap (:func:`free_distance_to_goal`), the
+one part of the box that only the distilled controllers need. :func:`pad_terms` turns them into
 fixed-size arrays for the dataset and the training QP layer (mask 0 rows are inactive).
 """
 
@@ -46,12 +46,12 @@ from typing import Any
 import numpy as np
 
 from distill.errors import ModelFileError
-from mpc_smg.barriers import BarrierTerms, obstacle_barrier_terms
-from mpc_smg.controllers.base import Observation, RobotSetup
-from mpc_smg.geometry import Capsules, segment_contacts
-from mpc_smg.liveness import V_FLOOR, LivenessTerms, decide_order, liveness_terms
-from mpc_smg.paths import Polyline
-from mpc_smg.safety import BrakingInvariant
+from mpc_smg.control.controllers.base import Observation, RobotSetup
+from mpc_smg.control.safety import BrakingInvariant
+from mpc_smg.model.barriers import BarrierTerms, obstacle_barrier_terms
+from mpc_smg.model.geometry import Capsules, segment_contacts
+from mpc_smg.model.liveness import V_FLOOR, LivenessTerms, decide_order, liveness_terms
+from mpc_smg.model.paths import Polyline
 
 Pair = tuple[float, float]
 
@@ -104,13 +104,13 @@ class FeatureSpec:
     """Sizes and constants of the feature vector; saved with every model and dataset."""
 
     n_capsules: int = 4
-    """K: nearest static capsules (after :func:`mpc_smg.geometry.merge_circle_chains`)."""
+    """K: nearest static capsules (after :func:`mpc_smg.model.geometry.merge_circle_chains`)."""
     n_robots: int = 3
     """M: nearest other robots (more robots in the scene are ignored by features and QP)."""
     path_lookahead: tuple[float, ...] = (0.2, 0.5, 1.0)
     """m beyond the robot's projection on its preferred path."""
     v_floor: float = V_FLOOR
-    """m/s; the liveness guard of :mod:`mpc_smg.liveness` (the expert's default)."""
+    """m/s; the liveness guard of :mod:`mpc_smg.model.liveness` (the expert's default)."""
     time_cap: float = 10.0
     """s; arrival times beyond this are fed as this."""
     version: int = FEATURE_SPEC_VERSION
@@ -257,7 +257,7 @@ class FeatureExtractor:
 
     def _progress(self, p: np.ndarray) -> float:
         """The projection on the preferred path with the expert's monotone progress (its
-        :class:`mpc_smg.controllers.mpc_cbf.PathReference`)."""
+        :class:`mpc_smg.control.controllers.mpc_cbf.PathReference`)."""
         mem = self.memory
         s_now, _ = self.path.project(p, max(0.0, mem.progress - 0.05))
         mem.progress = max(mem.progress, s_now)

@@ -26,7 +26,7 @@ from distill.export import ModelFile, load_model
 from distill.perturb import draw
 from distill.runtime import BarrierNetController, LiveNetController
 from mpc_smg.metrics import EpisodeMetrics, compute_metrics
-from mpc_smg.plots import plot_speed_profiles, plot_trajectories
+from mpc_smg.reports.plots import plot_speed_profiles, plot_trajectories
 from mpc_smg.scenario import Scenario
 from mpc_smg.scenarios import get_scenario, get_suite
 from mpc_smg.sim import simulate

@@ -10,8 +10,9 @@ linear map to the head's outputs (a 64-node head needs one to produce 2 numbers)
                                           +-> F_o: 64 -> ReLU -> 2  (p1, p2) in [floor, max]
                                           +-> F_l: 64 -> ReLU -> 2  (p_slow, p_fast) in [floor, max]
 
-Penalties: :func:`mpc_smg.safety.rows.penalty` (the runtime's function): ``softplus(out) + floor``,
-or ``floor + (max - floor) sigmoid(out)`` with a ``penalty_max`` (:class:`distill.qp_spec.QpSpec`).
+Penalties: :func:`mpc_smg.control.safety.rows.penalty` (the runtime's function): ``softplus(out) +
+floor``, or ``floor + (max - floor) sigmoid(out)`` with a ``penalty_max``
+(:class:`distill.qp_spec.QpSpec`).
 
 BarrierNet is the same network without ``F_l`` (and its QP has no liveness rows). The outputs
 then enter :func:`distill.qp_layer.policy_qp`.
@@ -24,7 +25,7 @@ from torch import nn
 
 from distill.qp_layer import policy_qp
 from distill.qp_spec import QpSpec
-from mpc_smg.safety import SafetySpec, penalty
+from mpc_smg.control.safety import SafetySpec, penalty
 
 __all__ = ["HEAD", "HIDDEN", "LiveNet", "head_names"]
 

@@ -1,5 +1,5 @@
-"""The distilled controllers as plugins of :mod:`mpc_smg.controllers` (entry points ``livenet``
-and ``barriernet`` of the ``mpc_smg.controllers`` group in ``pyproject.toml``).
+"""The distilled controllers as plugins of :mod:`mpc_smg.control.controllers` (entry points
+``livenet`` and ``barriernet`` of the ``mpc_smg.controllers`` group in ``pyproject.toml``).
 
 Importing this module is light: :mod:`distill.runtime` is imported when a controller is made,
 its parameter model is asked for, or a model file is identified.
@@ -15,7 +15,7 @@ from pydantic import BaseModel
 from mpc_smg.errors import ParamsError
 
 if TYPE_CHECKING:
-    from mpc_smg.controllers.base import Controller
+    from mpc_smg.control.controllers.base import Controller
 
 __all__ = ["BARRIERNET", "LIVENET", "DistilledPlugin"]
 

@@ -20,10 +20,10 @@ wherever the active set is locally constant, the usual OptNet assumption). It ma
 runtime's PIQP answer to solver tolerance (tested to 1e-5 on held-out samples) and its
 gradients are tested against finite differences.
 
-The shield's stages (:mod:`mpc_smg.safety.shield`, the model's ``SafetySpec``) are applied as
-at run time: each sample takes the answer of the first stage whose QP is feasible (the same rows
+The shield's stages (:mod:`mpc_smg.control.safety.shield`, the model's ``SafetySpec``) are applied
+as at run time: each sample takes the answer of the first stage whose QP is feasible (the same rows
 and boxes, built by the same functions), else braking (``u = (0, lb_a)``, which is
-:func:`mpc_smg.dynamics.braking_control` since ``lb_a = -min(a_max, v / dt)``). The runtime
+:func:`mpc_smg.model.dynamics.braking_control` since ``lb_a = -min(a_max, v / dt)``). The runtime
 also requires the braking invariant to hold after the answer; a training sample does not carry
 the whole map, so here a stage is accepted on feasibility alone (see the shield's docstring for
 why the two policies agree wherever the invariant holds).
@@ -34,8 +34,8 @@ from __future__ import annotations
 import torch
 
 from distill.qp_spec import QpSpec
-from mpc_smg.safety import FEASIBILITY_TOL, SafetySpec, hocbf_rows, liveness_rows, stage_box
-from mpc_smg.safety import stage_rows as shield_stage_rows
+from mpc_smg.control.safety import FEASIBILITY_TOL, SafetySpec, hocbf_rows, liveness_rows, stage_box
+from mpc_smg.control.safety import stage_rows as shield_stage_rows
 
 __all__ = ["policy_qp", "solve_qp2"]
 
@@ -101,8 +101,8 @@ def policy_qp(u_ref: torch.Tensor, p1: torch.Tensor, p2: torch.Tensor,
               p_slow: torch.Tensor | None, p_fast: torch.Tensor | None,
               t: dict[str, torch.Tensor], qp: QpSpec, safety: SafetySpec
               ) -> tuple[torch.Tensor, torch.Tensor]:
-    """The controller's ``u`` (B, 2) and its :class:`~mpc_smg.safety.Fallback` code (B,): the
-    shield's stages in order, each sample taking the first feasible one (see the module
+    """The controller's ``u`` (B, 2) and its :class:`~mpc_smg.control.safety.Fallback` code (B,):
+    the shield's stages in order, each sample taking the first feasible one (see the module
     docstring). ``t``: the padded terms of :mod:`distill.features`."""
     B = u_ref.shape[0]
     m_o = t["obs_mask"]

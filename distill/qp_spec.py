@@ -1,10 +1,10 @@
 r"""The constants of LiveNet's and BarrierNet's QP, saved with every model.
 
-The rows themselves are :func:`mpc_smg.safety.rows.hocbf_rows` (every capsule and robot) and
-:func:`mpc_smg.safety.rows.liveness_rows` (every conflict), and the penalties come from the raw
-head outputs through :func:`mpc_smg.safety.rows.penalty`: one definition for the runtime (numpy)
-and the training layer (torch). Which rows each shield stage keeps is the model's
-:class:`mpc_smg.safety.SafetySpec`. BarrierNet has no liveness rows.
+The rows themselves are :func:`mpc_smg.control.safety.rows.hocbf_rows` (every capsule and robot) and
+:func:`mpc_smg.control.safety.rows.liveness_rows` (every conflict), and the penalties come from the
+raw head outputs through :func:`mpc_smg.control.safety.rows.penalty`: one definition for the runtime
+(numpy) and the training layer (torch). Which rows each shield stage keeps is the model's
+:class:`mpc_smg.control.safety.SafetySpec`. BarrierNet has no liveness rows.
 """
 
 from __future__ import annotations
@@ -13,12 +13,12 @@ from dataclasses import dataclass
 from typing import Any
 
 from distill.errors import ModelFileError
-from mpc_smg.liveness import TIME_MARGIN
+from mpc_smg.model.liveness import TIME_MARGIN
 
 __all__ = ["QP_SPEC_VERSION", "QpSpec"]
 
 QP_SPEC_VERSION = 2
-"""2: saturation is a shield stage (:mod:`mpc_smg.safety.shield`), not a flag."""
+"""2: saturation is a shield stage (:mod:`mpc_smg.control.safety.shield`), not a flag."""
 
 
 @dataclass(frozen=True)

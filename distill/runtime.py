@@ -7,14 +7,14 @@ Per step and robot (:meth:`LiveNetController.act`):
    the same code that recorded the training data);
 2. the network's forward pass in numpy (scaler folded into the first layer, the three heads fused
    into two matrix products, preallocated buffers): ``u_ref, p1, p2, p_slow, p_fast``;
-3. the shield (:mod:`mpc_smg.safety.shield`): the stages of the model's ``SafetySpec`` in order
-   (full QP, liveness rows saturated, leader rows dropped, liveness rows dropped, turn held,
+3. the shield (:mod:`mpc_smg.control.safety.shield`): the stages of the model's ``SafetySpec`` in
+   order (full QP, liveness rows saturated, leader rows dropped, liveness rows dropped, turn held,
    slowest), each QP built by :meth:`Policy.stage_qp` from the rows of
-   :mod:`mpc_smg.safety.rows` (the training layer's rows) and solved by PIQP (default), Clarabel
-   or the exact solver (:func:`mpc_smg.safety.solve`). The first answer that keeps the braking
-   invariant (:meth:`mpc_smg.safety.BrakingInvariant.holds_after`) is applied; if none does, the
-   robot brakes along its heading. A stage whose QP is identical to one already tried is
-   skipped, and a row is dropped only by a stage that follows one the exact solver found
+   :mod:`mpc_smg.control.safety.rows` (the training layer's rows) and solved by PIQP (default),
+   Clarabel or the exact solver (:func:`mpc_smg.control.safety.solve`). The first answer that keeps
+   the braking invariant (:meth:`mpc_smg.control.safety.BrakingInvariant.holds_after`) is applied;
+   if none does, the robot brakes along its heading. A stage whose QP is identical to one already
+   tried is skipped, and a row is dropped only by a stage that follows one the exact solver found
    infeasible or whose answer broke the invariant.
 
 The bare ``u_ref`` is never returned (the released code does, and loses the guarantee).
@@ -36,10 +36,8 @@ from pydantic import BaseModel, ConfigDict
 from distill.errors import ModelFileError
 from distill.export import ModelFile, load_model
 from distill.features import FeatureExtractor, StepTerms
-from mpc_smg.controllers.base import Fallback, Observation, RobotSetup, StepInfo
-from mpc_smg.errors import ParamsError
-from mpc_smg.geometry import merge_circle_chains
-from mpc_smg.safety import (
+from mpc_smg.control.controllers.base import Fallback, Observation, RobotSetup, StepInfo
+from mpc_smg.control.safety import (
     DEFAULT_QP_SOLVER,
     QP_SOLVERS,
     BrakingInvariant,
@@ -56,6 +54,8 @@ from mpc_smg.safety import (
     stage_rows,
     step_qp,
 )
+from mpc_smg.errors import ParamsError
+from mpc_smg.model.geometry import merge_circle_chains
 
 __all__ = [
     "KINDS",
@@ -80,7 +80,7 @@ class LiveNetParams(BaseModel):
     """Model file (``.npz``); None: the model shipped with the package."""
     qp_solver: Literal["piqp", "clarabel", "exact"] = DEFAULT_QP_SOLVER
     """QP back-end: PIQP or Clarabel through qpsolvers, or the exact solver
-    (:mod:`mpc_smg.safety.qp`); the exact solver decides infeasibility in every case."""
+    (:mod:`mpc_smg.control.safety.qp`); the exact solver decides infeasibility in every case."""
 
 
 class BarrierNetParams(LiveNetParams):
@@ -201,12 +201,13 @@ def _same(a: StepQp, b: StepQp) -> bool:
 
 
 class LiveNetController:
-    """The distilled per-robot controller (Controller protocol of :mod:`mpc_smg.controllers`).
+    """The distilled per-robot controller (Controller protocol of
+    :mod:`mpc_smg.control.controllers`).
 
     ``params.model`` picks the model file (default: the shipped one). ``backend`` is the experts'
-    NLP back-end in :func:`mpc_smg.controllers.make_controller`'s signature; this controller runs
-    no NLP, so it takes its QP solver from ``params.qp_solver`` and only checks that a QP solver
-    name given here is one it supports.
+    NLP back-end in :func:`mpc_smg.control.controllers.make_controller`'s signature; this controller
+    runs no NLP, so it takes its QP solver from ``params.qp_solver`` and only checks that a QP
+    solver name given here is one it supports.
     """
 
     name = "livenet"

@@ -3,7 +3,7 @@
 * Loss: mean squared error between the expert's ``u*`` and the QP's output ``u``, each input
   scaled by its limit (``omega / omega_max``, ``a / a_max``) so both count alike; plus a small
   penalty (weight :data:`CLAMP_WEIGHT`) on the part of ``u_ref`` outside the actuator box, which
-  the QP clips away (as :func:`mpc_smg.safety.step_qp` does) and so would get no gradient.
+  the QP clips away (as :func:`mpc_smg.control.safety.step_qp` does) and so would get no gradient.
 * Split **by perturbation** (episode), not by sample: ``val_fraction`` of the episodes,
   drawn with the seed, are held out for validation and early stopping.
 * Adam, learning rate 1e-3, at most 30 epochs (the paper's settings), batch 256 (the paper uses
@@ -41,7 +41,7 @@ from distill.export import save_model
 from distill.model import LiveNet, head_names
 from distill.qp_spec import QpSpec
 from mpc_smg import __version__
-from mpc_smg.safety import SafetySpec
+from mpc_smg.control.safety import SafetySpec
 
 __all__ = ["CLAMP_WEIGHT", "TrainConfig", "TrainResult", "model_arrays", "model_from_file",
            "split_episodes",

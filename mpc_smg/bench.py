@@ -6,9 +6,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mpc_smg.controllers import make_controller
+from mpc_smg.control.controllers import make_controller
+from mpc_smg.control.nlp import backend_availability
 from mpc_smg.errors import SolverUnavailable
-from mpc_smg.nlp import backend_availability
 from mpc_smg.scenario import Scenario
 from mpc_smg.sim import simulate
 

@@ -64,11 +64,11 @@ def run_cmd(
         help="Model file of a distilled controller (default: the shipped one).")] = None,
 ) -> None:
     """Run one closed-loop episode and write a run folder."""
-    from mpc_smg.controllers import make_controller, read_params_for
+    from mpc_smg.control.controllers import make_controller, read_params_for
     from mpc_smg.metrics import compute_metrics
-    from mpc_smg.plots import animate as write_gif
-    from mpc_smg.plots import plot_barrier_values, plot_speed_profiles, plot_trajectories
     from mpc_smg.reference import desired_paths
+    from mpc_smg.reports.plots import animate as write_gif
+    from mpc_smg.reports.plots import plot_barrier_values, plot_speed_profiles, plot_trajectories
     from mpc_smg.runio import staged_folder, write_rollout
     from mpc_smg.scenarios import get_scenario
     from mpc_smg.sim import simulate
@@ -120,7 +120,7 @@ def _metrics_table(m: dict[str, Any], title: str) -> Table:
 
 
 def _episode_figures(folder: Path, stem: str, episode: Any) -> None:
-    from mpc_smg.plots import plot_barrier_values, plot_speed_profiles, plot_trajectories
+    from mpc_smg.reports.plots import plot_barrier_values, plot_speed_profiles, plot_trajectories
 
     plot_trajectories(episode.rollout, folder / f"{stem}_trajectories.png",
                       desired_paths=episode.desired)
@@ -143,8 +143,8 @@ def table_cmd(
         help="Model file for the distilled controller of its kind (default: shipped).")] = None,
 ) -> None:
     """The paper's Table 1 over seeded perturbed runs (Markdown + JSON + figures)."""
-    from mpc_smg.controllers import CONTROLLERS
-    from mpc_smg.nlp import DEFAULT_BACKEND
+    from mpc_smg.control.controllers import CONTROLLERS
+    from mpc_smg.control.nlp import DEFAULT_BACKEND
     from mpc_smg.reports.episodes import model_for
     from mpc_smg.reports.table import table_markdown, table_rows
     from mpc_smg.runio import staged_folder, write_json
@@ -196,8 +196,8 @@ def suite_cmd(
         help="Model file of a distilled controller (default: the shipped one).")] = None,
 ) -> None:
     """Run a controller on every configuration of a suite; one row each and a pass count."""
-    from mpc_smg.controllers import CONTROLLERS
-    from mpc_smg.nlp import DEFAULT_BACKEND
+    from mpc_smg.control.controllers import CONTROLLERS
+    from mpc_smg.control.nlp import DEFAULT_BACKEND
     from mpc_smg.reports.episodes import model_for
     from mpc_smg.reports.suite import suite_markdown, suite_rows
     from mpc_smg.runio import staged_folder, write_json
@@ -242,7 +242,7 @@ def bench_expert_cmd(
     the ratio of robots: 1.0 means the per-robot time grows linearly with the number of robots.
     """
     from mpc_smg.bench import bench_expert
-    from mpc_smg.controllers import EXPERTS, params_type
+    from mpc_smg.control.controllers import EXPERTS, params_type
     from mpc_smg.scenarios import get_scenario
 
     scens = [get_scenario(s) for s in scenarios.split(",")]

@@ -17,8 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from mpc_smg.geometry import Capsules, point_distances
-from mpc_smg.safety.shield import Fallback
+from mpc_smg.control.safety.shield import Fallback
+from mpc_smg.model.geometry import Capsules, point_distances
 from mpc_smg.sim import Rollout
 
 __all__ = [
@@ -86,7 +86,7 @@ class EpisodeMetrics:
     """Robot-steps with a fallback action (any non-zero code), summed over the robots."""
     per_agent: list[AgentMetrics]
     fallback_counts: dict[str, int] = field(default_factory=dict)
-    """Robot-steps by shield stage (:class:`mpc_smg.safety.Fallback` name), non-zero counts
+    """Robot-steps by shield stage (:class:`mpc_smg.control.safety.Fallback` name), non-zero counts
     only, the controller's own answers (``NONE``) included."""
 
     @property
@@ -139,7 +139,7 @@ def polyline_distances(points: np.ndarray, path: np.ndarray) -> np.ndarray:
     """Distance from each of ``points`` (m, 2) to the polyline ``path`` (k, 2), k >= 1: (m,).
 
     The path's segments are zero-radius capsules, so this is the same distance function as
-    for walls (:func:`~mpc_smg.geometry.point_distances`).
+    for walls (:func:`~mpc_smg.model.geometry.point_distances`).
     """
     path = np.asarray(path, dtype=float)
     if path.ndim != 2 or path.shape[1] != 2 or path.shape[0] == 0:

@@ -78,8 +78,8 @@ def _write_plans(folder: Path, scen: Scenario, result: OracleResult) -> None:
     import numpy as np
 
     from mpc_smg.oracle import Plan, resimulate
-    from mpc_smg.plots import plot_trajectories
     from mpc_smg.reference import desired_paths
+    from mpc_smg.reports.plots import plot_trajectories
 
     arrays = {k: v for k, v in (("time_states", result.time_states),
                                 ("time_controls", result.time_controls),

@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 
 from mpc_smg.cache import cache_get, cache_key, cache_put
-from mpc_smg.controllers.mpc_cbf import MpcCbfController
-from mpc_smg.controllers.params import MpcCbfParams
+from mpc_smg.control.controllers.mpc_cbf import MpcCbfController
+from mpc_smg.control.controllers.params import MpcCbfParams
 from mpc_smg.scenario import Scenario
 from mpc_smg.sim import simulate
 

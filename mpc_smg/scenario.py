@@ -17,7 +17,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from mpc_smg.errors import ScenarioError
-from mpc_smg.geometry import Capsules, point_distances
+from mpc_smg.model.geometry import Capsules, point_distances
 
 __all__ = [
     "Agent",

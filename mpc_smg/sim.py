@@ -8,9 +8,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mpc_smg.controllers.base import Controller, Observation, RobotSetup, StepInfo
-from mpc_smg.dynamics import clip_control, euler_step
-from mpc_smg.paths import preferred_path
+from mpc_smg.control.controllers.base import Controller, Observation, RobotSetup, StepInfo
+from mpc_smg.model.dynamics import clip_control, euler_step
+from mpc_smg.model.paths import preferred_path
 from mpc_smg.scenario import Scenario
 
 __all__ = ["Rollout", "robot_setups", "simulate"]

@@ -9,7 +9,7 @@ import numpy as np
 from distill.export import save_model
 from distill.features import FeatureSpec
 from distill.qp_spec import QpSpec
-from mpc_smg.safety import SafetySpec
+from mpc_smg.control.safety import SafetySpec
 
 
 def random_arrays(spec: FeatureSpec, heads: int, seed: int = 0, hidden: int = 16,

@@ -1,7 +1,7 @@
 """Closed-form barrier terms against CasADi's symbolic derivatives, written here from scratch.
 
-The reference never calls :mod:`mpc_smg.barriers`: it builds the joint state ``z`` (robot ``i``,
-plus the other robot when it moves), writes ``b(z)`` directly (segments: the clamped closest
+The reference never calls :mod:`mpc_smg.model.barriers`: it builds the joint state ``z`` (robot
+``i``, plus the other robot when it moves), writes ``b(z)`` directly (segments: the clamped closest
 point with ``fmin``/``fmax``), and differentiates along the drift ``f`` and the input matrix ``g``
 with ``ca.jacobian``. A wrong sign, a missing tangent term or the paper's ``cos(theta_i +
 theta_j)`` would all show up as a mismatch here.
@@ -15,15 +15,15 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from mpc_smg.barriers import (
+from mpc_smg.control.safety import hocbf_rows
+from mpc_smg.model.barriers import (
     BarrierTerms,
     capsule_barrier,
     casadi_ops,
     disc_barrier,
     obstacle_barrier_terms,
 )
-from mpc_smg.geometry import Capsules, merge_circle_chains, point_distances
-from mpc_smg.safety import hocbf_rows
+from mpc_smg.model.geometry import Capsules, merge_circle_chains, point_distances
 
 N_STATES = 300
 RTOL = 1e-9

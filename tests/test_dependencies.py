@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 from _distill_models import write_random_model
 
-from mpc_smg.controllers import (
+from mpc_smg.control.controllers import (
     CONTROLLERS,
     EXPERTS,
     MpcCbfParams,
@@ -66,8 +66,8 @@ def _fresh(code: str) -> list[str]:
     return ast.literal_eval(res.stdout.strip().splitlines()[-1])
 
 
-@pytest.mark.parametrize("module", ["mpc_smg.controllers", "mpc_smg.controllers.base",
-                                    "mpc_smg.nlp", "mpc_smg.cli", "tuning", "tuning.cli",
+@pytest.mark.parametrize("module", ["mpc_smg.control.controllers", "mpc_smg.control.controllers.base",
+                                    "mpc_smg.control.nlp", "mpc_smg.cli", "tuning", "tuning.cli",
                                     "distill.cli", "distill.plugin"])
 def test_light_modules_import_no_solver_torch_or_matplotlib(module):
     assert _fresh(f"import {module}") == []
@@ -75,10 +75,10 @@ def test_light_modules_import_no_solver_torch_or_matplotlib(module):
 
 def test_the_registry_names_every_controller_without_importing_one():
     code = """
-        from mpc_smg.controllers import CONTROLLERS
+        from mpc_smg.control.controllers import CONTROLLERS
         names = list(CONTROLLERS)
         assert names[:2] == ["mpc-cbf", "smg-cbf"] and {"livenet", "barriernet"} <= set(names)
-        assert "distill.runtime" not in sys.modules and "mpc_smg.ocp" not in sys.modules
+        assert "distill.runtime" not in sys.modules and "mpc_smg.control.ocp" not in sys.modules
     """
     assert _fresh(code) == []
 

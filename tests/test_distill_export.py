@@ -14,7 +14,7 @@ from distill.errors import ModelFileError
 from distill.export import ARRAY_KEYS, load_model, save_model
 from distill.features import FeatureSpec
 from distill.qp_spec import QpSpec
-from mpc_smg.safety import SafetySpec
+from mpc_smg.control.safety import SafetySpec
 
 
 @pytest.mark.parametrize("kind", ["livenet", "barriernet"])

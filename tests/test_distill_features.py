@@ -27,18 +27,18 @@ from distill.features import (
     StepTerms,
     free_distance_to_goal,
 )
-from mpc_smg.barriers import obstacle_barrier_terms
-from mpc_smg.controllers.base import Observation, RobotSetup
-from mpc_smg.geometry import (
+from mpc_smg.control.controllers.base import Observation, RobotSetup
+from mpc_smg.control.safety import BrakingInvariant, SafetySpec
+from mpc_smg.model.barriers import obstacle_barrier_terms
+from mpc_smg.model.geometry import (
     Capsules,
     closest_points,
     merge_circle_chains,
     point_distances,
     segment_contacts,
 )
-from mpc_smg.liveness import LivenessTerms, decide_order, liveness_terms
-from mpc_smg.paths import Polyline
-from mpc_smg.safety import BrakingInvariant, SafetySpec
+from mpc_smg.model.liveness import LivenessTerms, decide_order, liveness_terms
+from mpc_smg.model.paths import Polyline
 from mpc_smg.scenarios import get_scenario
 from mpc_smg.sim import robot_setups
 
@@ -162,7 +162,7 @@ def test_extractor_matches_the_plain_reference(name: str) -> None:
 
 def test_segment_contacts_are_closest_points() -> None:
     """The per-capsule scalar closest points are :func:`closest_points` (one formula,
-    :func:`mpc_smg.geometry.segment_parameter`, in floats and numpy), to round-off."""
+    :func:`mpc_smg.model.geometry.segment_parameter`, in floats and numpy), to round-off."""
     rng = np.random.default_rng(3)
     start = rng.normal(size=(6, 2))
     end = np.where(rng.random((6, 1)) < 0.3, start, start + rng.normal(size=(6, 2)))

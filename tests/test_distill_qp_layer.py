@@ -15,9 +15,9 @@ import qpsolvers  # noqa: E402
 from distill.features import FeatureSpec, StepTerms, pad_terms  # noqa: E402
 from distill.qp_layer import policy_qp, solve_qp2  # noqa: E402
 from distill.qp_spec import QpSpec  # noqa: E402
-from mpc_smg.barriers import BarrierTerms  # noqa: E402
-from mpc_smg.liveness import LivenessTerms  # noqa: E402
-from mpc_smg.safety import Fallback, SafetySpec, saturate_rows  # noqa: E402
+from mpc_smg.control.safety import Fallback, SafetySpec, saturate_rows  # noqa: E402
+from mpc_smg.model.barriers import BarrierTerms  # noqa: E402
+from mpc_smg.model.liveness import LivenessTerms  # noqa: E402
 
 SAFETY = SafetySpec()
 

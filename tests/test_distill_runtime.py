@@ -15,11 +15,11 @@ from _distill_models import write_random_model
 from distill.export import load_model
 from distill.features import FeatureExtractor, FeatureSpec, StepTerms, pad_terms, unpad_terms
 from distill.runtime import LiveNetController, Policy
-from mpc_smg.barriers import BarrierTerms
-from mpc_smg.controllers import Fallback, Observation, RobotSetup, StepInfo
-from mpc_smg.geometry import merge_circle_chains
-from mpc_smg.liveness import LivenessTerms
-from mpc_smg.safety import BrakingInvariant, SafetySpec
+from mpc_smg.control.controllers import Fallback, Observation, RobotSetup, StepInfo
+from mpc_smg.control.safety import BrakingInvariant, SafetySpec
+from mpc_smg.model.barriers import BarrierTerms
+from mpc_smg.model.geometry import merge_circle_chains
+from mpc_smg.model.liveness import LivenessTerms
 from mpc_smg.scenarios import doorway
 from mpc_smg.sim import robot_setups, simulate
 
@@ -113,7 +113,7 @@ def test_features_are_in_the_robots_own_frame() -> None:
     """Rotating and shifting the whole scene (map, path, goal, robots) leaves z unchanged."""
     from dataclasses import replace
 
-    from mpc_smg.geometry import Capsules
+    from mpc_smg.model.geometry import Capsules
 
     scen = doorway()
     setup = robot_setups(scen)[0]
@@ -263,7 +263,7 @@ def test_a_reckless_network_never_touches_a_wall(tmp_path: Path, omega: float) -
 
     from distill.export import save_model
     from distill.qp_spec import QpSpec
-    from mpc_smg.geometry import point_distances
+    from mpc_smg.model.geometry import point_distances
 
     spec = FeatureSpec()
     arrays = random_arrays(spec, 3, 0)

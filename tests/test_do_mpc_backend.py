@@ -7,10 +7,10 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from mpc_smg.controllers import MpcCbfController, MpcCbfParams, Observation
-from mpc_smg.controllers.mpc_cbf import FAR_AWAY
-from mpc_smg.nlp import NlpBackend, make_backend
-from mpc_smg.ocp import StageOcp, build_stage_ocp
+from mpc_smg.control.controllers import MpcCbfController, MpcCbfParams, Observation
+from mpc_smg.control.controllers.mpc_cbf import FAR_AWAY
+from mpc_smg.control.nlp import NlpBackend, make_backend
+from mpc_smg.control.ocp import StageOcp, build_stage_ocp
 from mpc_smg.scenario import Limits, scenario_from_dict
 from mpc_smg.sim import simulate
 

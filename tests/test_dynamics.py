@@ -12,7 +12,14 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from mpc_smg.dynamics import NU, NX, braking_control, clip_control, euler_step, euler_step_casadi
+from mpc_smg.model.dynamics import (
+    NU,
+    NX,
+    braking_control,
+    clip_control,
+    euler_step,
+    euler_step_casadi,
+)
 
 SPEED_ROUNDING = 1e-15
 """m/s; ``v + dt * (-v / dt)`` is not exactly 0 in floating point (e.g. -1.7e-18 for

@@ -7,7 +7,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from mpc_smg.liveness import (
+from mpc_smg.model.liveness import (
     PARALLEL_TOLERANCE,
     decide_order,
     liveness_terms,
@@ -93,7 +93,7 @@ def test_lie_derivatives_match_casadi():
 
 
 def _conflict(vals, delta):
-    from mpc_smg.liveness import Conflict
+    from mpc_smg.model.liveness import Conflict
 
     return Conflict(point=np.zeros(2), d_ego=vals[0], d_other=vals[1], t_ego=vals[0] / vals[2],
                     t_other=vals[1] / vals[3], ego_first=delta > 0)

@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mpc_smg.controllers import Fallback, MpcCbfController, MpcCbfParams
-from mpc_smg.controllers.base import Observation
+from mpc_smg.control.controllers import Fallback, MpcCbfController, MpcCbfParams
+from mpc_smg.control.controllers.base import Observation
+from mpc_smg.control.nlp import NlpResult, make_backend
 from mpc_smg.metrics import compute_metrics
-from mpc_smg.nlp import NlpResult, make_backend
 from mpc_smg.scenario import scenario_from_dict
 from mpc_smg.scenarios import doorway, intersection
 from mpc_smg.sim import robot_setups, simulate

@@ -8,9 +8,9 @@ import sys
 
 import pytest
 
-from mpc_smg import nlp
+from mpc_smg.control import nlp
+from mpc_smg.control.nlp import BACKENDS, backend_availability, check_backend
 from mpc_smg.errors import SolverUnavailable
-from mpc_smg.nlp import BACKENDS, backend_availability, check_backend
 
 
 def test_every_back_end_has_its_module_and_loads_here():
@@ -28,7 +28,7 @@ def test_unknown_back_end_names_the_choices():
 
 
 def test_a_back_end_whose_module_cannot_be_imported_says_what_to_install(monkeypatch):
-    for module in ("mpc_smg.nlp.fatrop", "mpc_smg.nlp.nlpsol"):
+    for module in ("mpc_smg.control.nlp.fatrop", "mpc_smg.control.nlp.nlpsol"):
         monkeypatch.delitem(sys.modules, module, raising=False)
     monkeypatch.setitem(sys.modules, "casadi", None)  # import casadi -> ImportError
     with pytest.raises(SolverUnavailable, match=r"backend 'fatrop' is unavailable: cannot "

@@ -11,7 +11,12 @@ from matplotlib.animation import PillowWriter
 from matplotlib.figure import Figure
 from PIL import Image
 
-from mpc_smg.plots import animate, plot_barrier_values, plot_speed_profiles, plot_trajectories
+from mpc_smg.reports.plots import (
+    animate,
+    plot_barrier_values,
+    plot_speed_profiles,
+    plot_trajectories,
+)
 from mpc_smg.scenario import scenario_from_dict
 from mpc_smg.sim import Rollout
 

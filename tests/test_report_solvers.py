@@ -12,8 +12,8 @@ import qpsolvers
 import typer
 from typer.testing import CliRunner
 
-from mpc_smg.controllers import SmgCbfController, SmgCbfParams
-from mpc_smg.nlp import BACKENDS
+from mpc_smg.control.controllers import SmgCbfController, SmgCbfParams
+from mpc_smg.control.nlp import BACKENDS
 from mpc_smg.reports import nlp_bench, solvers
 from mpc_smg.reports.qp_bench import bench_qps, closed_loop_qps, exact_qp_2d
 from mpc_smg.reports.qp_native import NATIVE
@@ -187,7 +187,7 @@ def test_unavailable_or_failing_backend_is_listed_with_its_reason(monkeypatch):
     availability = {name: "not on this machine" for name in BACKENDS}
     availability.update(ipopt=None, fatrop=None)
     monkeypatch.setattr(solvers, "backend_availability", lambda: availability)
-    monkeypatch.setattr("mpc_smg.nlp.fatrop.make", broken)
+    monkeypatch.setattr("mpc_smg.control.nlp.fatrop.make", broken)
     scen = get_scenario("doorway")
     report = solvers.build_solver_report(scen, horizons=[4], controllers=["smg-cbf"], steps=3)
     rows = {r["backend"]: r for r in summary(report)["nlp"]["closed_loop"]}

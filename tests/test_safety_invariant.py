@@ -1,6 +1,6 @@
-"""The braking invariant of :mod:`mpc_smg.safety.invariant`, clause by clause as its docstring
-states it: the free distance along the heading (exact ray cast against grown capsules, stopped
-robots, leaders' stopping points), the largest next speed that still stops in time (the box
+"""The braking invariant of :mod:`mpc_smg.control.safety.invariant`, clause by clause as its
+docstring states it: the free distance along the heading (exact ray cast against grown capsules,
+stopped robots, leaders' stopping points), the largest next speed that still stops in time (the box
 face), the braking paths against crossing robots, the check face, and the distilled goal cap."""
 
 from __future__ import annotations
@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from distill.features import free_distance_to_goal
-from mpc_smg.dynamics import braking_control, braking_speed_cap, euler_step
-from mpc_smg.geometry import Capsules, point_distances, ray_free_distance
-from mpc_smg.safety import BrakingInvariant, braking_paths_clear, control_bounds
-from mpc_smg.safety import free_distance_ahead as _free_distance_ahead
+from mpc_smg.control.safety import BrakingInvariant, braking_paths_clear, control_bounds
+from mpc_smg.control.safety import free_distance_ahead as _free_distance_ahead
+from mpc_smg.model.dynamics import braking_control, braking_speed_cap, euler_step
+from mpc_smg.model.geometry import Capsules, point_distances, ray_free_distance
 from mpc_smg.scenario import Limits
 
 LIMITS = Limits(v_max=0.3, a_max=0.1, omega_max=0.5)

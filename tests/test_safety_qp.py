@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import qpsolvers
 
-from mpc_smg.safety import (
+from mpc_smg.control.safety import (
     FEASIBILITY_TOL,
     QP_SOLVER_OPTIONS,
     StepQp,
@@ -93,7 +93,7 @@ def _recorded_qps(minimum: int) -> list[StepQp]:
     (doorway-28, intersection-9, doorway-3, intersection-4), rebuilt by the runtime's own
     :meth:`distill.runtime.Policy.stage_qp` from the recorded observations."""
     from distill.runtime import LiveNetController
-    from mpc_smg.controllers.base import Observation, RobotSetup
+    from mpc_smg.control.controllers.base import Observation, RobotSetup
     from mpc_smg.scenarios import get_scenario, get_suite
     from mpc_smg.sim import simulate
 

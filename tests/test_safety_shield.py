@@ -1,6 +1,6 @@
 """The shield behind a deliberately reckless network: whatever reference inputs and penalties a
 network asks for, no robot touches a wall or another robot, from any start that keeps the
-braking invariant (:mod:`mpc_smg.safety.invariant`)."""
+braking invariant (:mod:`mpc_smg.control.safety.invariant`)."""
 
 from __future__ import annotations
 
@@ -15,9 +15,9 @@ from distill.features import FeatureSpec
 from distill.perturb import draw
 from distill.qp_spec import QpSpec
 from distill.runtime import LiveNetController
-from mpc_smg.dynamics import braking_distance
+from mpc_smg.control.safety import BrakingInvariant, SafetySpec
 from mpc_smg.metrics import compute_metrics
-from mpc_smg.safety import BrakingInvariant, SafetySpec
+from mpc_smg.model.dynamics import braking_distance
 from mpc_smg.scenario import Scenario, scenario_from_dict
 from mpc_smg.sim import simulate
 

@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from mpc_smg.errors import ScenarioError
-from mpc_smg.geometry import point_distances
+from mpc_smg.model.geometry import point_distances
 from mpc_smg.scenario import CircleObstacle, Scenario, load_scenario, scenario_from_dict
 from mpc_smg.scenarios import (
     BUILTIN,

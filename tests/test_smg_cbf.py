@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from _cli import smg
 
-from mpc_smg.controllers import SmgCbfController, SmgCbfParams
+from mpc_smg.control.controllers import SmgCbfController, SmgCbfParams
 from mpc_smg.metrics import compute_metrics
 from mpc_smg.reports import suite as suite_module
 from mpc_smg.reports.suite import suite_rows

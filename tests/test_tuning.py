@@ -23,7 +23,13 @@ from _cli import smg, smg_process
 from optuna.distributions import FloatDistribution
 from optuna.trial import TrialState, create_trial
 
-from mpc_smg.controllers import EXPERTS, SmgCbfParams, params_type, read_params_for, save_params
+from mpc_smg.control.controllers import (
+    EXPERTS,
+    SmgCbfParams,
+    params_type,
+    read_params_for,
+    save_params,
+)
 from mpc_smg.errors import SmgError
 from mpc_smg.scenarios import get_scenario, get_suite
 from tuning import (

@@ -108,7 +108,7 @@ def tune_cmd(
         raise TuningError(f"--workers: must be at least 1, got {workers}")
     import optuna
 
-    from mpc_smg.controllers import read_params_for
+    from mpc_smg.control.controllers import read_params_for
     from tuning.report import write_figures, write_summary
     from tuning.space import load_space
     from tuning.study import TuneSettings, open_storage, safe_url, tune_configuration

@@ -45,7 +45,7 @@ import optuna
 from optuna.trial import FrozenTrial, TrialState
 from pydantic import BaseModel
 
-from mpc_smg.controllers import make_controller
+from mpc_smg.control.controllers import make_controller
 from mpc_smg.metrics import EpisodeMetrics, compute_metrics
 from mpc_smg.scenario import Scenario
 from mpc_smg.sim import simulate

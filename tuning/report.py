@@ -6,8 +6,8 @@ mode also each feasible Pareto front. Per configuration, ``figures/<config>-hist
 every complete trial's score (infeasible ones greyed) and the score of what would have been
 written after each trial; ``figures/<config>-importance.png`` the PED-ANOVA importance of each
 parameter for a good score over the feasible trials. The figures are drawn like
-:mod:`mpc_smg.plots` (no pyplot, Agg canvas) and every file is written under a temporary name
-and renamed.
+:mod:`mpc_smg.reports.plots` (no pyplot, Agg canvas) and every file is written under a temporary
+name and renamed.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import optuna
 from matplotlib.ticker import MaxNLocator
 from optuna.trial import FrozenTrial
 
-from mpc_smg.plots import new_figure, save_png
+from mpc_smg.reports.plots import new_figure, save_png
 from mpc_smg.runio import write_json
 from tuning.objective import BASELINE_ATTR, Evaluation, choose
 from tuning.study import StudyResult

@@ -1,8 +1,8 @@
 """The search space of the experts, in one typed place.
 
 :data:`SPECS` lists every parameter the tuner may change, with its bounds, scale and type. The
-bounds lie inside the fields' own validation ranges (:mod:`mpc_smg.controllers.params`), and the
-controller's defaults lie inside the bounds, so the defaults are always a point of the space.
+bounds lie inside the fields' own validation ranges (:mod:`mpc_smg.control.controllers.params`), and
+the controller's defaults lie inside the bounds, so the defaults are always a point of the space.
 
 A space file (YAML) narrows or fixes entries; ``--space`` may also name a preset
 (:data:`PRESETS`)::
@@ -28,7 +28,7 @@ import optuna
 import yaml
 from pydantic import BaseModel
 
-from mpc_smg.controllers import EXPERTS, params_type, parse_params
+from mpc_smg.control.controllers import EXPERTS, params_type, parse_params
 from tuning.errors import TuningError
 
 __all__ = ["PRESETS", "SPECS", "Dimension", "ParamSpec", "SearchSpace", "build_space", "load_space"]

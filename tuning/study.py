@@ -20,7 +20,7 @@
   to each other's running trials.
 * **Result.** The baseline is enqueued as trial 0 and runs alone before any other trial (in any
   process), so every later one is judged against it; :func:`tuning.objective.choose` picks the
-  parameters, written with :func:`mpc_smg.controllers.save_params` (the format ``--params``
+  parameters, written with :func:`mpc_smg.control.controllers.save_params` (the format ``--params``
   reads) to ``<out>/params/<config>.json``.
 """
 
@@ -51,7 +51,7 @@ from optuna.trial import FrozenTrial, TrialState
 from sqlalchemy.engine import make_url
 
 from mpc_smg import __version__
-from mpc_smg.controllers import save_params
+from mpc_smg.control.controllers import save_params
 from mpc_smg.reference import desired_paths
 from mpc_smg.scenario import Scenario
 from tuning.errors import TuningError

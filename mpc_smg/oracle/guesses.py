@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mpc_smg.model.paths import Polyline
 from mpc_smg.oracle.plan import Plan
-from mpc_smg.paths import Polyline
 from mpc_smg.scenario import Scenario
 
 __all__ = ["Guess", "fastest_profile", "order_guesses", "path_guess", "stretch"]

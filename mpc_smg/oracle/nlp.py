@@ -28,9 +28,9 @@ from typing import Any, Literal
 import casadi as ca
 import numpy as np
 
-from mpc_smg.barriers import capsule_barrier, casadi_ops, disc_barrier
-from mpc_smg.dynamics import euler_step_casadi
-from mpc_smg.geometry import Capsules, point_distances
+from mpc_smg.model.barriers import capsule_barrier, casadi_ops, disc_barrier
+from mpc_smg.model.dynamics import euler_step_casadi
+from mpc_smg.model.geometry import Capsules, point_distances
 from mpc_smg.oracle.plan import Plan
 from mpc_smg.scenario import Scenario
 

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mpc_smg.controllers.base import Observation, RobotSetup, StepInfo
-from mpc_smg.geometry import point_distances
+from mpc_smg.control.controllers.base import Observation, RobotSetup, StepInfo
+from mpc_smg.model.geometry import point_distances
 from mpc_smg.scenario import Scenario
 from mpc_smg.sim import Rollout, simulate
 

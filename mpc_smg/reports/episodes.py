@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 from pydantic import BaseModel
 
-from mpc_smg.controllers import controller_for_model, make_controller, read_params_for
+from mpc_smg.control.controllers import controller_for_model, make_controller, read_params_for
+from mpc_smg.control.nlp import DEFAULT_BACKEND
 from mpc_smg.errors import ParamsError
 from mpc_smg.metrics import EpisodeMetrics, compute_metrics
-from mpc_smg.nlp import DEFAULT_BACKEND
 from mpc_smg.reference import desired_paths
 from mpc_smg.scenario import Scenario
 from mpc_smg.sim import Rollout, simulate

@@ -22,11 +22,17 @@ from typing import Any
 
 import numpy as np
 
-from mpc_smg.controllers import Observation, RobotSetup, StepInfo, make_controller, params_type
-from mpc_smg.controllers.mpc_cbf import MpcCbfController
+from mpc_smg.control.controllers import (
+    Observation,
+    RobotSetup,
+    StepInfo,
+    make_controller,
+    params_type,
+)
+from mpc_smg.control.controllers.mpc_cbf import MpcCbfController
+from mpc_smg.control.nlp import NlpBackend, NlpResult
 from mpc_smg.errors import SmgError
 from mpc_smg.metrics import compute_metrics
-from mpc_smg.nlp import NlpBackend, NlpResult
 from mpc_smg.scenario import Scenario
 from mpc_smg.sim import Rollout, simulate
 

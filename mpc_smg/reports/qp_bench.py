@@ -1,12 +1,13 @@
 r"""The distilled controller's per-step QP, recorded from closed-loop states and timed per solver.
 
 Recording (:func:`closed_loop_qps`): at every step and robot of an expert's rollout, the QP a
-distilled controller would solve there, built by :func:`mpc_smg.safety.step_qp` from the same
-barrier and liveness rows the toolbox uses everywhere, with ``u_ref`` the expert's applied
+distilled controller would solve there, built by :func:`mpc_smg.control.safety.step_qp` from the
+same barrier and liveness rows the toolbox uses everywhere, with ``u_ref`` the expert's applied
 input and, in a second set, that input perturbed (so that rows are active more often). The bench
 (:func:`bench_qps`) takes any list of ``qpsolvers.Problem``: LiveNet's own QPs can be fed to it.
 
-Reference: the exact solver of :mod:`mpc_smg.safety.qp` (:func:`mpc_smg.safety.solve_exact`).
+Reference: the exact solver of :mod:`mpc_smg.control.safety.qp`
+(:func:`mpc_smg.control.safety.solve_exact`).
 """
 
 from __future__ import annotations
@@ -21,11 +22,18 @@ from typing import Any
 import numpy as np
 import qpsolvers
 
-from mpc_smg.barriers import obstacle_barrier_terms
-from mpc_smg.geometry import merge_circle_chains
-from mpc_smg.liveness import decide_order, liveness_terms
+from mpc_smg.control.safety import (
+    StepQp,
+    control_bounds,
+    hocbf_rows,
+    liveness_rows,
+    solve_exact,
+    step_qp,
+)
+from mpc_smg.model.barriers import obstacle_barrier_terms
+from mpc_smg.model.geometry import merge_circle_chains
+from mpc_smg.model.liveness import decide_order, liveness_terms
 from mpc_smg.reports.qp_native import NATIVE
-from mpc_smg.safety import StepQp, control_bounds, hocbf_rows, liveness_rows, solve_exact, step_qp
 from mpc_smg.sim import Rollout
 
 __all__ = [
@@ -60,7 +68,7 @@ TOLERANCE_LADDER: dict[str, list[dict[str, Any]]] = {
 
 def exact_qp_2d(problem: qpsolvers.Problem) -> np.ndarray | None:
     """The exact solution of a two-variable QP (``P = I``, a box, no equality rows), or ``None``
-    if it is infeasible: :func:`mpc_smg.safety.solve_exact`."""
+    if it is infeasible: :func:`mpc_smg.control.safety.solve_exact`."""
     return solve_exact(StepQp.from_problem(problem))
 
 
@@ -203,7 +211,7 @@ def bench_qps(problems: Sequence[qpsolvers.Problem], solvers: Sequence[str] | No
     for k, p in enumerate(problems):
         if p.q.shape != (2,) or p.A is not None or p.lb is None or p.ub is None:
             raise ValueError(f"problems[{k}]: expected 2 variables, a box and no equality rows "
-                             "(as mpc_smg.safety.step_qp makes)")
+                             "(as mpc_smg.control.safety.step_qp makes)")
     names = list(qpsolvers.available_solvers if solvers is None else solvers)
     exact = [exact_qp_2d(p) for p in problems]
     bench = QpBench(len(problems), sum(x is None for x in exact), [],

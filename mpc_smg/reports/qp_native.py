@@ -1,7 +1,7 @@
 r"""The distilled controller's QP through each solver's own API, reusing what the API allows.
 
 Every adapter solves ``min 1/2 u'Pu + q'u  s.t.  G u <= h,  lb <= u <= ub`` (the problems of
-:func:`mpc_smg.safety.step_qp`: no equality rows) and is stateful on purpose: a deployed
+:func:`mpc_smg.control.safety.step_qp`: no equality rows) and is stateful on purpose: a deployed
 controller solves one QP per step with the same structure, so the adapter sets the solver up
 once and then only updates the data (and warm-starts where the solver does), setting up anew
 only when the number of rows changes (a conflict appears or ends). The timed call includes

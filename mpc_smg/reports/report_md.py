@@ -337,7 +337,8 @@ def _recommendation_md(rec: dict[str, Any]) -> str:
                    f"`{qp['qpsolvers']['solver']}`** (median {qp['qpsolvers']['median_us']:.3g} "
                    f"µs, correct on every problem at its defaults). This {verdict} "
                    f"`DEFAULT_QP_SOLVER = \"{qp['default']}\"`; the infeasibility verdict and "
-                   f"the experts' safety filter use the exact solver (`mpc_smg.safety.qp`).")
+                   f"the experts' safety filter use the exact solver "
+                   f"(`mpc_smg.control.safety.qp`).")
     if qp["native"] is not None:
         opts = qp["native"]["options"] or "defaults"
         out.append(f"- **QP natively (a deployed distilled controller): "
@@ -396,7 +397,8 @@ def _markdown(data: dict[str, Any], command: str) -> str:
     if qp is None:
         out.append(f"Not measured: {data['qp_note']}.")
     else:
-        out += [f"{qp['problems']} QPs built by `mpc_smg.safety.step_qp` from the closed-loop "
+        out += [f"{qp['problems']} QPs built by `mpc_smg.control.safety.step_qp` from the "
+                f"closed-loop "
                 f"states "
                 f"(half with the applied input as `u_ref`, half perturbed); {qp['infeasible']} "
                 f"are infeasible. Reference: {qp['reference']}. *Correct* = no missing or false "

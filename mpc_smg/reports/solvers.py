@@ -21,8 +21,9 @@ from typing import Any
 import numpy as np
 import qpsolvers
 
-from mpc_smg.controllers import SmgCbfParams
-from mpc_smg.nlp import BACKENDS, DEFAULT_BACKEND, backend_availability
+from mpc_smg.control.controllers import SmgCbfParams
+from mpc_smg.control.nlp import BACKENDS, DEFAULT_BACKEND, backend_availability
+from mpc_smg.control.safety import DEFAULT_QP_SOLVER
 from mpc_smg.reports.nlp_bench import (
     EPISODE_BUDGET_S,
     ClosedLoopRun,
@@ -31,7 +32,6 @@ from mpc_smg.reports.nlp_bench import (
     run_closed_loop,
 )
 from mpc_smg.reports.qp_bench import QpBench, QpRun, bench_qps, closed_loop_qps
-from mpc_smg.safety import DEFAULT_QP_SOLVER
 from mpc_smg.scenario import Scenario
 
 __all__ = ["QP_DISTRIBUTIONS", "REFERENCE_BACKEND", "SolverReport", "build_solver_report",
@@ -196,7 +196,7 @@ def _fastest(runs: list[QpRun]) -> QpRun | None:
 
 def _recommend_qp(bench: QpBench | None) -> dict[str, Any]:
     """Fastest correct solver through ``qpsolvers`` at its defaults (a back-end for the distilled
-    runtime, whose default is :data:`mpc_smg.safety.DEFAULT_QP_SOLVER`; the verdict and the
+    runtime, whose default is :data:`mpc_smg.control.safety.DEFAULT_QP_SOLVER`; the verdict and the
     experts' safety filter are the exact solver's), and fastest correct native configuration."""
     if bench is None:
         return {"qpsolvers": None, "native": None, "default": DEFAULT_QP_SOLVER,

@@ -76,7 +76,7 @@ def solvers_cmd(
 
 def _run(name: str, horizons: str | None, steps: int | None, controllers: str | None,
          budget: float | None, out: Path | None, quick: bool) -> None:
-    from mpc_smg.controllers import CONTROLLERS
+    from mpc_smg.control.controllers import CONTROLLERS
     from mpc_smg.reports.report_md import write_solver_report
     from mpc_smg.reports.solvers import build_solver_report
     from mpc_smg.runio import staged_folder

@@ -1,6 +1,6 @@
 """NLP back-ends of the receding-horizon experts: one module each, behind one registry.
 
-Every back-end solves the same :class:`~mpc_smg.ocp.StageOcp`; it is built once
+Every back-end solves the same :class:`~mpc_smg.control.ocp.StageOcp`; it is built once
 (:func:`make_backend`) and then solved at every step from the shifted previous solution. A
 back-end never raises on a failed solve: it returns an :class:`NlpResult` whose ``success`` says
 whether the solution may be applied, and the controller decides the fallback.
@@ -18,11 +18,11 @@ from importlib import import_module
 from types import MappingProxyType, ModuleType
 from typing import TYPE_CHECKING
 
+from mpc_smg.control.nlp.base import IPOPT_SUCCESS, NlpBackend, NlpResult
 from mpc_smg.errors import SolverUnavailable
-from mpc_smg.nlp.base import IPOPT_SUCCESS, NlpBackend, NlpResult
 
 if TYPE_CHECKING:
-    from mpc_smg.ocp import StageOcp
+    from mpc_smg.control.ocp import StageOcp
 
 __all__ = [
     "BACKENDS",
@@ -36,10 +36,10 @@ __all__ = [
 ]
 
 BACKENDS: Mapping[str, str] = MappingProxyType({
-    "ipopt": "mpc_smg.nlp.ipopt",
-    "fatrop": "mpc_smg.nlp.fatrop",
-    "sqp-qrqp": "mpc_smg.nlp.sqp",
-    "do-mpc": "mpc_smg.nlp.do_mpc",
+    "ipopt": "mpc_smg.control.nlp.ipopt",
+    "fatrop": "mpc_smg.control.nlp.fatrop",
+    "sqp-qrqp": "mpc_smg.control.nlp.sqp",
+    "do-mpc": "mpc_smg.control.nlp.do_mpc",
 })
 """Back-end name -> its module. ``do-mpc`` wraps do-mpc's MPC (IPOPT) around the same OCP."""
 

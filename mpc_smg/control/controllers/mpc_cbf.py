@@ -4,13 +4,13 @@ discrete-time CBF rows for every static obstacle and every other robot.
 Per step: build the stage parameters (reference along the preferred path, the nearest
 obstacles, the other robots predicted at constant velocity), solve the NLP that was built once at
 ``reset`` from the shifted previous solution, and check the solver status. The step's control is
-chosen by the shield (:func:`mpc_smg.safety.shield.first_safe`): the first of these stages whose
-answer exists and keeps the braking invariant (:class:`mpc_smg.safety.BrakingInvariant`) is
-applied: the NLP; the same NLP with the robot clearance rows made soft (the constant-velocity
-prediction of a robot that will itself react is what makes a step infeasible); the backup
-safety filter around the rest of the last accepted plan (:func:`mpc_smg.safety.filter_qp`), in
-the invariant's box, then with the turn held and at the lowest speed; else braking along the
-heading. The stage is reported in the step info.
+chosen by the shield (:func:`mpc_smg.control.safety.shield.first_safe`): the first of these stages
+whose answer exists and keeps the braking invariant
+(:class:`mpc_smg.control.safety.BrakingInvariant`) is applied: the NLP; the same NLP with the robot
+clearance rows made soft (the constant-velocity prediction of a robot that will itself react is what
+makes a step infeasible); the backup safety filter around the rest of the last accepted plan
+(:func:`mpc_smg.control.safety.filter_qp`), in the invariant's box, then with the turn held and at
+the lowest speed; else braking along the heading. The stage is reported in the step info.
 """
 
 from __future__ import annotations
@@ -20,12 +20,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mpc_smg.controllers.base import Fallback, Observation, RobotSetup, StepInfo
-from mpc_smg.controllers.params import MpcCbfParams
-from mpc_smg.dynamics import braking_control, clip_control
-from mpc_smg.geometry import Capsules, merge_circle_chains, point_distances
-from mpc_smg.nlp import DEFAULT_BACKEND, NlpBackend, NlpResult, make_backend
-from mpc_smg.ocp import (
+from mpc_smg.control.controllers.base import Fallback, Observation, RobotSetup, StepInfo
+from mpc_smg.control.controllers.params import MpcCbfParams
+from mpc_smg.control.nlp import DEFAULT_BACKEND, NlpBackend, NlpResult, make_backend
+from mpc_smg.control.ocp import (
     NX_AUG,
     OTHER_FIELDS,
     WEIGHTS,
@@ -34,9 +32,11 @@ from mpc_smg.ocp import (
     StageOcp,
     build_stage_ocp,
 )
-from mpc_smg.paths import Polyline
-from mpc_smg.safety import BrakingInvariant, SafetySpec, filter_qp, first_safe, solve_exact
-from mpc_smg.safety.shield import Attempt, Box, stage_box
+from mpc_smg.control.safety import BrakingInvariant, SafetySpec, filter_qp, first_safe, solve_exact
+from mpc_smg.control.safety.shield import Attempt, Box, stage_box
+from mpc_smg.model.dynamics import braking_control, clip_control
+from mpc_smg.model.geometry import Capsules, merge_circle_chains, point_distances
+from mpc_smg.model.paths import Polyline
 
 __all__ = ["FAR_AWAY", "MpcCbfController", "PathReference"]
 
@@ -76,7 +76,8 @@ class PathReference:
 
 
 class MpcCbfController:
-    """One robot's MPC-CBF expert. ``backend`` picks the NLP solver (see :mod:`mpc_smg.nlp`)."""
+    """One robot's MPC-CBF expert. ``backend`` picks the NLP solver (see
+    :mod:`mpc_smg.control.nlp`)."""
 
     name = "mpc-cbf"
 

@@ -8,8 +8,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from mpc_smg.nlp.base import IPOPT_SUCCESS, NlpResult
-from mpc_smg.ocp import StageOcp
+from mpc_smg.control.nlp.base import IPOPT_SUCCESS, NlpResult
+from mpc_smg.control.ocp import StageOcp
 
 __all__ = ["CasadiBackend", "casadi_unavailable"]
 

@@ -23,7 +23,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Polygon
 
-from mpc_smg.geometry import Capsules, point_distances
+from mpc_smg.model.geometry import Capsules, point_distances
 from mpc_smg.sim import Rollout
 
 __all__ = [

@@ -8,8 +8,8 @@ from typing import Protocol
 
 import numpy as np
 
-from mpc_smg.geometry import Capsules
-from mpc_smg.safety.shield import Fallback
+from mpc_smg.control.safety.shield import Fallback
+from mpc_smg.model.geometry import Capsules
 from mpc_smg.scenario import GoalTolerance, Limits
 
 __all__ = ["Controller", "Fallback", "Observation", "RobotSetup", "StepInfo"]
@@ -46,7 +46,7 @@ class StepInfo:
     """What happened inside one controller call."""
 
     fallback: Fallback = Fallback.NONE
-    """The shield stage that chose the control (:class:`mpc_smg.safety.Fallback`)."""
+    """The shield stage that chose the control (:class:`mpc_smg.control.safety.Fallback`)."""
     solver_status: str = "ok"
     iterations: int = 0
     extras: dict[str, float] = field(default_factory=dict)

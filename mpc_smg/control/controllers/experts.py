@@ -8,17 +8,17 @@ from typing import Any
 
 from pydantic import BaseModel
 
-from mpc_smg.controllers.base import Controller
-from mpc_smg.controllers.params import MpcCbfParams
+from mpc_smg.control.controllers.base import Controller
+from mpc_smg.control.controllers.params import MpcCbfParams
+from mpc_smg.control.nlp import DEFAULT_BACKEND, check_backend
 from mpc_smg.errors import ParamsError
-from mpc_smg.nlp import DEFAULT_BACKEND, check_backend
 
 __all__ = ["EXPERTS", "MPC_CBF", "SMG_CBF", "MpcCbfPlugin", "SmgCbfPlugin"]
 
 
 class _Expert:
-    """A receding-horizon expert: ``backend`` is an NLP back-end of :mod:`mpc_smg.nlp`, checked
-    before anything is built (``None``: :data:`~mpc_smg.nlp.DEFAULT_BACKEND`)."""
+    """A receding-horizon expert: ``backend`` is an NLP back-end of :mod:`mpc_smg.control.nlp`,
+    checked before anything is built (``None``: :data:`~mpc_smg.control.nlp.DEFAULT_BACKEND`)."""
 
     name: str
 
@@ -43,7 +43,7 @@ class MpcCbfPlugin(_Expert):
 
     def _build(self, params: BaseModel | None, backend: str, options: dict[str, Any]
                ) -> Controller:
-        from mpc_smg.controllers.mpc_cbf import MpcCbfController
+        from mpc_smg.control.controllers.mpc_cbf import MpcCbfController
 
         return MpcCbfController(params, backend=backend, **options)  # type: ignore[arg-type]
 
@@ -53,13 +53,13 @@ class SmgCbfPlugin(_Expert):
 
     @property
     def params_type(self) -> type[BaseModel]:
-        from mpc_smg.controllers.smg_cbf import SmgCbfParams
+        from mpc_smg.control.controllers.smg_cbf import SmgCbfParams
 
         return SmgCbfParams
 
     def _build(self, params: BaseModel | None, backend: str, options: dict[str, Any]
                ) -> Controller:
-        from mpc_smg.controllers.smg_cbf import SmgCbfController
+        from mpc_smg.control.controllers.smg_cbf import SmgCbfController
 
         return SmgCbfController(params, backend=backend, **options)  # type: ignore[arg-type]
 

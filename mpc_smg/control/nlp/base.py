@@ -24,8 +24,8 @@ class NlpResult:
 
 
 class NlpBackend(Protocol):
-    """One :class:`~mpc_smg.ocp.StageOcp`, built once; ``solve`` is called at every step from the
-    shifted previous solution and never raises on a failed solve (``success=False``)."""
+    """One :class:`~mpc_smg.control.ocp.StageOcp`, built once; ``solve`` is called at every step
+    from the shifted previous solution and never raises on a failed solve (``success=False``)."""
 
     name: str
 

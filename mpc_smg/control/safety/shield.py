@@ -1,20 +1,21 @@
 r"""The shield: one ordered list of stages, one loop, one acceptance test.
 
 A stage proposes a control; the loop (:func:`first_safe`) takes the first proposal that exists
-and keeps the braking invariant (:meth:`mpc_smg.safety.invariant.BrakingInvariant.holds_after`),
-and brakes along the heading when none does. Each stage has its own :class:`Fallback` code, the
-same meaning for every controller, and ``metrics.json`` counts the steps of each code.
+and keeps the braking invariant
+(:meth:`mpc_smg.control.safety.invariant.BrakingInvariant.holds_after`), and brakes along the
+heading when none does. Each stage has its own :class:`Fallback` code, the same meaning for every
+controller, and ``metrics.json`` counts the steps of each code.
 
 The distilled controllers' stages are data (:data:`STAGES`): which liveness rows the QP keeps and
 which box it uses. The runtime (numpy) and the training layer (torch) build them with the same
-functions of :mod:`mpc_smg.safety.rows` and :func:`stage_rows`, so both apply the same policy.
-The training layer accepts on feasibility alone (the invariant needs the whole map, which a
+functions of :mod:`mpc_smg.control.safety.rows` and :func:`stage_rows`, so both apply the same
+policy. The training layer accepts on feasibility alone (the invariant needs the whole map, which a
 training sample does not carry); the stages that restrict the box can only be reached through
 the invariant (each is a sub-problem of a full-box stage before it), so wherever the invariant
 holds the two are the same policy.
 
 The experts' stages are their NLP, the relaxed NLP, the backup safety filter (the same exact QP
-with no liveness rows) and its two invariant repairs (:mod:`mpc_smg.controllers.mpc_cbf`).
+with no liveness rows) and its two invariant repairs (:mod:`mpc_smg.control.controllers.mpc_cbf`).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from mpc_smg.safety.rows import saturate_rows
+from mpc_smg.control.safety.rows import saturate_rows
 
 __all__ = [
     "DEFAULT_STAGES",

@@ -16,7 +16,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from mpc_smg.errors import ScenarioError
-from mpc_smg.geometry import NUMPY_OPS, Capsules, point_distances, segment_parameter
+from mpc_smg.model.geometry import NUMPY_OPS, Capsules, point_distances, segment_parameter
 
 __all__ = ["Polyline", "preferred_path"]
 

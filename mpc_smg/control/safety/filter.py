@@ -1,17 +1,17 @@
 """The backup safety filter of the experts: the per-step QP with the HOCBF rows of every static
 capsule and every other robot (constant-velocity prediction), no liveness row, and the braking
 invariant's box, as close as possible to a nominal input (the rest of the last accepted plan,
-or braking). The expert's shield (:mod:`mpc_smg.controllers.mpc_cbf`) accepts its answer only if
-the braking invariant holds after it."""
+or braking). The expert's shield (:mod:`mpc_smg.control.controllers.mpc_cbf`) accepts its answer
+only if the braking invariant holds after it."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from mpc_smg.barriers import obstacle_barrier_terms
-from mpc_smg.geometry import Capsules
-from mpc_smg.safety.qp import StepQp, step_qp
-from mpc_smg.safety.rows import hocbf_rows
+from mpc_smg.control.safety.qp import StepQp, step_qp
+from mpc_smg.control.safety.rows import hocbf_rows
+from mpc_smg.model.barriers import obstacle_barrier_terms
+from mpc_smg.model.geometry import Capsules
 
 __all__ = ["filter_qp"]
 

@@ -38,10 +38,10 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from mpc_smg.barriers import capsule_barrier, casadi_ops, disc_barrier
-from mpc_smg.dynamics import braking_distance, euler_step_casadi
-from mpc_smg.safety.invariant import BRAKING_LINE_FRACTIONS
-from mpc_smg.safety.tolerances import HARD_MARGIN
+from mpc_smg.control.safety.invariant import BRAKING_LINE_FRACTIONS
+from mpc_smg.control.safety.tolerances import HARD_MARGIN
+from mpc_smg.model.barriers import capsule_barrier, casadi_ops, disc_barrier
+from mpc_smg.model.dynamics import braking_distance, euler_step_casadi
 from mpc_smg.scenario import Limits
 
 __all__ = [
@@ -158,7 +158,7 @@ def build_stage_ocp(horizon: int, dt: float, limits: Limits, layout: StageLayout
     lbg: list[float] = []
     ubg: list[float] = []
     obs = ca.reshape(theta[sl["obstacles"]], 5, layout.n_obstacles)
-    # The braking invariant (mpc_smg.safety.invariant) against walls, in the NLP's smooth
+    # The braking invariant (mpc_smg.control.safety.invariant) against walls, in the NLP's smooth
     # encoding: points of the braking line of every planned state, from the first (x_1's line
     # depends on u_0), must be clear. The applied control is then checked exactly.
     ops = casadi_ops()

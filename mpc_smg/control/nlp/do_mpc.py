@@ -1,8 +1,8 @@
 r"""``do-mpc``: the OCP solved through do-mpc's :class:`do_mpc.controller.MPC` (IPOPT).
 
 do-mpc is the framework the paper's experts were written in; this back-end states the same
-:class:`~mpc_smg.ocp.StageOcp` in do-mpc's terms and must give the ``ipopt`` back-end's answer
-(:class:`~mpc_smg.nlp.nlpsol.CasadiBackend`):
+:class:`~mpc_smg.control.ocp.StageOcp` in do-mpc's terms and must give the ``ipopt`` back-end's
+answer (:class:`~mpc_smg.control.nlp.nlpsol.CasadiBackend`):
 
 .. math::
 
@@ -43,10 +43,10 @@ from types import ModuleType
 import casadi as ca
 import numpy as np
 
-from mpc_smg.nlp.base import IPOPT_SUCCESS, NlpBackend, NlpResult
-from mpc_smg.nlp.ipopt import IPOPT_OPTIONS
-from mpc_smg.nlp.nlpsol import casadi_unavailable
-from mpc_smg.ocp import StageOcp
+from mpc_smg.control.nlp.base import IPOPT_SUCCESS, NlpBackend, NlpResult
+from mpc_smg.control.nlp.ipopt import IPOPT_OPTIONS
+from mpc_smg.control.nlp.nlpsol import casadi_unavailable
+from mpc_smg.control.ocp import StageOcp
 
 __all__ = ["DoMpcBackend", "make", "unavailable"]
 

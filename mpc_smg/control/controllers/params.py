@@ -50,10 +50,10 @@ class MpcCbfParams(BaseModel):
     obstacle_buffer: float = Field(0.01, ge=0, le=0.2, allow_inf_nan=False)
     """Extra clearance (m) in the slacked obstacle decay rows: how far robots keep from walls
     when nothing forces them closer (the hard rows keep only
-    ``mpc_smg.safety.tolerances.HARD_MARGIN``)."""
+    ``mpc_smg.control.safety.tolerances.HARD_MARGIN``)."""
     robot_buffer: float = Field(0.02, ge=0, le=0.2, allow_inf_nan=False)
     """Extra clearance (m) in the slacked robot decay rows (the hard rows keep
-    ``mpc_smg.safety.tolerances.HARD_MARGIN``)."""
+    ``mpc_smg.control.safety.tolerances.HARD_MARGIN``)."""
     hard_robot_steps: int = Field(5, ge=0, le=60)
     """Plan steps 2..1+n where robot clearance is a hard row; the decay row is always slacked."""
     max_obstacles: int = Field(12, ge=1, le=200)

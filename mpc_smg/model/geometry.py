@@ -35,7 +35,7 @@ __all__ = [
 class Ops(NamedTuple):
     """The two non-arithmetic operations of the closest-point formula, per number system, so
     that :func:`segment_parameter` is written once for floats, numpy arrays and CasADi
-    expressions (``mpc_smg.barriers.CASADI_OPS``)."""
+    expressions (``mpc_smg.model.barriers.CASADI_OPS``)."""
 
     clamp01: Callable[[Any], Any]
     positive: Callable[[Any], Any]

@@ -18,14 +18,14 @@ from importlib.metadata import EntryPoint
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
-from mpc_smg.controllers.params import load_params
+from mpc_smg.control.controllers.params import load_params
 from mpc_smg.errors import ParamsError
 from mpc_smg.plugins import plugin_entry_points
 
 if TYPE_CHECKING:
     from pydantic import BaseModel
 
-    from mpc_smg.controllers.base import Controller
+    from mpc_smg.control.controllers.base import Controller
 
 __all__ = [
     "CONTROLLERS",

@@ -10,7 +10,7 @@ Two variables, ``P = I``: ``u*`` is the Euclidean projection of ``u_ref`` onto a
 or the intersection of two rows' lines, so :func:`solve_exact` enumerates those candidates and
 returns the feasible one closest to ``u_ref``: the exact optimum, and an exact verdict when no
 candidate is feasible (then the polygon is empty). Feasible means a relative row violation of
-at most :data:`~mpc_smg.safety.tolerances.FEASIBILITY_TOL`, for every solver.
+at most :data:`~mpc_smg.control.safety.tolerances.FEASIBILITY_TOL`, for every solver.
 
 :func:`solve` answers with the chosen back-end. The verdict "infeasible" is always the exact
 solver's: an interior-point solver that stops at its iteration limit, or fails on a badly scaled
@@ -28,8 +28,8 @@ from typing import Any, Final
 import numpy as np
 import qpsolvers
 
+from mpc_smg.control.safety.tolerances import FEASIBILITY_TOL, row_violation
 from mpc_smg.errors import ParamsError
-from mpc_smg.safety.tolerances import FEASIBILITY_TOL, row_violation
 
 __all__ = [
     "DEFAULT_QP_SOLVER",

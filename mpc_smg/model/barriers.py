@@ -23,8 +23,8 @@ segment ends. The drift ``f`` keeps ``theta`` and ``v`` constant, so ``L_f^2 b``
 
 The barrier value is written once (:func:`disc_barrier`, :func:`capsule_barrier`) for floats,
 numpy arrays and CasADi expressions; the closest point is
-:func:`mpc_smg.geometry.segment_parameter`. The QP rows built from these terms are
-:func:`mpc_smg.safety.rows.hocbf_rows`.
+:func:`mpc_smg.model.geometry.segment_parameter`. The QP rows built from these terms are
+:func:`mpc_smg.control.safety.rows.hocbf_rows`.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from mpc_smg.geometry import FLOAT_OPS, Capsules, Ops, segment_contacts, segment_parameter
+from mpc_smg.model.geometry import FLOAT_OPS, Capsules, Ops, segment_contacts, segment_parameter
 
 __all__ = [
     "BarrierTerms",
@@ -47,7 +47,7 @@ __all__ = [
 
 
 def casadi_ops() -> Ops:
-    """:class:`mpc_smg.geometry.Ops` for CasADi expressions (CasADi is imported here only)."""
+    """:class:`mpc_smg.model.geometry.Ops` for CasADi expressions (CasADi is imported here only)."""
     import casadi as ca
 
     return Ops(lambda t: ca.fmin(ca.fmax(t, 0.0), 1.0), lambda x: ca.fmax(x, 1e-12))
@@ -62,7 +62,7 @@ def disc_barrier(p: Any, q: Any, radius_sum: Any) -> Any:
 def capsule_barrier(p: Any, start: Any, end: Any, radius_sum: Any, ops: Ops = FLOAT_OPS) -> Any:
     """``b = |p - c(p)|^2 - R^2`` with ``c`` the closest point of the core segment
     ``[start, end]`` (a circle: ``start == end``); ``ops``: the number system's
-    :class:`~mpc_smg.geometry.Ops` (floats by default, :func:`casadi_ops` for the NLP)."""
+    :class:`~mpc_smg.model.geometry.Ops` (floats by default, :func:`casadi_ops` for the NLP)."""
     gx, gy = end[0] - start[0], end[1] - start[1]
     t = segment_parameter(p[0], p[1], start[0], start[1], gx, gy, gx * gx + gy * gy, ops)
     return disc_barrier(p, (start[0] + t * gx, start[1] + t * gy), radius_sum)

@@ -1,27 +1,27 @@
 """The safety core shared by the experts, training and the distilled runtime.
 
-* :mod:`~mpc_smg.safety.tolerances`: the hard margin and the one feasibility tolerance;
-* :mod:`~mpc_smg.safety.invariant`: the braking invariant (box face and check face), with what
-  it guarantees and assumes;
-* :mod:`~mpc_smg.safety.rows`: the QP rows (HOCBF, liveness, saturation) and the penalty map,
-  in plain arithmetic for numpy and torch;
-* :mod:`~mpc_smg.safety.qp`: the per-step QP, its exact solver and the qpsolvers back-ends;
-* :mod:`~mpc_smg.safety.shield`: the ordered stages, their fallback codes, ``SafetySpec`` and
-  the loop that accepts a stage's answer only if the invariant holds;
-* :mod:`~mpc_smg.safety.filter`: the experts' backup safety filter.
+* :mod:`~mpc_smg.control.safety.tolerances`: the hard margin and the one feasibility tolerance;
+* :mod:`~mpc_smg.control.safety.invariant`: the braking invariant (box face and check face), with
+  what it guarantees and assumes;
+* :mod:`~mpc_smg.control.safety.rows`: the QP rows (HOCBF, liveness, saturation) and the penalty
+  map, in plain arithmetic for numpy and torch;
+* :mod:`~mpc_smg.control.safety.qp`: the per-step QP, its exact solver and the qpsolvers back-ends;
+* :mod:`~mpc_smg.control.safety.shield`: the ordered stages, their fallback codes, ``SafetySpec``
+  and the loop that accepts a stage's answer only if the invariant holds;
+* :mod:`~mpc_smg.control.safety.filter`: the experts' backup safety filter.
 
 See docs/safety.md.
 """
 
-from mpc_smg.safety.filter import filter_qp
-from mpc_smg.safety.invariant import (
+from mpc_smg.control.safety.filter import filter_qp
+from mpc_smg.control.safety.invariant import (
     BRAKING_LINE_FRACTIONS,
     BrakingInvariant,
     braking_paths_clear,
     control_bounds,
     free_distance_ahead,
 )
-from mpc_smg.safety.qp import (
+from mpc_smg.control.safety.qp import (
     DEFAULT_QP_SOLVER,
     QP_SOLVER_OPTIONS,
     QP_SOLVERS,
@@ -32,8 +32,8 @@ from mpc_smg.safety.qp import (
     solve_exact,
     step_qp,
 )
-from mpc_smg.safety.rows import hocbf_rows, liveness_rows, penalty, saturate_rows
-from mpc_smg.safety.shield import (
+from mpc_smg.control.safety.rows import hocbf_rows, liveness_rows, penalty, saturate_rows
+from mpc_smg.control.safety.shield import (
     DEFAULT_STAGES,
     STAGES,
     Fallback,
@@ -44,7 +44,7 @@ from mpc_smg.safety.shield import (
     stage_keep,
     stage_rows,
 )
-from mpc_smg.safety.tolerances import FEASIBILITY_TOL, HARD_MARGIN, row_violation
+from mpc_smg.control.safety.tolerances import FEASIBILITY_TOL, HARD_MARGIN, row_violation
 
 __all__ = [
     "BRAKING_LINE_FRACTIONS",

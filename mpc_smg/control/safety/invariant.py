@@ -1,18 +1,19 @@
 r"""The braking invariant: from every state a robot is left in, braking along its heading is safe.
 
 **Statement.** A robot's state ``x = (p, theta, v)`` is *brake-safe* when braking fully along its
-heading from ``x`` (:func:`mpc_smg.dynamics.braking_control`, which covers at most
-:func:`mpc_smg.dynamics.braking_distance` ``(v)``) keeps its disc, grown by
-:data:`~mpc_smg.safety.tolerances.HARD_MARGIN`, clear of
+heading from ``x`` (:func:`mpc_smg.model.dynamics.braking_control`, which covers at most
+:func:`mpc_smg.model.dynamics.braking_distance` ``(v)``) keeps its disc, grown by
+:data:`~mpc_smg.control.safety.tolerances.HARD_MARGIN`, clear of
 
 1. every static capsule of the map,
 2. every robot that is stopped (speed at most ``stopped_speed``), where it stands,
 3. every *leader* (a moving robot ahead whose heading is within ``arccos(follow_cos)`` of this
-   one's) at the nearest point where it could stop (:func:`mpc_smg.dynamics.braking_distance_min`),
+   one's) at the nearest point where it could stop
+   (:func:`mpc_smg.model.dynamics.braking_distance_min`),
 
 and when, in addition, for every other moving robot ahead (speed above ``stopped_speed``, its
 centre in front of this robot's heading normal) that this robot does not go first before (its
-liveness role, :func:`mpc_smg.liveness.decide_order`), this robot applying its control now and
+liveness role, :func:`mpc_smg.model.liveness.decide_order`), this robot applying its control now and
 braking fully from the next step never touches that robot doing the same after its own control
 this step, for next speeds ``v_j - a dt``, ``v_j`` and ``v_j + a dt`` and next headings
 ``theta_j`` and ``theta_j +- omega_max dt`` (clause 4, :func:`braking_paths_clear`).
@@ -22,7 +23,7 @@ the next state, if the robot holds its heading, is brake-safe against 1-3 (:func
 with :meth:`BrakingInvariant.free_distance`). :meth:`BrakingInvariant.holds_after` is the check
 face: it tells whether the state a control leads to is brake-safe, turn included.
 The distilled runtime's shield and the experts' fallback chain accept an answer only if
-:meth:`~BrakingInvariant.holds_after` holds (:mod:`mpc_smg.safety.shield`); the experts' NLP
+:meth:`~BrakingInvariant.holds_after` holds (:mod:`mpc_smg.control.safety.shield`); the experts' NLP
 encodes the braking line by the points at :data:`BRAKING_LINE_FRACTIONS` of it.
 
 **What it guarantees, and what it assumes.** If a robot's state is brake-safe, braking keeps
@@ -59,10 +60,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mpc_smg.dynamics import braking_distance, braking_distance_min, braking_speed_cap
-from mpc_smg.geometry import Capsules, ray_free_distance
-from mpc_smg.safety.shield import SafetySpec
-from mpc_smg.safety.tolerances import HARD_MARGIN, LENGTH_TOL, SPEED_TOL
+from mpc_smg.control.safety.shield import SafetySpec
+from mpc_smg.control.safety.tolerances import HARD_MARGIN, LENGTH_TOL, SPEED_TOL
+from mpc_smg.model.dynamics import braking_distance, braking_distance_min, braking_speed_cap
+from mpc_smg.model.geometry import Capsules, ray_free_distance
 from mpc_smg.scenario import Limits
 
 __all__ = [
@@ -82,7 +83,7 @@ def control_bounds(v: float, dt: float, limits: Limits, free_distance: float = m
                    ) -> tuple[np.ndarray, np.ndarray]:
     """Box on ``(omega, a)`` that keeps the next speed within ``[0, v_max]`` and at or below the
     speed from which braking still stops within ``free_distance`` along the heading
-    (:func:`mpc_smg.dynamics.braking_speed_cap`). When even full braking does not fit, the box
+    (:func:`mpc_smg.model.dynamics.braking_speed_cap`). When even full braking does not fit, the box
     leaves full braking only."""
     v = max(float(v), 0.0)
     a_lo = max(-limits.a_max, -v / dt)

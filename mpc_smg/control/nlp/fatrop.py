@@ -3,9 +3,9 @@ experts' default back-end."""
 
 from __future__ import annotations
 
-from mpc_smg.nlp.base import NlpBackend
-from mpc_smg.nlp.nlpsol import CasadiBackend, casadi_unavailable
-from mpc_smg.ocp import StageOcp
+from mpc_smg.control.nlp.base import NlpBackend
+from mpc_smg.control.nlp.nlpsol import CasadiBackend, casadi_unavailable
+from mpc_smg.control.ocp import StageOcp
 
 __all__ = ["make", "unavailable"]
 

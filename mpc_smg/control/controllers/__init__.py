@@ -1,10 +1,11 @@
 """Controllers by name. Each module holds one controller; :func:`make_controller` builds one
 instance per robot from a name, an optional parameter object and an NLP back-end.
 
-The names come from the ``mpc_smg.controllers`` entry points (:mod:`~mpc_smg.controllers.registry`):
-the experts of this package and the plugins' controllers (``livenet``, ``barriernet`` of
-``distill``) alike. Importing this package is light: the expert classes below, and with them
-CasADi, are imported on first access (``from mpc_smg.controllers import SmgCbfController``).
+The names come from the ``mpc_smg.controllers`` entry points
+(:mod:`~mpc_smg.control.controllers.registry`): the experts of this package and the plugins'
+controllers (``livenet``, ``barriernet`` of ``distill``) alike. Importing this package is light: the
+expert classes below, and with them CasADi, are imported on first access (``from
+mpc_smg.control.controllers import SmgCbfController``).
 """
 
 from __future__ import annotations
@@ -12,10 +13,10 @@ from __future__ import annotations
 from importlib import import_module
 from typing import TYPE_CHECKING, Any
 
-from mpc_smg.controllers.base import Controller, Fallback, Observation, RobotSetup, StepInfo
-from mpc_smg.controllers.experts import EXPERTS
-from mpc_smg.controllers.params import MpcCbfParams, load_params, parse_params, save_params
-from mpc_smg.controllers.registry import (
+from mpc_smg.control.controllers.base import Controller, Fallback, Observation, RobotSetup, StepInfo
+from mpc_smg.control.controllers.experts import EXPERTS
+from mpc_smg.control.controllers.params import MpcCbfParams, load_params, parse_params, save_params
+from mpc_smg.control.controllers.registry import (
     CONTROLLERS,
     ControllerPlugin,
     controller_for_model,
@@ -25,8 +26,8 @@ from mpc_smg.controllers.registry import (
 )
 
 if TYPE_CHECKING:
-    from mpc_smg.controllers.mpc_cbf import MpcCbfController
-    from mpc_smg.controllers.smg_cbf import SmgCbfController, SmgCbfParams
+    from mpc_smg.control.controllers.mpc_cbf import MpcCbfController
+    from mpc_smg.control.controllers.smg_cbf import SmgCbfController, SmgCbfParams
 
 __all__ = [
     "CONTROLLERS",
@@ -51,9 +52,9 @@ __all__ = [
 ]
 
 _ON_ACCESS = {
-    "MpcCbfController": "mpc_smg.controllers.mpc_cbf",
-    "SmgCbfController": "mpc_smg.controllers.smg_cbf",
-    "SmgCbfParams": "mpc_smg.controllers.smg_cbf",
+    "MpcCbfController": "mpc_smg.control.controllers.mpc_cbf",
+    "SmgCbfController": "mpc_smg.control.controllers.smg_cbf",
+    "SmgCbfParams": "mpc_smg.control.controllers.smg_cbf",
 }
 """Names whose modules import CasADi: imported when first accessed (PEP 562)."""
 

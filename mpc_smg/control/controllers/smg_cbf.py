@@ -26,7 +26,7 @@ rule above (it checks the slower robot only over its first ``leader_check_steps`
 speed floor: a floor fights the clearance rows when the way ahead is blocked by a third robot
 (it rear-ended a stopped robot in ``intersection-4``).
 
-Roles are decided from the observed pair by :func:`mpc_smg.liveness.decide_order` and kept
+Roles are decided from the observed pair by :func:`mpc_smg.model.liveness.decide_order` and kept
 while the conflict lasts (a role flip mid-approach deadlocks the pair).
 """
 
@@ -38,11 +38,11 @@ import casadi as ca
 import numpy as np
 from pydantic import Field
 
-from mpc_smg.controllers.base import Observation, RobotSetup
-from mpc_smg.controllers.mpc_cbf import MpcCbfController
-from mpc_smg.controllers.params import MpcCbfParams
-from mpc_smg.liveness import TIME_MARGIN, V_FLOOR, decide_order, liveness_value
-from mpc_smg.ocp import ExtraRows, StageLayout
+from mpc_smg.control.controllers.base import Observation, RobotSetup
+from mpc_smg.control.controllers.mpc_cbf import MpcCbfController
+from mpc_smg.control.controllers.params import MpcCbfParams
+from mpc_smg.control.ocp import ExtraRows, StageLayout
+from mpc_smg.model.liveness import TIME_MARGIN, V_FLOOR, decide_order, liveness_value
 
 __all__ = ["SmgCbfController", "SmgCbfParams", "speed_rows"]
 
