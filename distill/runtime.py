@@ -36,6 +36,7 @@ from pydantic import BaseModel, ConfigDict
 from distill.errors import ModelFileError
 from distill.export import ModelFile, load_model
 from distill.features import FeatureExtractor, StepTerms
+from distill.plugin import RUNTIMES
 from mpc_smg.control.controllers.base import Fallback, Observation, RobotSetup, StepInfo
 from mpc_smg.control.safety import (
     DEFAULT_QP_SOLVER,
@@ -59,6 +60,7 @@ from mpc_smg.model.geometry import merge_circle_chains
 
 __all__ = [
     "KINDS",
+    "RUNTIMES",
     "BarrierNetController",
     "BarrierNetParams",
     "LiveNetController",
@@ -135,13 +137,19 @@ class Policy:
         self.u_scale = a["u_scale"]
         self.qp = model.qp
         self.stages = model.safety.stage_list()
-        self._h0 = np.empty(self.W0.shape[1])
-        self._h1 = np.empty(self.W1.shape[1])
-        self._y = np.empty(self.W2.shape[1])
+        self._buffers = self.buffers(())
 
-    def outputs(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``u_ref`` (2,) and the penalties ``(p1, p2[, p_slow, p_fast])``."""
-        h0, h1, y = self._h0, self._h1, self._y
+    def buffers(self, lead: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Preallocated layer outputs for inputs of leading shape ``lead`` (``()``: one ``z``)."""
+        return (np.empty((*lead, self.W0.shape[1])), np.empty((*lead, self.W1.shape[1])),
+                np.empty((*lead, self.W2.shape[1])))
+
+    def outputs(self, z: np.ndarray, buffers: tuple[np.ndarray, np.ndarray, np.ndarray] | None
+                = None) -> tuple[np.ndarray, np.ndarray]:
+        """``u_ref`` (..., 2) and the penalties ``(p1, p2[, p_slow, p_fast])`` (..., 4): one
+        ``z`` (the default buffers) or a batch of rows (``buffers`` of :meth:`buffers`): one
+        matrix product per layer either way."""
+        h0, h1, y = self._buffers if buffers is None else buffers
         np.dot(z, self.W0, out=h0)
         h0 += self.b0
         np.maximum(h0, 0.0, out=h0)
@@ -150,8 +158,8 @@ class Policy:
         np.maximum(h1, 0.0, out=h1)
         np.dot(h1, self.W2, out=y)
         y += self.b2
-        return y[:2] * self.u_scale, penalty(y[2:], self.qp.penalty_floor, self.qp.penalty_max,
-                                             np)
+        return y[..., :2] * self.u_scale, penalty(y[..., 2:], self.qp.penalty_floor,
+                                                  self.qp.penalty_max, np)
 
     def stage_qp(self, stage: Stage, u_ref: np.ndarray, p: np.ndarray, terms: StepTerms
                  ) -> StepQp:
@@ -276,16 +284,20 @@ KINDS: dict[str, tuple[type[LiveNetController], type[LiveNetParams]]] = {
 
 
 def make_distilled(kind: str, params: BaseModel | None = None, backend: str | None = None,
-                   model: str | Path | None = None) -> LiveNetController:
+                   model: str | Path | None = None, runtime: str = "reference"
+                   ) -> LiveNetController:
     """A fresh distilled controller for one robot: the registry entry point.
 
     ``params``: a :class:`LiveNetParams` / :class:`BarrierNetParams` (e.g. from ``--params``);
     ``model``: a model file that overrides ``params.model`` (e.g. from ``--model``); ``backend``:
-    see :class:`LiveNetController`.
+    see :class:`LiveNetController`; ``runtime``: ``reference`` (this module, the QP back-end of
+    ``params.qp_solver``) or ``fast`` (:mod:`distill.fast`: compiled kernels, exact QPs).
     """
     if kind not in KINDS:
         raise ParamsError(f"controller: unknown distilled kind {kind!r}; choose "
                           f"{', '.join(KINDS)}")
+    if runtime not in RUNTIMES:
+        raise ParamsError(f"runtime: unknown {runtime!r}; choose {', '.join(RUNTIMES)}")
     ctrl_type, params_type = KINDS[kind]
     if params is not None and not isinstance(params, params_type):
         raise ParamsError(f"{kind}: expected {params_type.__name__} parameters, got "
@@ -293,4 +305,8 @@ def make_distilled(kind: str, params: BaseModel | None = None, backend: str | No
     chosen = params if params is not None else params_type()
     if model is not None:
         chosen = chosen.model_copy(update={"model": str(model)})
+    if runtime == "fast":
+        from distill.fast import FastBarrierNetController, FastLiveNetController
+
+        ctrl_type = FastLiveNetController if kind == "livenet" else FastBarrierNetController
     return ctrl_type(chosen, backend=backend)

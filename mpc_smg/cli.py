@@ -62,9 +62,11 @@ def run_cmd(
     animate: Annotated[bool, typer.Option(help="Also write an animated GIF.")] = False,
     model: Annotated[Path | None, typer.Option(
         help="Model file of a distilled controller (default: the shipped one).")] = None,
+    runtime: Annotated[str | None, typer.Option(
+        help="Runtime of a distilled controller: reference (default) or fast.")] = None,
 ) -> None:
     """Run one closed-loop episode and write a run folder."""
-    from mpc_smg.control.controllers import make_controller, read_params_for
+    from mpc_smg.control.controllers import make_controller, read_params_for, runtime_options
     from mpc_smg.metrics import compute_metrics
     from mpc_smg.reference import desired_paths
     from mpc_smg.reports.plots import animate as write_gif
@@ -75,7 +77,8 @@ def run_cmd(
 
     scen = get_scenario(scenario)
     param_obj = read_params_for(controller, params) if params is not None else None
-    options = {"model": model} if model is not None else {}
+    options: dict[str, Any] = {"model": model} if model is not None else {}
+    options.update(runtime_options(controller, runtime))
     # an expert checks its NLP back-end, a distilled controller its QP solver, before any step
     ctrls = [make_controller(controller, param_obj, backend=backend, **options)
              for _ in range(scen.n_agents)]
@@ -141,9 +144,11 @@ def table_cmd(
     out: Annotated[Path | None, typer.Option(help="Output folder.")] = None,
     model: Annotated[Path | None, typer.Option(
         help="Model file for the distilled controller of its kind (default: shipped).")] = None,
+    runtime: Annotated[str | None, typer.Option(
+        help="Runtime of the distilled controllers: reference (default) or fast.")] = None,
 ) -> None:
     """The paper's Table 1 over seeded perturbed runs (Markdown + JSON + figures)."""
-    from mpc_smg.control.controllers import CONTROLLERS
+    from mpc_smg.control.controllers import CONTROLLERS, runtimes
     from mpc_smg.control.nlp import DEFAULT_BACKEND
     from mpc_smg.reports.episodes import model_for
     from mpc_smg.reports.table import table_markdown, table_rows
@@ -157,6 +162,8 @@ def table_cmd(
         if name not in CONTROLLERS:
             raise SmgError(f"--controllers: unknown controller {name!r}; "
                            f"choose from {', '.join(CONTROLLERS)}")
+    if runtime is not None and not any(runtime in runtimes(name) for name in ctrl_list):
+        raise SmgError(f"--runtime: none of {', '.join(ctrl_list)} runs on {runtime!r}")
     models = model_for(model, ctrl_list)
     target = out or Path("tables") / f"table-{datetime.now():%Y%m%d-%H%M%S}"
     rows = []
@@ -169,7 +176,7 @@ def table_cmd(
 
                 scen_rows, first = table_rows(scen, ctrl_list, runs, seed,
                                               backend or DEFAULT_BACKEND, oracle, progress=tick,
-                                              models=models)
+                                              models=models, runtime=runtime)
                 rows += scen_rows
                 for ctrl, episode in first.items():
                     _episode_figures(folder, f"{scen.name}_{ctrl}", episode)
@@ -194,9 +201,11 @@ def suite_cmd(
     out: Annotated[Path | None, typer.Option(help="Output folder.")] = None,
     model: Annotated[Path | None, typer.Option(
         help="Model file of a distilled controller (default: the shipped one).")] = None,
+    runtime: Annotated[str | None, typer.Option(
+        help="Runtime of a distilled controller: reference (default) or fast.")] = None,
 ) -> None:
     """Run a controller on every configuration of a suite; one row each and a pass count."""
-    from mpc_smg.control.controllers import CONTROLLERS
+    from mpc_smg.control.controllers import CONTROLLERS, runtime_options
     from mpc_smg.control.nlp import DEFAULT_BACKEND
     from mpc_smg.reports.episodes import model_for
     from mpc_smg.reports.suite import suite_markdown, suite_rows
@@ -205,6 +214,7 @@ def suite_cmd(
 
     if controller not in CONTROLLERS:
         raise SmgError(f"--controller: unknown controller {controller!r}")
+    runtime_options(controller, runtime)  # a runtime the controller lacks stops here
     chosen_model = model_for(model, [controller]).get(controller)
     n = len(get_suite(suite))
     target = out or Path("tables") / f"{suite}-{controller}-{datetime.now():%Y%m%d-%H%M%S}"
@@ -214,7 +224,7 @@ def suite_cmd(
             rows = suite_rows(suite, controller, params, backend or DEFAULT_BACKEND, oracle,
                               progress=lambda label: bar.update(task, advance=1,
                                                                 description=label),
-                              model=chosen_model)
+                              model=chosen_model, runtime=runtime)
         text = suite_markdown(suite, controller, rows)
         (folder / "suite.md").write_text(text, encoding="utf-8")
         write_json(folder / "suite.json", {"suite": suite, "controller": controller,

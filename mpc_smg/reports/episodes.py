@@ -9,7 +9,12 @@ from pathlib import Path
 import numpy as np
 from pydantic import BaseModel
 
-from mpc_smg.control.controllers import controller_for_model, make_controller, read_params_for
+from mpc_smg.control.controllers import (
+    controller_for_model,
+    make_controller,
+    read_params_for,
+    runtime_options,
+)
 from mpc_smg.control.nlp import DEFAULT_BACKEND
 from mpc_smg.errors import ParamsError
 from mpc_smg.metrics import EpisodeMetrics, compute_metrics
@@ -33,9 +38,12 @@ class Episode:
 
 
 def run_episode(label: str, scenario: Scenario, controller: str, params: BaseModel | None = None,
-                backend: str = DEFAULT_BACKEND, model: Path | None = None) -> Episode:
-    """One closed-loop episode; ``model``: a distilled controller's model file (None: shipped)."""
-    options = {"model": model} if model is not None else {}
+                backend: str = DEFAULT_BACKEND, model: Path | None = None,
+                runtime: str | None = None) -> Episode:
+    """One closed-loop episode; ``model``: a distilled controller's model file (None: shipped);
+    ``runtime``: the controller's runtime where it has a choice (None: its default)."""
+    options: dict[str, object] = {"model": model} if model is not None else {}
+    options.update(runtime_options(controller, runtime, strict=False))
     ctrls = [make_controller(controller, params, backend=backend, **options)
              for _ in scenario.agents]
     rollout = simulate(scenario, ctrls)

@@ -32,13 +32,13 @@ class SuiteRow:
 
 def suite_rows(suite: str, controller: str, params: Path | None, backend: str,
                with_oracle: bool, progress: Callable[[str], None] | None = None,
-               model: Path | None = None) -> list[SuiteRow]:
+               model: Path | None = None, runtime: str | None = None) -> list[SuiteRow]:
     configs = get_suite(suite)
     lookup = params_for(controller, params, [label for label, _ in configs])
     rows = []
     for label, scenario in configs:
         chosen = lookup(label)
-        m = run_episode(label, scenario, controller, chosen, backend, model).metrics
+        m = run_episode(label, scenario, controller, chosen, backend, model, runtime).metrics
         clear = [a.min_clearance for a in m.per_agent if a.min_clearance is not None]
         t_star = oracle_row(scenario).T_star_s if with_oracle else None
         rows.append(SuiteRow(label, m.outcome, m.makespan, m.delta_v, m.delta_path,

@@ -86,12 +86,13 @@ def oracle_table_row(scenario: str, oracle: OracleResult) -> TableRow:
 def table_rows(scenario: Scenario, controllers: list[str], runs: int, seed: int,
                backend: str, with_oracle: bool,
                progress: Callable[[str], None] | None = None,
-               models: dict[str, Path] | None = None
+               models: dict[str, Path] | None = None, runtime: str | None = None
                ) -> tuple[list[TableRow], dict[str, Episode]]:
     """Rows for one scenario, and each controller's unperturbed episode (for the figures).
 
     ``models``: model files of distilled controllers by name
-    (:func:`mpc_smg.reports.episodes.model_for`)."""
+    (:func:`mpc_smg.reports.episodes.model_for`); ``runtime``: of the controllers that have a
+    choice (:func:`mpc_smg.control.controllers.runtime_options`)."""
     models = models or {}
     oracle = oracle_row(scenario) if with_oracle else None
     rows, first = [], {}
@@ -100,7 +101,7 @@ def table_rows(scenario: Scenario, controllers: list[str], runs: int, seed: int,
         for run in range(runs):
             scen = perturb_starts(scenario, seed, run)
             episodes.append(run_episode(f"run{run}", scen, controller, backend=backend,
-                                        model=models.get(controller)))
+                                        model=models.get(controller), runtime=runtime))
             if progress is not None:
                 progress(controller)
         first[controller] = episodes[0]

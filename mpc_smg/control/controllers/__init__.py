@@ -23,6 +23,8 @@ from mpc_smg.control.controllers.registry import (
     make_controller,
     params_type,
     read_params_for,
+    runtime_options,
+    runtimes,
 )
 
 if TYPE_CHECKING:
@@ -48,6 +50,8 @@ __all__ = [
     "params_type",
     "parse_params",
     "read_params_for",
+    "runtime_options",
+    "runtimes",
     "save_params",
 ]
 

@@ -29,6 +29,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "CONTROLLERS",
+    "DEFAULT_RUNTIME",
     "GROUP",
     "ControllerPlugin",
     "ControllerRegistry",
@@ -37,10 +38,14 @@ __all__ = [
     "make_controller",
     "params_type",
     "read_params_for",
+    "runtime_options",
+    "runtimes",
 ]
 
 GROUP = "mpc_smg.controllers"
 """The entry-point group of controllers."""
+DEFAULT_RUNTIME = "reference"
+"""The runtime of a controller whose plugin offers no choice (no ``runtimes`` attribute)."""
 
 
 class ControllerPlugin(Protocol):
@@ -60,7 +65,9 @@ class ControllerPlugin(Protocol):
     def make(self, params: BaseModel | None = None, backend: str | None = None,
              **options: Any) -> Controller:
         """A fresh controller for one robot. ``backend``: the experts' NLP back-end (``None``:
-        the controller's default); ``options``: the controller's own (e.g. ``model=FILE``)."""
+        the controller's default); ``options``: the controller's own (e.g. ``model=FILE``, or
+        ``runtime=NAME`` for a plugin with ``runtimes``: a tuple of names, its default first,
+        an optional attribute read by :func:`runtimes`)."""
         ...
 
 
@@ -140,6 +147,28 @@ def make_controller(name: str, params: BaseModel | None = None, backend: str | N
     default); ``options`` go to the controller's plugin (e.g. ``model=FILE`` for the distilled
     controllers)."""
     return CONTROLLERS.check(name).make(params, backend=backend, **options)
+
+
+def runtimes(name: str) -> tuple[str, ...]:
+    """The runtimes controller ``name`` runs on, its default first: its plugin's ``runtimes``
+    (e.g. the distilled controllers' ``reference`` and ``fast``), else :data:`DEFAULT_RUNTIME`."""
+    return tuple(getattr(CONTROLLERS.check(name), "runtimes", (DEFAULT_RUNTIME,)))
+
+
+def runtime_options(name: str, runtime: str | None, strict: bool = True) -> dict[str, str]:
+    """The :func:`make_controller` options that run controller ``name`` on ``runtime``: none
+    for ``None`` or a controller without a choice. A runtime the controller lacks is a
+    :class:`~mpc_smg.errors.ParamsError` when ``strict``, else left to its default (a table
+    of experts and distilled controllers with ``--runtime fast``)."""
+    if runtime is None:
+        return {}
+    available = runtimes(name)
+    if runtime not in available:
+        if strict:
+            raise ParamsError(f"--runtime: {name} runs on {', '.join(available)}, not "
+                              f"{runtime!r}")
+        return {}
+    return {"runtime": runtime} if len(available) > 1 else {}
 
 
 def controller_for_model(path: Path, prefer: Iterable[str] = ()) -> str | None:

@@ -1,0 +1,239 @@
+r"""The braking invariant, compiled: a mirror of :mod:`mpc_smg.control.safety.invariant`.
+
+The invariant is the one safety statement of the toolbox and is still changing, so its compiled
+form is kept apart from every other kernel, in this module only, function by function:
+
+===============================  ===============================================================
+here                             mirrors
+===============================  ===============================================================
+:func:`ray_free_distance`        :func:`mpc_smg.model.geometry.ray_free_distance` (the exact ray
+                                 cast, with the extra discs)
+:func:`free_distance_ahead`      :func:`mpc_smg.control.safety.invariant.free_distance_ahead`
+:func:`control_bounds`           :func:`mpc_smg.control.safety.invariant.control_bounds`
+:func:`braking_paths_clear`      :func:`mpc_smg.control.safety.invariant.braking_paths_clear`
+:func:`holds_after`              :meth:`mpc_smg.control.safety.BrakingInvariant.holds_after`
+:func:`bounds`                   :meth:`mpc_smg.control.safety.BrakingInvariant.bounds`
+===============================  ===============================================================
+
+The braking distances and the speed cap are not mirrored: they are the reference functions of
+:mod:`mpc_smg.model.dynamics`, compiled as they are. ``tests/test_distill_fast_invariant.py``
+checks every mirror against its reference over random states, so a change of the reference
+fails there, loudly, until it is ported here.
+
+Constants (the hard margin, the tolerances, the invariant's spec) come in through the parameter
+vector of :mod:`distill.fast.layout`, built from the reference modules at set-up, never baked
+into the compiled code (numba's disk cache would keep a stale copy).
+
+Obstacle arrays: ``cap`` rows ``(sx, sy, gx, gy, len2, length, r, ex, ey)``
+(:attr:`mpc_smg.model.geometry.Capsules.segments` plus the end point);
+``others`` rows ``(x, y, theta, v, r)``; ``skip`` flags rows left out of clause 4 (``led``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from distill.fast import layout as L
+from mpc_smg.model import dynamics
+
+__all__ = [
+    "bounds",
+    "braking_paths_clear",
+    "control_bounds",
+    "free_distance_ahead",
+    "holds_after",
+    "ray_free_distance",
+]
+
+jit = numba.njit(cache=True, nogil=True)
+
+braking_distance = jit(dynamics.braking_distance)
+braking_distance_min = jit(dynamics.braking_distance_min)
+braking_speed_cap = jit(dynamics.braking_speed_cap)
+
+
+@jit
+def _segment_parameter(px: float, py: float, sx: float, sy: float, gx: float, gy: float,
+                       len2: float) -> float:
+    """:func:`mpc_smg.model.geometry.segment_parameter` with ``FLOAT_OPS``."""
+    return min(max(((px - sx) * gx + (py - sy) * gy) / max(len2, 1e-300), 0.0), 1.0)
+
+
+@jit
+def _ray_disc(ox: float, oy: float, hx: float, hy: float, cx: float, cy: float, r: float
+              ) -> float:
+    """One disc of :func:`mpc_smg.model.geometry._ray_discs`."""
+    wx, wy = cx - ox, cy - oy
+    along = wx * hx + wy * hy
+    gap = r * r - (wx * wx + wy * wy - along * along)
+    t = along - math.sqrt(max(gap, 0.0))
+    if gap >= 0.0 and t >= 0.0:
+        return t
+    return math.inf
+
+
+@jit
+def _ray_sides(ox: float, oy: float, hx: float, hy: float, sx: float, sy: float, ux: float,
+               uy: float, length: float, grown: float) -> float:
+    """:func:`mpc_smg.model.geometry._ray_sides`."""
+    cross_hu = hx * uy - hy * ux
+    if abs(cross_hu) < 1e-12:
+        return math.inf
+    nx, ny = -uy, ux
+    best = math.inf
+    for sign in (1.0, -1.0):
+        k = sign * grown
+        wx, wy = sx + k * nx - ox, sy + k * ny - oy
+        t = (wx * uy - wy * ux) / cross_hu
+        lam = (wx * hy - wy * hx) / cross_hu
+        if t >= 0.0 and 0.0 <= lam <= length:
+            best = min(best, t)
+    return best
+
+
+@jit
+def ray_free_distance(ox: float, oy: float, hx: float, hy: float, radius: float,
+                      cap: np.ndarray, discs: np.ndarray, n_discs: int) -> float:
+    """:func:`mpc_smg.model.geometry.ray_free_distance` (``discs[:n_discs]``: rows x, y, r)."""
+    n_caps = cap.shape[0]
+    if n_caps + n_discs == 0:
+        return math.inf
+    for k in range(n_caps):
+        sx, sy, gx, gy, len2 = cap[k, 0], cap[k, 1], cap[k, 2], cap[k, 3], cap[k, 4]
+        t = _segment_parameter(ox, oy, sx, sy, gx, gy, len2)
+        cx, cy = sx + t * gx, sy + t * gy
+        if math.sqrt((ox - cx) * (ox - cx) + (oy - cy) * (oy - cy)) - cap[k, 6] <= radius:
+            return 0.0
+    for k in range(n_discs):
+        x, y = discs[k, 0], discs[k, 1]
+        t = _segment_parameter(ox, oy, x, y, 0.0, 0.0, 0.0)
+        cx, cy = x + t * 0.0, y + t * 0.0
+        if math.sqrt((ox - cx) * (ox - cx) + (oy - cy) * (oy - cy)) - discs[k, 2] <= radius:
+            return 0.0
+    best = math.inf
+    for k in range(n_caps):
+        grown = cap[k, 6] + radius
+        best = min(best, _ray_disc(ox, oy, hx, hy, cap[k, 0], cap[k, 1], grown))
+        best = min(best, _ray_disc(ox, oy, hx, hy, cap[k, 7], cap[k, 8], grown))
+        length = cap[k, 5]
+        if length > 0.0:
+            best = min(best, _ray_sides(ox, oy, hx, hy, cap[k, 0], cap[k, 1], cap[k, 2] / length,
+                                        cap[k, 3] / length, length, grown))
+    for k in range(n_discs):
+        best = min(best, _ray_disc(ox, oy, hx, hy, discs[k, 0], discs[k, 1],
+                                   discs[k, 2] + radius))
+    return best
+
+
+@jit
+def free_distance_ahead(px: float, py: float, theta: float, cap: np.ndarray,
+                        others: np.ndarray, n_others: int, prm: np.ndarray,
+                        discs: np.ndarray) -> float:
+    """:func:`mpc_smg.control.safety.invariant.free_distance_ahead` for the robot of ``prm``
+    (its reach, stopped speed, leader cosine, ``dt``, ``a_max``); ``discs``: scratch rows."""
+    c, s = math.cos(theta), math.sin(theta)
+    stopped = prm[L.STOPPED] + prm[L.SPEED_TOL]
+    n = 0
+    for j in range(n_others):
+        x, y, th, v, r = others[j, 0], others[j, 1], others[j, 2], others[j, 3], others[j, 4]
+        if v <= stopped:
+            discs[n, 0], discs[n, 1], discs[n, 2] = x, y, r
+            n += 1
+        elif ((x - px) * c + (y - py) * s > 0.0
+              and c * math.cos(th) + s * math.sin(th) >= prm[L.FOLLOW_COS]):
+            ahead = braking_distance_min(v, prm[L.DT], prm[L.A_MAX])
+            discs[n, 0] = x + ahead * math.cos(th)
+            discs[n, 1] = y + ahead * math.sin(th)
+            discs[n, 2] = r
+            n += 1
+    return ray_free_distance(px, py, c, s, prm[L.REACH], cap, discs, n)
+
+
+@jit
+def control_bounds(v: float, free: float, prm: np.ndarray, box: np.ndarray) -> None:
+    """:func:`mpc_smg.control.safety.invariant.control_bounds` into ``box``
+    ``(lb_omega, lb_a, ub_omega, ub_a)``."""
+    dt, a_max = prm[L.DT], prm[L.A_MAX]
+    v = max(v, 0.0)
+    a_lo = max(-a_max, -v / dt)
+    v_next = min(prm[L.V_MAX], braking_speed_cap(free, v, dt, a_max))
+    a_hi = max(min(a_max, (v_next - v) / dt), a_lo)
+    box[0], box[1], box[2], box[3] = -prm[L.OMEGA_MAX], a_lo, prm[L.OMEGA_MAX], a_hi
+
+
+@jit
+def bounds(state: np.ndarray, others: np.ndarray, n_others: int, free: float,
+           cap: np.ndarray, prm: np.ndarray, discs: np.ndarray, box: np.ndarray) -> None:
+    """:meth:`mpc_smg.control.safety.BrakingInvariant.bounds` into ``box``."""
+    free = min(free, free_distance_ahead(state[0], state[1], state[2], cap, others, n_others,
+                                         prm, discs))
+    control_bounds(state[3], free, prm, box)
+
+
+@jit
+def braking_paths_clear(px: float, py: float, th: float, v: float, u0: float, u1: float,
+                        others: np.ndarray, n_others: int, skip: np.ndarray,
+                        prm: np.ndarray) -> bool:
+    """:func:`mpc_smg.control.safety.invariant.braking_paths_clear` (rows with ``skip`` left
+    out)."""
+    dt, a_max, v_max = prm[L.DT], prm[L.A_MAX], prm[L.V_MAX]
+    radius = prm[L.REACH]
+    stopped = prm[L.STOPPED] + prm[L.SPEED_TOL]
+    c, s = math.cos(th), math.sin(th)
+    c_next, s_next = math.cos(th + u0 * dt), math.sin(th + u0 * dt)
+    v_next = min(max(v + u1 * dt, 0.0), v_max)
+    step, turn = a_max * dt, prm[L.OMEGA_MAX] * dt
+    for j in range(n_others):
+        if skip[j]:
+            continue
+        x, y, th_j, v_j, r_j = others[j, 0], others[j, 1], others[j, 2], others[j, 3], others[j, 4]
+        if v_j <= stopped or (x - px) * c + (y - py) * s <= 0.0:
+            continue
+        reach = radius + r_j
+        v_j_top = min(v_j + step, v_max)
+        travel = (max(v, 0.0) * dt + braking_distance(v_next, dt, a_max)
+                  + max(v_j, 0.0) * dt + braking_distance(v_j_top, dt, a_max))
+        if math.hypot(x - px, y - py) >= reach + travel:
+            continue
+        jc0, js0 = math.cos(th_j), math.sin(th_j)
+        for which in range(3):
+            vj_next = max(v_j - step, 0.0) if which == 0 else (v_j if which == 1 else v_j_top)
+            for w in (-1.0, 0.0, 1.0):
+                jc_next, js_next = math.cos(th_j + w * turn), math.sin(th_j + w * turn)
+                ex, ey, ec, es, ev = px, py, c, s, max(v, 0.0)
+                jx, jy, jc, js, jv = x, y, jc0, js0, max(v_j, 0.0)
+                k = 0
+                while True:
+                    dx, dy = jx - ex, jy - ey
+                    wx, wy = jv * jc - ev * ec, jv * js - ev * es
+                    w2 = wx * wx + wy * wy
+                    t = min(max(-(dx * wx + dy * wy) / w2, 0.0), dt) if w2 > 0.0 else 0.0
+                    if (dx + wx * t) ** 2 + (dy + wy * t) ** 2 < reach * reach:
+                        return False
+                    if k > 0 and ev <= 0.0 and jv <= 0.0:
+                        break
+                    ex, ey = ex + ev * ec * dt, ey + ev * es * dt
+                    jx, jy = jx + jv * jc * dt, jy + jv * js * dt
+                    if k == 0:
+                        ec, es, ev, jc, js, jv = c_next, s_next, v_next, jc_next, js_next, vj_next
+                    else:
+                        ev, jv = max(ev - step, 0.0), max(jv - step, 0.0)
+                    k += 1
+    return True
+
+
+@jit
+def holds_after(state: np.ndarray, u0: float, u1: float, others: np.ndarray, n_others: int,
+                skip: np.ndarray, cap: np.ndarray, prm: np.ndarray, discs: np.ndarray) -> bool:
+    """:meth:`mpc_smg.control.safety.BrakingInvariant.holds_after` (``skip``: its ``led``)."""
+    dt, a_max = prm[L.DT], prm[L.A_MAX]
+    px, py, theta, v = state[0], state[1], state[2], state[3]
+    v_next = min(max(v + u1 * dt, 0.0), prm[L.V_MAX])
+    ax = px + v * math.cos(theta) * dt
+    ay = py + v * math.sin(theta) * dt
+    free = free_distance_ahead(ax, ay, theta + u0 * dt, cap, others, n_others, prm, discs)
+    return (braking_distance(v_next, dt, a_max) <= free + prm[L.LENGTH_TOL]
+            and braking_paths_clear(px, py, theta, v, u0, u1, others, n_others, skip, prm))

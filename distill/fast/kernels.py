@@ -1,0 +1,414 @@
+r"""The compiled kernels of the fast path: features and QP terms, and the shield with its exact
+QP. Each function here mirrors one reference function, named in its docstring; the braking
+invariant's mirrors live apart, in :mod:`distill.fast.invariant`.
+
+===============================  ===============================================================
+here                             mirrors
+===============================  ===============================================================
+:func:`decide_order`             :func:`mpc_smg.model.liveness.decide_order`
+:func:`barrier_row`              one row of :func:`mpc_smg.model.barriers.obstacle_barrier_terms`
+:func:`robot_features`           :meth:`distill.features.FeatureExtractor.__call__` (with the
+                                 path projection of :meth:`mpc_smg.model.paths.Polyline.project`
+                                 and the liveness terms of
+                                 :func:`mpc_smg.model.liveness.liveness_terms`)
+:func:`stage_qp`                 :meth:`distill.runtime.Policy.stage_qp` (the rows of
+                                 :mod:`mpc_smg.control.safety.rows`, the stages of
+                                 :mod:`mpc_smg.control.safety.shield`,
+                                 :func:`mpc_smg.control.safety.step_qp`)
+:func:`solve_exact`              :func:`mpc_smg.control.safety.solve_exact`
+:func:`robot_shield`             :meth:`distill.runtime.Policy.shield` with the exact solver
+                                 (:func:`mpc_smg.control.safety.first_safe`)
+===============================  ===============================================================
+
+The goal cap is the reference :func:`distill.features.free_distance_to_goal`, compiled as it is.
+``tests/test_distill_fast_kernels.py`` checks the mirrors against the reference over random
+inputs and ``tests/test_distill_fast.py`` over every step of four scenes.
+
+Buffers (preallocated by the caller, :mod:`distill.fast.runtime`): ``ob`` rows
+``(b, lf, lf2, lglf_omega, lglf_a)`` (capsules, then robots); ``lv`` rows ``(b, lg_a, delta)``
+(the liveness terms; ``lf`` and ``lg_omega`` are 0 by construction); ``box`` ``(lb_omega, lb_a,
+ub_omega, ub_a)``; ``roles``: per row of ``others``, 1 goes first, 0 yields, -1 no conflict.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from distill import features as reference_features
+from distill.fast import invariant
+from distill.fast import layout as L
+
+__all__ = ["BOX_MODES", "LIVENESS_MODES", "decide_order", "robot_features", "robot_shield",
+           "solve_exact", "stage_qp"]
+
+jit = numba.njit(cache=True, nogil=True)
+
+free_distance_to_goal = jit(reference_features.free_distance_to_goal)
+
+LIVENESS_MODES = {"all": 0, "saturated": 1, "yielding": 2, "none": 3}
+""":attr:`mpc_smg.control.safety.Stage.liveness` as the kernels code it."""
+BOX_MODES = {"full": 0, "turn_held": 1, "slowest": 2}
+""":attr:`mpc_smg.control.safety.Stage.box` as the kernels code it."""
+ROWS_PER_STAGE_EXTRA = 4
+"""The box rows :func:`solve_exact` appends to a stage's rows."""
+
+
+@jit
+def _lex_le(a: np.ndarray, b: np.ndarray) -> bool:
+    """Python's ``tuple(a) <= tuple(b)``."""
+    for k in range(a.shape[0]):
+        if a[k] != b[k]:
+            return a[k] < b[k]
+    return True
+
+
+@jit
+def _geometry(a: np.ndarray, b: np.ndarray, parallel_tol: float
+              ) -> tuple[bool, float, float]:
+    """:func:`mpc_smg.model.liveness._geometry`: (conflict, d_a, d_b)."""
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    dist = math.hypot(dx, dy)
+    if dist <= 0.0:
+        return False, 0.0, 0.0
+    ex, ey = dx / dist, dy / dist
+    crit_ax, crit_ay = a[0] + a[4] * ex, a[1] + a[4] * ey
+    crit_bx, crit_by = b[0] - b[4] * ex, b[1] - b[4] * ey
+    hax, hay = math.cos(a[2]), math.sin(a[2])
+    hbx, hby = math.cos(b[2]), math.sin(b[2])
+    det = hbx * hay - hby * hax
+    if abs(det) < parallel_tol:
+        return False, 0.0, 0.0
+    rhs_x, rhs_y = crit_bx - crit_ax, crit_by - crit_ay
+    s = (rhs_y * hbx - rhs_x * hby) / det
+    u = (hax * rhs_y - hay * rhs_x) / det
+    if s <= 0.0 or u <= 0.0:
+        return False, 0.0, 0.0
+    return True, s, u
+
+
+@jit
+def decide_order(ego: np.ndarray, other: np.ndarray, v_floor: float, parallel_tol: float,
+                 tie_tol: float) -> tuple[bool, float, float, float, bool]:
+    """:func:`mpc_smg.model.liveness.decide_order`: (conflict, d_ego, t_ego, t_other,
+    ego_first)."""
+    ego_is_a = _lex_le(ego, other)
+    a, b = (ego, other) if ego_is_a else (other, ego)
+    found, d_a, d_b = _geometry(a, b, parallel_tol)
+    if not found:
+        return False, 0.0, 0.0, 0.0, False
+    t_a = d_a / max(a[3], v_floor)
+    t_b = d_b / max(b[3], v_floor)
+    if abs(t_a - t_b) <= tie_tol:
+        a_first = a[1] > b[1] or (a[1] == b[1] and a[0] > b[0])
+    else:
+        a_first = t_a < t_b
+    if ego_is_a:
+        return True, d_a, t_a, t_b, a_first
+    return True, d_b, t_b, t_a, not a_first
+
+
+@jit
+def barrier_row(state: np.ndarray, cx: float, cy: float, wx: float, wy: float, r: float,
+                tx: float, ty: float, out: np.ndarray) -> None:
+    """One row of :func:`mpc_smg.model.barriers.obstacle_barrier_terms` (its ``_terms``)."""
+    px, py, theta, v = state[0], state[1], state[2], state[3]
+    hx, hy = math.cos(theta), math.sin(theta)
+    dx, dy = px - cx, py - cy
+    rx, ry = v * hx - wx, v * hy - wy
+    along = tx * rx + ty * ry
+    out[0] = dx * dx + dy * dy - r * r
+    out[1] = 2.0 * (dx * rx + dy * ry)
+    out[2] = 2.0 * (rx * rx + ry * ry) - 2.0 * along * along
+    out[3] = 2.0 * v * (dy * hx - dx * hy)
+    out[4] = 2.0 * (dx * hx + dy * hy)
+
+
+@jit
+def _path_points(s: float, path: np.ndarray, cum: np.ndarray, length: float
+                 ) -> tuple[float, float]:
+    """:meth:`mpc_smg.model.paths.Polyline.points` at one arc length."""
+    s = min(max(s, 0.0), length)
+    return np.interp(s, cum, path[:, 0]), np.interp(s, cum, path[:, 1])
+
+
+@jit
+def _project(px: float, py: float, s_min: float, path: np.ndarray, seg: np.ndarray,
+             seg_len: np.ndarray, cum: np.ndarray, length: float) -> float:
+    """:meth:`mpc_smg.model.paths.Polyline.project` (the arc length only)."""
+    best_s, best_d = 0.0, math.inf
+    for k in range(seg.shape[0]):
+        t = min(max(((px - path[k, 0]) * seg[k, 0] + (py - path[k, 1]) * seg[k, 1])
+                    / max(seg_len[k] ** 2, 1e-300), 0.0), 1.0)
+        s = max(cum[k] + t * seg_len[k], s_min)
+        qx, qy = _path_points(s, path, cum, length)
+        d = math.sqrt((qx - px) ** 2 + (qy - py) ** 2)
+        if d < best_d:
+            best_s, best_d = s, d
+    return best_s
+
+
+@jit
+def robot_features(state: np.ndarray, others: np.ndarray, n_others: int, u_prev: np.ndarray,
+                   goal: np.ndarray, path: np.ndarray, seg: np.ndarray, seg_len: np.ndarray,
+                   cum: np.ndarray, length: float, look: np.ndarray, cap: np.ndarray,
+                   prm: np.ndarray, mem: np.ndarray, roles: np.ndarray, z: np.ndarray,
+                   ob: np.ndarray, lv: np.ndarray, box: np.ndarray, discs: np.ndarray,
+                   ego: np.ndarray) -> tuple[int, int, int]:
+    """:meth:`distill.features.FeatureExtractor.__call__`: ``z``, the obstacle rows ``ob``
+    (returns their counts: capsules, robots), the liveness rows ``lv`` (returns their count) and
+    the box; ``mem[0]`` is the path progress, ``roles`` the kept liveness roles."""
+    px, py, theta, v = state[0], state[1], state[2], state[3]
+    radius = prm[L.RADIUS]
+    c, s = math.cos(theta), math.sin(theta)
+    z[:] = 0.0
+    z[0], z[1], z[2] = v, u_prev[0], u_prev[1]
+    gx, gy = goal[0] - px, goal[1] - py
+    z[3], z[4] = c * gx + s * gy, -s * gx + c * gy
+    s_now = _project(px, py, max(0.0, mem[0] - 0.05), path, seg, seg_len, cum, length)
+    mem[0] = max(mem[0], s_now)
+    z[5] = max(length - s_now, 0.0)
+    o = 6
+    for k in range(look.shape[0]):
+        qx, qy = _path_points(s_now + look[k], path, cum, length)
+        dx, dy = qx - px, qy - py
+        z[o], z[o + 1] = dx * c + dy * s, dx * -s + dy * c
+        o += 2
+    # capsules: the K nearest by surface distance (ties in map order)
+    n_map = cap.shape[0]
+    n_spec_caps = int(prm[L.N_CAPSULES])
+    n_caps = min(n_spec_caps, n_map)
+    dist = np.empty(n_map)
+    tpar = np.empty(n_map)
+    for k in range(n_map):
+        t = min(max(((px - cap[k, 0]) * cap[k, 2] + (py - cap[k, 1]) * cap[k, 3])
+                    / max(cap[k, 4], 1e-300), 0.0), 1.0)
+        tpar[k] = t
+        rx, ry = cap[k, 0] + t * cap[k, 2] - px, cap[k, 1] + t * cap[k, 3] - py
+        dist[k] = math.hypot(rx, ry) - cap[k, 6]
+    order = np.argsort(dist, kind="mergesort")
+    for slot in range(n_caps):
+        k = order[slot]
+        t = tpar[k]
+        cx, cy = cap[k, 0] + t * cap[k, 2], cap[k, 1] + t * cap[k, 3]
+        rx, ry = cx - px, cy - py
+        z[o + 4 * slot] = rx * c + ry * s
+        z[o + 4 * slot + 1] = rx * -s + ry * c
+        z[o + 4 * slot + 2] = dist[k] - radius
+        z[o + 4 * slot + 3] = 1.0
+        length_k = cap[k, 5]
+        inside = length_k > 0.0 and 0.0 < t < 1.0
+        tx = cap[k, 2] / length_k if inside else 0.0
+        ty = cap[k, 3] / length_k if inside else 0.0
+        barrier_row(state, cx, cy, 0.0, 0.0, radius + cap[k, 6], tx, ty, ob[slot])
+    o += 4 * n_spec_caps
+    # robots: the M nearest by centre distance (ties in observation order)
+    d_rob = np.empty(n_others)
+    for j in range(n_others):
+        dx, dy = others[j, 0] - px, others[j, 1] - py
+        d_rob[j] = math.sqrt(dx * dx + dy * dy)
+    n_rob = min(int(prm[L.N_ROBOTS]), n_others)
+    rank = np.argsort(d_rob, kind="mergesort")
+    ego[0], ego[1], ego[2], ego[3], ego[4] = px, py, theta, v, radius
+    seen = np.zeros(n_others, dtype=np.bool_)
+    n_live = 0
+    for slot in range(n_rob):
+        j = rank[slot]
+        row = others[j]
+        x, y, th, vj, rj = row[0], row[1], row[2], row[3], row[4]
+        base = o + 12 * slot
+        dx, dy = x - px, y - py
+        dth = th - theta
+        z[base], z[base + 1] = dx * c + dy * s, dx * -s + dy * c
+        z[base + 2], z[base + 3] = math.cos(dth), math.sin(dth)
+        z[base + 4], z[base + 5], z[base + 6] = vj, rj, d_rob[j] - rj - radius
+        z[base + 11] = 1.0
+        barrier_row(state, x, y, vj * math.cos(th), vj * math.sin(th), radius + rj, 0.0, 0.0,
+                    ob[n_caps + slot])
+        found, d_ego, t_ego, t_other, first = decide_order(
+            ego, row, prm[L.V_FLOOR], prm[L.PARALLEL_TOL], prm[L.TIE_TOL])
+        if not found:
+            continue
+        seen[j] = True
+        if roles[j] < 0:
+            roles[j] = 1 if first else 0
+        delta = 1.0 if roles[j] == 1 else -1.0
+        vv = max(v, prm[L.V_FLOOR])
+        lv[n_live, 0] = delta * (t_other - t_ego)
+        lv[n_live, 1] = delta * d_ego / vv ** 2
+        lv[n_live, 2] = delta
+        n_live += 1
+        z[base + 7], z[base + 8] = 1.0, delta
+        z[base + 9], z[base + 10] = min(t_ego, prm[L.TIME_CAP]), min(t_other, prm[L.TIME_CAP])
+    for j in range(n_others):
+        if not seen[j]:
+            roles[j] = -1
+    invariant.bounds(state, others, n_others,
+                     free_distance_to_goal(state, goal, prm[L.GOAL_REACH]), cap, prm, discs, box)
+    return n_caps, n_rob, n_live
+
+
+@jit
+def stage_qp(live_mode: int, box_mode: int, u_ref: np.ndarray, p: np.ndarray,
+             ob: np.ndarray, n_ob: int, lv: np.ndarray, n_live: int, box: np.ndarray,
+             prm: np.ndarray, G: np.ndarray, h: np.ndarray, sbox: np.ndarray,
+             u: np.ndarray) -> int:
+    """:meth:`distill.runtime.Policy.stage_qp`: the stage's rows into ``G, h`` (returns their
+    count), its box into ``sbox``, the clipped ``u_ref`` into ``u``."""
+    lb0, lb1, ub0, ub1 = box[0], box[1], box[2], box[3]
+    if box_mode == 1:
+        lb0, ub0 = lb0 * 0.0, ub0 * 0.0
+    elif box_mode == 2:
+        ub1 = lb1
+    sbox[0], sbox[1], sbox[2], sbox[3] = lb0, lb1, ub0, ub1
+    p1, p2 = p[0], p[1]
+    for i in range(n_ob):
+        G[i, 0], G[i, 1] = -ob[i, 3], -ob[i, 4]
+        h[i] = ob[i, 2] + (p1 + p2) * ob[i, 1] + p1 * p2 * ob[i, 0]
+    m = n_ob
+    if prm[L.LIVENESS] > 0.0 and live_mode != 3:
+        margin = prm[L.MARGIN]
+        for j in range(n_live):
+            delta = lv[j, 2]
+            if live_mode == 2 and not delta < 0.0:
+                continue
+            yielding = (1.0 - delta) * 0.5
+            pd = p[3] * (1.0 - yielding) + p[2] * yielding
+            g0, g1 = -0.0, -lv[j, 1]
+            hj = 0.0 + pd * (lv[j, 0] - margin * yielding)
+            if live_mode != 0:  # saturate_rows
+                a0, a1, b0, b1 = g0 * lb0, g1 * lb1, g0 * ub0, g1 * ub1
+                lowest = (a0 + b0 - abs(a0 - b0)) * 0.5 + (a1 + b1 - abs(a1 - b1)) * 0.5
+                hj = (hj + lowest + abs(hj - lowest)) * 0.5
+            G[m, 0], G[m, 1], h[m] = g0, g1, hj
+            m += 1
+    u0, u1 = u_ref[0], u_ref[1]
+    u0 = u0 if math.isfinite(u0) else 0.0
+    u1 = u1 if math.isfinite(u1) else 0.0
+    u[0] = min(max(u0, lb0), ub0)
+    u[1] = min(max(u1, lb1), ub1)
+    return m
+
+
+@jit
+def solve_exact(u: np.ndarray, G: np.ndarray, h: np.ndarray, m: int, sbox: np.ndarray,
+                tol: float, A: np.ndarray, r: np.ndarray, out: np.ndarray) -> bool:
+    """:func:`mpc_smg.control.safety.solve_exact` (``A, r``: scratch of ``m + 4`` rows); the
+    optimum into ``out``, False if the QP is infeasible."""
+    n = m + 4
+    for k in range(m):
+        A[k, 0], A[k, 1], r[k] = G[k, 0], G[k, 1], h[k]
+    A[m, 0], A[m, 1], r[m] = 1.0, 0.0, sbox[2]
+    A[m + 1, 0], A[m + 1, 1], r[m + 1] = 0.0, 1.0, sbox[3]
+    A[m + 2, 0], A[m + 2, 1], r[m + 2] = -1.0, 0.0, -sbox[0]
+    A[m + 3, 0], A[m + 3, 1], r[m + 3] = 0.0, -1.0, -sbox[1]
+    big = 0.0
+    for k in range(n):
+        if not (math.isfinite(A[k, 0]) and math.isfinite(A[k, 1]) and math.isfinite(r[k])):
+            return False
+        big = max(big, abs(r[k]))
+    scale = tol * (1.0 + big)
+    ux, uy = u[0], u[1]
+    any_violated = False
+    for k in range(n):
+        if A[k, 0] * ux + A[k, 1] * uy - r[k] > scale:
+            any_violated = True
+            break
+    if not any_violated:
+        out[0], out[1] = ux, uy
+        return True
+    for k in range(n):
+        g0, g1 = A[k, 0], A[k, 1]
+        if not g0 * ux + g1 * uy - r[k] > scale:
+            continue
+        gg = g0 * g0 + g1 * g1
+        if gg <= 1e-300:
+            continue
+        step = (g0 * ux + g1 * uy - r[k]) / gg
+        x, y = ux - step * g0, uy - step * g1
+        if _feasible(A, r, n, x, y, scale):
+            out[0], out[1] = x, y
+            return True
+    best = math.inf
+    for i in range(n):
+        ni = math.hypot(A[i, 0], A[i, 1])
+        for j in range(i + 1, n):
+            det = A[i, 0] * A[j, 1] - A[i, 1] * A[j, 0]
+            if not abs(det) > 1e-12 * ni * math.hypot(A[j, 0], A[j, 1]):
+                continue
+            x = (r[i] * A[j, 1] - r[j] * A[i, 1]) / det
+            y = (A[i, 0] * r[j] - A[j, 0] * r[i]) / det
+            if not _feasible(A, r, n, x, y, scale):
+                continue
+            d = (x - ux) ** 2 + (y - uy) ** 2
+            if d < best:
+                best = d
+                out[0], out[1] = x, y
+    return best < math.inf
+
+
+@jit
+def _feasible(A: np.ndarray, r: np.ndarray, n: int, x: float, y: float, scale: float) -> bool:
+    for k in range(n):  # noqa: SIM110 (numba compiles no generator inside all())
+        if A[k, 0] * x + A[k, 1] * y - r[k] > scale:
+            return False
+    return True
+
+
+@jit
+def _same_qp(G: np.ndarray, h: np.ndarray, m: int, sbox: np.ndarray, G2: np.ndarray,
+             h2: np.ndarray, m2: int, sbox2: np.ndarray) -> bool:
+    """:func:`distill.runtime._same`."""
+    if m != m2:
+        return False
+    for k in range(4):
+        if sbox[k] != sbox2[k]:
+            return False
+    for k in range(m):  # noqa: SIM110 (numba compiles no generator inside all())
+        if h[k] != h2[k] or G[k, 0] != G2[k, 0] or G[k, 1] != G2[k, 1]:
+            return False
+    return True
+
+
+@jit
+def robot_shield(state: np.ndarray, others: np.ndarray, n_others: int, roles: np.ndarray,
+                 u_ref: np.ndarray, p: np.ndarray, ob: np.ndarray, n_ob: int, lv: np.ndarray,
+                 n_live: int, box: np.ndarray, stages: np.ndarray, cap: np.ndarray,
+                 prm: np.ndarray, discs: np.ndarray, G: np.ndarray, h: np.ndarray,
+                 rows: np.ndarray, sboxes: np.ndarray, A: np.ndarray, r: np.ndarray,
+                 uc: np.ndarray, out: np.ndarray) -> tuple[int, int]:
+    """:meth:`distill.runtime.Policy.shield` with the exact solver and the invariant's check
+    face as ``accept``: the control into ``out``; returns (the stage that gave it, -1 for
+    braking; the QPs solved). ``stages`` rows: (liveness mode, box mode); ``G, h, rows,
+    sboxes``: one slot per stage (the QPs tried, for the identical-QP skip).
+
+    The rows of the robots this one goes first before (``roles`` 1) are left out of the
+    invariant's clause 4, by a model with liveness rows only (as the reference's ``led``)."""
+    skip = np.zeros(n_others, dtype=np.bool_)
+    if prm[L.LIVENESS] > 0.0:
+        for j in range(n_others):
+            skip[j] = roles[j] == 1
+    solves = 0
+    for k in range(stages.shape[0]):
+        m = stage_qp(stages[k, 0], stages[k, 1], u_ref, p, ob, n_ob, lv, n_live, box, prm,
+                     G[solves], h[solves], sboxes[solves], uc)
+        repeat = False
+        for i in range(solves):
+            if _same_qp(G[solves], h[solves], m, sboxes[solves], G[i], h[i], rows[i],
+                        sboxes[i]):
+                repeat = True
+                break
+        if repeat:
+            continue
+        rows[solves] = m
+        solves += 1
+        if not solve_exact(uc, G[solves - 1], h[solves - 1], m, sboxes[solves - 1],
+                           prm[L.FEAS_TOL], A, r, out):
+            continue
+        if invariant.holds_after(state, out[0], out[1], others, n_others, skip, cap, prm,
+                                 discs):
+            return k, solves
+    out[0], out[1] = 0.0, box[1]
+    return -1, solves

@@ -1,0 +1,129 @@
+"""The fast runtime of LiveNet and BarrierNet: the reference controller's model and forward pass,
+with the features and the shield in compiled kernels (:mod:`distill.fast.kernels`).
+
+Per step and robot: one compiled call for ``z``, the QP terms and the box
+(:func:`~distill.fast.kernels.robot_features`); the reference forward pass
+(:meth:`distill.runtime.Policy.outputs`, numpy, one BLAS thread); one compiled call for the
+shield's stages, their exact QPs and the invariant's check face
+(:func:`~distill.fast.kernels.robot_shield`). The QPs are solved exactly (the reference path's
+``exact`` solver); PIQP and Clarabel agree with it to 1e-6 (docs/safety.md).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from distill.fast import layout
+from distill.fast.kernels import BOX_MODES, LIVENESS_MODES, robot_features, robot_shield
+from distill.features import FeatureSpec
+from distill.runtime import BarrierNetController, LiveNetController, Policy
+from mpc_smg.control.controllers.base import Fallback, Observation, RobotSetup, StepInfo
+
+__all__ = ["FastBarrierNetController", "FastLiveNetController", "RobotBuffers", "one_blas_thread",
+           "stage_table"]
+
+BRAKE_STATUS = "no stage kept the braking invariant"
+"""The status of a step that brakes (:func:`mpc_smg.control.safety.first_safe`'s)."""
+
+_BLAS_LIMITED = False
+
+
+def one_blas_thread() -> None:
+    """Limit BLAS to one thread in this process, once: the products are small (one robot, or a
+    few hundred rows), where a second thread costs more than it saves on a shared machine."""
+    global _BLAS_LIMITED
+    if not _BLAS_LIMITED:
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(limits=1, user_api="blas")
+        _BLAS_LIMITED = True
+
+
+def stage_table(policy: Policy) -> np.ndarray:
+    """The model's shield stages as the kernel reads them: rows (liveness mode, box mode)."""
+    return np.array([[LIVENESS_MODES[s.liveness], BOX_MODES[s.box]] for s in policy.stages],
+                    dtype=np.int64).reshape(-1, 2)
+
+
+class RobotBuffers:
+    """The preallocated arrays of one robot's kernels (``lead``: a batch's leading shape)."""
+
+    def __init__(self, spec: FeatureSpec, n_stages: int, n_others: int, lead: tuple[int, ...] = ()
+                 ) -> None:
+        rows = spec.n_obstacle_rows + spec.n_robots
+        self.z = np.zeros((*lead, spec.size))
+        self.ob = np.zeros((*lead, spec.n_obstacle_rows, 5))
+        self.lv = np.zeros((*lead, spec.n_robots, 3))
+        self.box = np.zeros((*lead, 4))
+        self.counts = np.zeros((*lead, 3), dtype=np.int64)
+        self.mem = np.zeros((*lead, 1))
+        self.roles = np.full((*lead, max(n_others, 0)), -1, dtype=np.int8)
+        self.u = np.zeros((*lead, 2))
+        # scratch, one robot at a time
+        self.discs = np.zeros((max(n_others, 1), 3))
+        self.ego = np.zeros(5)
+        self.G = np.zeros((n_stages, rows, 2))
+        self.h = np.zeros((n_stages, rows))
+        self.rows = np.zeros(n_stages, dtype=np.int64)
+        self.sboxes = np.zeros((n_stages, 4))
+        self.A = np.zeros((rows + 4, 2))
+        self.r = np.zeros(rows + 4)
+        self.uc = np.zeros(2)
+
+
+class FastLiveNetController(LiveNetController):
+    """:class:`distill.runtime.LiveNetController` on the compiled kernels (``runtime="fast"``):
+    the same model, forward pass, stages and step records; QPs solved exactly."""
+
+    runtime = "fast"
+
+    def reset(self, setup: RobotSetup) -> None:
+        one_blas_thread()
+        model = self.policy.model
+        self.setup = setup
+        _, self.cap = layout.merged_map(setup.obstacles)
+        self.prm = layout.robot_params(setup, model.features, model.qp, model.safety)
+        self.path = layout.PathArrays(setup.preferred_path)
+        self.goal = np.asarray(setup.goal, float).copy()
+        self.look = np.array(model.features.path_lookahead, float)
+        self.stage_rows = stage_table(self.policy)
+        self.buf = RobotBuffers(model.features, len(self.policy.stages), setup.n_robots - 1)
+        self.u_prev = np.zeros(2)
+        self.extractor = None
+        self._ready = True
+
+    def act(self, obs: Observation) -> tuple[np.ndarray, StepInfo]:
+        if not getattr(self, "_ready", False):
+            raise RuntimeError(f"{self.name}: act() before reset()")
+        b, path = self.buf, self.path
+        state = np.ascontiguousarray(obs.state, dtype=float)
+        others = np.ascontiguousarray(obs.others, dtype=float).reshape(-1, 5)
+        n_others = others.shape[0]
+        if n_others > b.roles.shape[0]:
+            raise ValueError(f"{self.name}: {n_others} other robots, set up for "
+                             f"{b.roles.shape[0]}")
+        n_caps, n_rob, n_live = robot_features(
+            state, others, n_others, self.u_prev, self.goal, path.points, path.seg,
+            path.seg_len, path.cum, path.length, self.look, self.cap, self.prm, b.mem, b.roles,
+            b.z, b.ob, b.lv, b.box, b.discs, b.ego)
+        u_ref, p = self.policy.outputs(b.z)
+        stage, solves = robot_shield(
+            state, others, n_others, b.roles, u_ref, p, b.ob, n_caps + n_rob, b.lv, n_live,
+            b.box, self.stage_rows, self.cap, self.prm, b.discs, b.G, b.h, b.rows, b.sboxes,
+            b.A, b.r, b.uc, b.u)
+        u = b.u.copy()
+        self.u_prev = u
+        if stage < 0:
+            code, status = Fallback.BRAKE, BRAKE_STATUS
+        else:
+            code, status = self.policy.stages[stage].code, self.policy.stages[stage].name
+        extras = {"p1": float(p[0]), "p2": float(p[1]), "liveness_rows": float(n_live),
+                  "qp_solves": float(solves), "qp_solver_failures": 0.0}
+        return u, StepInfo(code, status, 0, extras)
+
+
+class FastBarrierNetController(FastLiveNetController, BarrierNetController):
+    """BarrierNet on the compiled kernels."""
+
+    name = "barriernet"
+    params_type = BarrierNetController.params_type
