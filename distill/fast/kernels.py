@@ -18,6 +18,7 @@ here                             mirrors
 :func:`solve_exact`              :func:`mpc_smg.control.safety.solve_exact`
 :func:`robot_shield`             :meth:`distill.runtime.Policy.shield` with the exact solver
                                  (:func:`mpc_smg.control.safety.first_safe`)
+:func:`clip_control`             :func:`mpc_smg.model.dynamics.clip_control`
 ===============================  ===============================================================
 
 The goal cap is the reference :func:`distill.features.free_distance_to_goal`, compiled as it is.
@@ -41,8 +42,8 @@ from distill import features as reference_features
 from distill.fast import invariant
 from distill.fast import layout as L
 
-__all__ = ["BOX_MODES", "LIVENESS_MODES", "decide_order", "robot_features", "robot_shield",
-           "solve_exact", "stage_qp"]
+__all__ = ["BOX_MODES", "LIVENESS_MODES", "batch_features", "batch_shield", "clip_control",
+           "decide_order", "robot_features", "robot_shield", "solve_exact", "stage_qp"]
 
 jit = numba.njit(cache=True, nogil=True)
 
@@ -412,3 +413,78 @@ def robot_shield(state: np.ndarray, others: np.ndarray, n_others: int, roles: np
             return k, solves
     out[0], out[1] = 0.0, box[1]
     return -1, solves
+
+
+@jit
+def clip_control(u0: float, u1: float, v: float, prm: np.ndarray, out: np.ndarray) -> None:
+    """:func:`mpc_smg.model.dynamics.clip_control` into ``out`` (the simulator's clip)."""
+    dt, a_max = prm[L.DT], prm[L.A_MAX]
+    v = max(v, 0.0)
+    if not (math.isfinite(u0) and math.isfinite(u1)):
+        u0, u1 = 0.0, -min(a_max, max(v, 0.0) / dt)
+    omega_max = prm[L.OMEGA_MAX]
+    out[0] = min(max(u0, -omega_max), omega_max)
+    a_lo = max(-a_max, -v / dt)
+    a_hi = min(a_max, (prm[L.V_MAX] - v) / dt)
+    out[1] = min(max(u1, a_lo), max(a_lo, a_hi))
+
+
+@jit
+def _others_of(states: np.ndarray, radii: np.ndarray, i: int, out: np.ndarray) -> None:
+    """Robot ``i``'s observation of the others, rows ``(x, y, theta, v, r)`` in robot order
+    (:func:`mpc_smg.sim._observations`)."""
+    k = 0
+    for j in range(states.shape[0]):
+        if j != i:
+            out[k, :4] = states[j]
+            out[k, 4] = radii[j]
+            k += 1
+
+
+@jit
+def batch_features(states: np.ndarray, radii: np.ndarray, active: np.ndarray,
+                   u_prev: np.ndarray, goal: np.ndarray, path: np.ndarray, seg: np.ndarray,
+                   seg_len: np.ndarray, cum: np.ndarray, n_path: np.ndarray,
+                   length: np.ndarray, look: np.ndarray, cap: np.ndarray, prm: np.ndarray,
+                   mem: np.ndarray, roles: np.ndarray, z: np.ndarray, ob: np.ndarray,
+                   lv: np.ndarray, box: np.ndarray, counts: np.ndarray, others: np.ndarray,
+                   discs: np.ndarray, ego: np.ndarray) -> None:
+    """:func:`robot_features` for every robot of every active episode (leading axes: episode,
+    robot; ``path`` and its tables padded, ``n_path`` vertices each)."""
+    n = states.shape[1]
+    for e in range(states.shape[0]):
+        if not active[e]:
+            continue
+        for i in range(n):
+            _others_of(states[e], radii[e], i, others)
+            m = n_path[e, i]
+            c0, c1, c2 = robot_features(
+                states[e, i], others, n - 1, u_prev[e, i], goal[e, i], path[e, i, :m],
+                seg[e, i, :m - 1], seg_len[e, i, :m - 1], cum[e, i, :m], length[e, i], look,
+                cap, prm[e, i], mem[e, i], roles[e, i], z[e, i], ob[e, i], lv[e, i], box[e, i],
+                discs, ego)
+            counts[e, i, 0], counts[e, i, 1], counts[e, i, 2] = c0, c1, c2
+
+
+@jit
+def batch_shield(states: np.ndarray, radii: np.ndarray, active: np.ndarray,
+                 u_ref: np.ndarray, p: np.ndarray, ob: np.ndarray, lv: np.ndarray,
+                 box: np.ndarray, counts: np.ndarray, roles: np.ndarray, stages: np.ndarray,
+                 cap: np.ndarray, prm: np.ndarray, others: np.ndarray, discs: np.ndarray,
+                 G: np.ndarray, h: np.ndarray, rows: np.ndarray, sboxes: np.ndarray,
+                 A: np.ndarray, r: np.ndarray, uc: np.ndarray, u: np.ndarray,
+                 applied: np.ndarray, stage: np.ndarray, solves: np.ndarray) -> None:
+    """:func:`robot_shield` for every robot of every active episode: the controls ``u``, the
+    simulator's clipped ``applied`` (:func:`clip_control`), the stages and QP counts."""
+    n = states.shape[1]
+    for e in range(states.shape[0]):
+        if not active[e]:
+            continue
+        for i in range(n):
+            _others_of(states[e], radii[e], i, others)
+            k, s = robot_shield(
+                states[e, i], others, n - 1, roles[e, i], u_ref[e, i], p[e, i], ob[e, i],
+                counts[e, i, 0] + counts[e, i, 1], lv[e, i], counts[e, i, 2], box[e, i],
+                stages, cap, prm[e, i], discs, G, h, rows, sboxes, A, r, uc, u[e, i])
+            stage[e, i], solves[e, i] = k, s
+            clip_control(u[e, i, 0], u[e, i, 1], states[e, i, 3], prm[e, i], applied[e, i])

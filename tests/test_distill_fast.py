@@ -1,0 +1,144 @@
+"""The fast runtime (:mod:`distill.fast`) against the reference path (:mod:`distill.runtime`,
+PIQP through qpsolvers, the reference's default), step by step and episode by episode.
+
+Per step: every observation of the reference's closed loop is replayed through the fast
+controller with the reference's own previous control, and the two controls must agree to 1e-6
+wherever the reference's back-end reported success (elsewhere the exact answer stands in, which
+is the fast path's). Per episode: the fast closed loop has the reference's outcome and makespan.
+A difference is named by scene, robot, step and reason. The default run checks a few episodes;
+``-m slow`` every step of doorway-28, intersection-9, doorway-3 and intersection-4, for both
+kinds (``-s`` prints the counts)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+
+from distill.fast import FastLiveNetController
+from distill.plugin import LIVENET
+from mpc_smg.control.controllers import make_controller, runtime_options, runtimes
+from mpc_smg.control.controllers.base import Observation, RobotSetup, StepInfo
+from mpc_smg.errors import ParamsError
+from mpc_smg.metrics import compute_metrics
+from mpc_smg.scenario import Scenario
+from mpc_smg.scenarios import get_scenario, get_suite
+from mpc_smg.sim import simulate
+
+TOL = 1e-6
+
+
+class _Recorder:
+    """A reference controller that keeps what it saw and answered."""
+
+    def __init__(self, inner: object) -> None:
+        self.inner = inner
+        self.name = inner.name  # type: ignore[attr-defined]
+        self.steps: list[tuple[Observation, np.ndarray, np.ndarray, StepInfo]] = []
+
+    def reset(self, setup: RobotSetup) -> None:
+        self.setup = setup
+        self.inner.reset(setup)  # type: ignore[attr-defined]
+
+    def act(self, obs: Observation) -> tuple[np.ndarray, StepInfo]:
+        u_prev = self.inner.u_prev.copy()  # type: ignore[attr-defined]
+        u, info = self.inner.act(obs)  # type: ignore[attr-defined]
+        self.steps.append((obs, u_prev, u.copy(), info))
+        return u, info
+
+
+@dataclass
+class Agreement:
+    steps: int = 0
+    compared: int = 0
+    """Steps where the reference's back-end reported success."""
+    max_du: float = 0.0
+    differences: list[str] = field(default_factory=list)
+
+
+def _outcome(rollout) -> tuple[str, float | None]:
+    m = compute_metrics(rollout, None)
+    return m.outcome, m.makespan
+
+
+def agree(label: str, scen: Scenario, kind: str, report: Agreement) -> None:
+    """Add one episode's step and outcome comparison to ``report``."""
+    recs = [_Recorder(make_controller(kind)) for _ in scen.agents]
+    ref_roll = simulate(scen, recs)
+    for i, rec in enumerate(recs):
+        fast = make_controller(kind, runtime="fast")
+        assert isinstance(fast, FastLiveNetController)
+        fast.reset(rec.setup)
+        for t, (obs, u_prev, u_ref_path, info) in enumerate(rec.steps):
+            fast.u_prev = u_prev
+            u, finfo = fast.act(obs)
+            report.steps += 1
+            where = f"{label} robot {i} step {t}"
+            if finfo.fallback != info.fallback:
+                report.differences.append(
+                    f"{where}: stage {finfo.fallback.name} (fast) != {info.fallback.name} "
+                    f"(reference), |du| {np.abs(u - u_ref_path).max():.2e}")
+                continue
+            if info.extras["qp_solver_failures"]:
+                continue  # the reference's back-end failed: its exact answer stood in
+            report.compared += 1
+            du = float(np.abs(u - u_ref_path).max())
+            report.max_du = max(report.max_du, du)
+            if du > TOL:
+                report.differences.append(f"{where}: |du| {du:.2e} > {TOL:g} "
+                                          f"(stage {info.fallback.name})")
+    fast_roll = simulate(scen, [make_controller(kind, runtime="fast") for _ in scen.agents])
+    want, got = _outcome(ref_roll), _outcome(fast_roll)
+    if want[0] != got[0] or (want[1] is None) != (got[1] is None) or (
+            want[1] is not None and abs(want[1] - got[1]) > 1e-9):
+        report.differences.append(f"{label}: outcome/makespan {got} (fast) != {want} "
+                                  f"(reference)")
+
+
+def _episodes(names: list[str], per_suite: int | None) -> list[tuple[str, Scenario]]:
+    out: list[tuple[str, Scenario]] = []
+    for name in names:
+        if name in ("doorway-28", "intersection-9"):
+            configs = get_suite(name)
+            out += [(f"{name}/{label}", scen) for label, scen in configs[:per_suite]]
+        else:
+            out.append((name, get_scenario(name)))
+    return out
+
+
+def _check(kind: str, episodes: list[tuple[str, Scenario]]) -> Agreement:
+    report = Agreement()
+    for label, scen in episodes:
+        agree(label, scen, kind, report)
+    print(f"\n{kind}: {len(episodes)} episodes, {report.steps} robot-steps, {report.compared} "
+          f"compared (reference back-end succeeded), max |du| {report.max_du:.2e}, "
+          f"{len(report.differences)} differences")
+    assert not report.differences, "\n".join(report.differences)
+    assert report.compared > 0.9 * report.steps
+    return report
+
+
+def test_fast_agrees_with_reference_on_a_few_episodes() -> None:
+    _check("livenet", _episodes(["doorway-28", "intersection-4"], per_suite=2))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["livenet", "barriernet"])
+def test_fast_agrees_with_reference_everywhere(kind: str) -> None:
+    _check(kind, _episodes(["doorway-28", "intersection-9", "doorway-3", "intersection-4"],
+                           per_suite=None))
+
+
+def test_runtime_is_a_plugin_option() -> None:
+    assert runtimes("livenet") == ("reference", "fast") == LIVENET.runtimes
+    assert runtimes("smg-cbf") == ("reference",)
+    assert runtime_options("livenet", "fast") == {"runtime": "fast"}
+    assert runtime_options("smg-cbf", "reference") == {}
+    assert runtime_options("smg-cbf", "fast", strict=False) == {}
+    with pytest.raises(ParamsError, match="--runtime: smg-cbf runs on reference"):
+        runtime_options("smg-cbf", "fast")
+    with pytest.raises(ParamsError, match="runtime: unknown 'turbo'"):
+        make_controller("barriernet", runtime="turbo")
+    assert not isinstance(make_controller("livenet"), FastLiveNetController)
+    assert make_controller("barriernet", runtime="fast").name == "barriernet"

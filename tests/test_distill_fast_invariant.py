@@ -1,0 +1,116 @@
+"""The compiled braking invariant (:mod:`distill.fast.invariant`) against its reference
+(:mod:`mpc_smg.control.safety.invariant`), over random states on the built-in maps.
+
+The invariant is the reference's to change: when a clause, a stage or a constant changes there,
+these tests fail (naming the case) until :mod:`distill.fast.invariant` is ported. Every face is
+compared: the free distance (ray cast, stopped robots, leaders), the box
+(:meth:`BrakingInvariant.bounds`), the braking paths and the check face
+(:meth:`BrakingInvariant.holds_after`, with random ``led`` rows)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from distill.fast import invariant as fast
+from distill.fast.layout import merged_map, robot_params
+from distill.features import FeatureSpec
+from distill.qp_spec import QpSpec
+from mpc_smg.control.safety import BrakingInvariant, SafetySpec, braking_paths_clear
+from mpc_smg.model.geometry import ray_free_distance
+from mpc_smg.scenarios import get_scenario
+from mpc_smg.sim import robot_setups
+
+MAPS = ("doorway", "intersection", "doorway-3", "intersection-4")
+CASES = 400
+
+
+def _world(name: str, stopped_speed: float, seed: int):
+    scen = get_scenario(name)
+    setup = robot_setups(scen)[0]
+    safety = SafetySpec(stopped_speed=stopped_speed)
+    caps, cap = merged_map(setup.obstacles)
+    ref = BrakingInvariant.from_spec(setup.radius, caps, setup.dt, setup.limits, safety)
+    prm = robot_params(setup, FeatureSpec(), QpSpec(), safety)
+    lo, hi = scen.capsules().start.min(0) - 0.3, scen.capsules().start.max(0) + 0.3
+    return np.random.default_rng(seed), setup, ref, cap, prm, (lo, hi)
+
+
+def _draw(rng: np.random.Generator, box: tuple[np.ndarray, np.ndarray], v_max: float,
+          n_others: int) -> tuple[np.ndarray, np.ndarray]:
+    """A state and others: near each other (so that the clauses bite), some at rest exactly,
+    some a few 1e-17 m/s above it (braking's end), headings anywhere."""
+    lo, hi = box
+    state = np.array([*rng.uniform(lo, hi), rng.uniform(-math.pi, math.pi),
+                      rng.uniform(0.0, v_max)])
+    rows = []
+    for _ in range(n_others):
+        pos = state[:2] + rng.uniform(-0.8, 0.8, 2)
+        v = rng.choice([0.0, 3e-17, rng.uniform(0.0, v_max)])
+        rows.append([*pos, rng.uniform(-math.pi, math.pi), v, rng.uniform(0.1, 0.2)])
+    return state, np.array(rows).reshape(-1, 5)
+
+
+@pytest.mark.parametrize("name", MAPS)
+@pytest.mark.parametrize("stopped_speed", [0.0, 0.05])
+def test_free_distance_and_box_agree(name: str, stopped_speed: float) -> None:
+    rng, setup, ref, cap, prm, box = _world(name, stopped_speed, seed=len(name))
+    discs, out = np.zeros((8, 3)), np.zeros(4)
+    finite = 0
+    for case in range(CASES):
+        state, others = _draw(rng, box, setup.limits.v_max, int(rng.integers(0, 4)))
+        want = ref.free_distance(state, others)
+        got = fast.free_distance_ahead(state[0], state[1], state[2], cap, others, len(others),
+                                       prm, discs)
+        assert got == pytest.approx(want, rel=1e-12, abs=1e-12), f"case {case}: free distance"
+        finite += math.isfinite(want) and want > 0.0
+        goal_cap = rng.choice([math.inf, rng.uniform(0.0, 1.0)])
+        lb, ub = ref.bounds(state, others, goal_cap)
+        fast.bounds(state, others, len(others), goal_cap, cap, prm, discs, out)
+        np.testing.assert_allclose(out, [*lb, *ub], rtol=1e-12, atol=1e-12,
+                                   err_msg=f"case {case}: box")
+    assert finite > CASES // 10  # a free distance that is neither 0 nor inf
+
+
+def test_ray_cast_agrees_with_discs() -> None:
+    rng, _, ref, cap, _, box = _world("intersection", 0.0, seed=3)
+    for case in range(CASES):
+        origin = rng.uniform(*box)
+        angle = rng.uniform(-math.pi, math.pi)
+        discs = np.column_stack([origin + rng.uniform(-1, 1, (3, 2)), rng.uniform(0, 0.3, 3)])
+        n = int(rng.integers(0, 4))
+        want = ray_free_distance(origin, np.array([math.cos(angle), math.sin(angle)]), 0.1,
+                                 ref.caps, discs[:n] if n else None)
+        got = fast.ray_free_distance(origin[0], origin[1], math.cos(angle), math.sin(angle),
+                                     0.1, cap, discs, n)
+        assert got == pytest.approx(want, rel=1e-12, abs=1e-12), f"case {case}"
+
+
+@pytest.mark.parametrize("name", MAPS)
+@pytest.mark.parametrize("stopped_speed", [0.0, 0.05])
+def test_check_face_agrees(name: str, stopped_speed: float) -> None:
+    """``holds_after`` and ``braking_paths_clear`` for random controls and random ``led`` rows;
+    both verdicts must occur, or the comparison says little."""
+    rng, setup, ref, cap, prm, box = _world(name, stopped_speed, seed=7 + len(name))
+    lim = setup.limits
+    discs = np.zeros((8, 3))
+    verdicts = {True: 0, False: 0}
+    for case in range(CASES):
+        state, others = _draw(rng, box, lim.v_max, int(rng.integers(0, 4)))
+        u = np.array([rng.uniform(-lim.omega_max, lim.omega_max),
+                      rng.uniform(-lim.a_max, lim.a_max)])
+        led_mask = rng.random(len(others)) < 0.3
+        led = frozenset(np.flatnonzero(led_mask).tolist())
+        want = ref.holds_after(state, u, others, led)
+        roles = np.where(led_mask, 1, rng.choice([-1, 0], len(others))).astype(np.int8)
+        got = fast.holds_after(state, u[0], u[1], others, len(others), roles == 1, cap, prm,
+                               discs)
+        assert got == want, f"case {case}: holds_after {got} != reference {want}"
+        paths = braking_paths_clear(state, u, ref.reach, others, ref.dt, lim, stopped_speed)
+        assert fast.braking_paths_clear(*state, *u, others, len(others),
+                                        np.zeros(len(others), bool), prm) == paths, (
+            f"case {case}: braking paths")
+        verdicts[want] += 1
+    assert min(verdicts.values()) > CASES // 20, verdicts
