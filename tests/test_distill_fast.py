@@ -62,9 +62,11 @@ def _outcome(rollout) -> tuple[str, float | None]:
     return m.outcome, m.makespan
 
 
-def agree(label: str, scen: Scenario, kind: str, report: Agreement) -> None:
-    """Add one episode's step and outcome comparison to ``report``."""
-    recs = [_Recorder(make_controller(kind)) for _ in scen.agents]
+def agree(label: str, scen: Scenario, kind: str, report: Agreement, solver: str = "piqp"
+          ) -> None:
+    """Add one episode's step and outcome comparison to ``report`` (``solver``: the
+    reference's QP back-end)."""
+    recs = [_Recorder(make_controller(kind, backend=solver)) for _ in scen.agents]
     ref_roll = simulate(scen, recs)
     for i, rec in enumerate(recs):
         fast = make_controller(kind, runtime="fast")
@@ -107,12 +109,13 @@ def _episodes(names: list[str], per_suite: int | None) -> list[tuple[str, Scenar
     return out
 
 
-def _check(kind: str, episodes: list[tuple[str, Scenario]]) -> Agreement:
+def _check(kind: str, episodes: list[tuple[str, Scenario]], solver: str = "piqp") -> Agreement:
     report = Agreement()
     for label, scen in episodes:
-        agree(label, scen, kind, report)
-    print(f"\n{kind}: {len(episodes)} episodes, {report.steps} robot-steps, {report.compared} "
-          f"compared (reference back-end succeeded), max |du| {report.max_du:.2e}, "
+        agree(label, scen, kind, report, solver)
+    print(f"\n{kind} against the reference with {solver}: {len(episodes)} episodes, "
+          f"{report.steps} robot-steps, {report.compared} compared (reference back-end "
+          f"succeeded), max |du| {report.max_du:.2e}, "
           f"{len(report.differences)} differences")
     assert not report.differences, "\n".join(report.differences)
     assert report.compared > 0.9 * report.steps
@@ -124,10 +127,13 @@ def test_fast_agrees_with_reference_on_a_few_episodes() -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("solver", ["piqp", "exact"])
 @pytest.mark.parametrize("kind", ["livenet", "barriernet"])
-def test_fast_agrees_with_reference_everywhere(kind: str) -> None:
+def test_fast_agrees_with_reference_everywhere(kind: str, solver: str) -> None:
+    """Against ``exact`` the difference is the fast path's own round-off: the figure
+    docs/distillation.md quotes."""
     _check(kind, _episodes(["doorway-28", "intersection-9", "doorway-3", "intersection-4"],
-                           per_suite=None))
+                           per_suite=None), solver)
 
 
 def test_runtime_is_a_plugin_option() -> None:

@@ -1,0 +1,48 @@
+"""Batched rollouts (:func:`distill.fast.batch.simulate_batch`) reproduce the per-episode
+closed loop of the fast controllers (:func:`mpc_smg.sim.simulate`) to 1e-9."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from distill.fast import FastBarrierNetController, FastLiveNetController
+from distill.fast.batch import batch_metrics, simulate_batch
+from mpc_smg.metrics import compute_metrics
+from mpc_smg.scenarios import get_scenario, get_suite
+from mpc_smg.sim import simulate
+
+
+@pytest.mark.parametrize(("kind", "suite", "count"),
+                         [("livenet", "doorway-28", 4), ("barriernet", "intersection-9", 2)])
+def test_batched_rollouts_reproduce_the_per_episode_ones(kind: str, suite: str, count: int
+                                                         ) -> None:
+    scens = [scen for _, scen in get_suite(suite)[:count]]
+    scens.append(scens[0])  # a repeated configuration: its set-up comes from the cache
+    ctrl = FastLiveNetController if kind == "livenet" else FastBarrierNetController
+    batched = simulate_batch(scens, kind=kind)
+    lengths = set()
+    for scen, got in zip(scens, batched, strict=True):
+        want = simulate(scen, [ctrl() for _ in scen.agents])
+        lengths.add(want.n_steps)
+        assert got.states.shape == want.states.shape, scen.name
+        np.testing.assert_allclose(got.states, want.states, rtol=0, atol=1e-9, err_msg=scen.name)
+        np.testing.assert_allclose(got.controls, want.controls, rtol=0, atol=1e-9,
+                                   err_msg=scen.name)
+        np.testing.assert_array_equal(got.fallback, want.fallback, err_msg=scen.name)
+        assert got.solver_status.tolist() == want.solver_status.tolist()
+        assert [[e["qp_solves"] for e in step] for step in got.extras] == [
+            [e["qp_solves"] for e in step] for step in want.extras]
+        m_got, m_want = compute_metrics(got, None), compute_metrics(want, None)
+        assert (m_got.outcome, m_got.makespan) == (m_want.outcome, m_want.makespan)
+    assert len(lengths) > 1, "episodes of different lengths finish at different steps"
+
+
+def test_batch_metrics_and_one_map() -> None:
+    scen = get_scenario("doorway")
+    (m,) = batch_metrics([scen])
+    assert m.outcome == compute_metrics(simulate(scen, [FastLiveNetController()
+                                                        for _ in scen.agents]), None).outcome
+    assert simulate_batch([]) == []
+    with pytest.raises(ValueError, match="is not on doorway's map"):
+        simulate_batch([scen, get_scenario("intersection")])
