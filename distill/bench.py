@@ -1,77 +1,109 @@
-"""``smg bench distilled``: the distilled controller's per-step time beside the expert's.
+"""``smg bench distilled``: the expert, the distilled controller's reference path and its fast
+path, per robot-step, side by side in one process, and the fast path's batched throughput.
 
-Both are timed in the same process on the same scenario, as the simulator times every
-controller call (one robot, one step, wall clock, set-up excluded):
+Per scene (the doorway and the intersection by default), timed as the simulator times every
+controller call (one robot, one step, wall clock, set-up apart), over ``repeats`` episodes each:
 
-* the expert (SMG-CBF) once per requested NLP back-end;
-* LiveNet / BarrierNet through qpsolvers (``piqp``, ``clarabel``): the whole ``act`` call;
-* a breakdown of LiveNet's median step: features and QP terms, forward pass, the first shield
-  stage's QP build (:meth:`distill.runtime.Policy.stage_qp`), its solve
-  (:func:`mpc_smg.control.safety.solve`: the exact verdict, then the back-end); measured by
-  replaying the episode's observations through the same code with a clock between the stages (the
-  invariant check and later stages are left out of the breakdown);
-* the same replay with PIQP's native API on a preallocated solver (the same
-  ``qpsolvers.Problem``, padded to a fixed row count, ``update`` + ``solve``): the "native"
-  row. qpsolvers already hands the dense ``P`` to PIQP's dense solver; what the native row skips
-  is the solver object, its ``setup`` and qpsolvers' bookkeeping, which every qpsolvers call
-  repeats. (With the padding rows its solutions differ from the runtime's by up to ~1e-6: a
-  timing row, not a runtime path.)
+* the expert (SMG-CBF) with each requested NLP back-end; the fastest is the ratios' baseline;
+* the reference path (:mod:`distill.runtime`: the Python extractor, the network, the shield's
+  QPs through qpsolvers with the model's back-end, PIQP by default);
+* the fast path (:mod:`distill.fast`: compiled features, shield and invariant);
+* batched rollouts (:func:`distill.fast.batch.simulate_batch`) of ``K`` copies of the scene in
+  lockstep: robot-steps per second of the stepping loop (set-up and the rollouts' assembly
+  apart);
+* where the reference's time goes: the median of its stages, replayed on the episode's
+  observations with a clock between them (features and QP terms, forward pass, the first
+  stage's QP build, its solve), and the solve again with PIQP's native API on a preallocated
+  solver (the same problem, padded to a fixed row count: what qpsolvers' per-call set-up costs).
 
-The ratio columns are the fastest expert back-end's figure over this row's: median wall time,
-and median CPU time per call. On a machine shared with other jobs the wall times include waiting
-for a core; the CPU times do not, so they are the fairer comparison there.
+On a machine shared with other jobs the wall times include waiting for a core: the command
+prints the load average (``os.getloadavg``) before and after, and figures are worth comparing
+only at a low load.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from distill.export import ModelFile
+from distill.fast.batch import simulate_batch
 from distill.runtime import (
+    KINDS,
     BarrierNetController,
-    BarrierNetParams,
     LiveNetController,
-    LiveNetParams,
     Policy,
+    make_distilled,
 )
 from mpc_smg.control.controllers import make_controller
 from mpc_smg.control.controllers.base import Observation, RobotSetup, StepInfo
 from mpc_smg.control.nlp import backend_availability
-from mpc_smg.control.safety import QP_SOLVER_OPTIONS, solve
+from mpc_smg.control.safety import DEFAULT_QP_SOLVER, QP_SOLVER_OPTIONS, solve
 from mpc_smg.metrics import compute_metrics
 from mpc_smg.scenario import Scenario
 from mpc_smg.sim import simulate
 
-__all__ = ["BenchReport", "BenchRow", "NativePiqp", "bench_distilled"]
+__all__ = ["BATCH_SIZES", "NativePiqp", "SceneBench", "Timing", "bench_distilled"]
+
+BATCH_SIZES = (1, 8, 64)
+"""Episodes stepped in lockstep for the batched throughput."""
 
 
 @dataclass(frozen=True)
-class BenchRow:
-    """One timed configuration. ``median_us``/``p95_us``: wall time of one controller call (one
-    robot, one step); ``cpu_us``: process CPU time per call, averaged over the episode (on a
-    machine shared with other jobs, wall time includes waiting for a core and CPU time does
-    not); ``ratio``: the fastest expert's over this row's (median wall, and CPU)."""
+class Timing:
+    """Wall time of one controller call (one robot, one step), ms, over ``steps`` calls."""
 
-    controller: str
-    path: str
-    median_us: float | None
-    p95_us: float | None
+    median_ms: float
+    p95_ms: float
     steps: int
-    ratio: float | None = None
-    note: str = ""
-    cpu_us: float | None = None
-    cpu_ratio: float | None = None
+
+    @classmethod
+    def of(cls, seconds: np.ndarray) -> Timing:
+        ms = np.asarray(seconds, float).ravel() * 1e3
+        return cls(float(np.median(ms)), float(np.percentile(ms, 95)), int(ms.size))
 
 
 @dataclass
-class BenchReport:
-    rows: list[BenchRow]
-    breakdown: dict[str, float] = field(default_factory=dict)
-    outcome: str = ""
+class SceneBench:
+    """One scene's figures (:meth:`to_json`: what ``--json`` writes per scenario name)."""
+
+    scenario: str
+    expert: dict[str, Timing | str]
+    """Per NLP back-end: its timing, or why it is not available."""
+    reference: Timing
+    fast: Timing
+    batched_steps_per_s: dict[int, float]
+    breakdown_us: dict[str, float] = field(default_factory=dict)
+    outcomes: dict[str, str] = field(default_factory=dict)
+    """The episode's outcome on each path (the same scene, the same outcome)."""
+
+    @property
+    def fastest_expert(self) -> tuple[str, Timing] | None:
+        timed = [(k, v) for k, v in self.expert.items() if isinstance(v, Timing)]
+        return min(timed, key=lambda kv: kv[1].median_ms) if timed else None
+
+    def ratio(self, path: Timing) -> float | None:
+        """The fastest expert's median over ``path``'s."""
+        best = self.fastest_expert
+        return None if best is None else best[1].median_ms / path.median_ms
+
+    def to_json(self) -> dict[str, Any]:
+        best = self.fastest_expert
+        return {
+            "expert_ms": None if best is None else best[1].median_ms,
+            "expert_p95_ms": None if best is None else best[1].p95_ms,
+            "expert_backend": None if best is None else best[0],
+            "reference_ms": self.reference.median_ms, "reference_p95_ms": self.reference.p95_ms,
+            "fast_ms": self.fast.median_ms, "fast_p95_ms": self.fast.p95_ms,
+            "ratio_fast": self.ratio(self.fast), "ratio_reference": self.ratio(self.reference),
+            "batched_steps_per_s": {str(k): v for k, v in self.batched_steps_per_s.items()},
+            "reference_breakdown_us": self.breakdown_us, "outcomes": self.outcomes,
+        }
 
 
 class NativePiqp:
@@ -114,14 +146,12 @@ class NativePiqp:
 
 
 class _Recorder:
-    """Wraps a controller: keeps its observations (for the replays) and the process CPU time
-    of every ``act`` call."""
+    """Wraps a controller: keeps its observations (for the replays)."""
 
     def __init__(self, inner: Any) -> None:
         self.inner = inner
         self.name = inner.name
         self.observations: list[Observation] = []
-        self.cpu_us: list[float] = []
 
     def reset(self, setup: RobotSetup) -> None:
         self.setup = setup
@@ -129,21 +159,14 @@ class _Recorder:
 
     def act(self, obs: Observation) -> tuple[np.ndarray, StepInfo]:
         self.observations.append(obs)
-        c0 = time.process_time()
-        out = self.inner.act(obs)
-        self.cpu_us.append((time.process_time() - c0) * 1e6)
-        return out
-
-
-def _stats(us: np.ndarray) -> tuple[float | None, float | None]:
-    if not us.size:
-        return None, None
-    return float(np.median(us)), float(np.percentile(us, 95))
+        return self.inner.act(obs)
 
 
 def _replay(policy: Policy, setup: RobotSetup, observations: list[Observation],
             native: NativePiqp | None) -> dict[str, list[float]]:
-    """Time the stages of every step of one robot's episode."""
+    """Time the parts of every step of one robot's episode (µs): features and QP terms, forward
+    pass, the first stage's QP build and solve (``native``: on PIQP's own API), and the whole
+    shield (every stage it runs, each solved and checked against the invariant)."""
     runtime = LiveNetController(model=policy.model) if policy.model.kind == "livenet" else (
         BarrierNetController(model=policy.model))
     runtime.reset(setup)  # the runtime's own set-up: map, invariant, extractor
@@ -153,9 +176,9 @@ def _replay(policy: Policy, setup: RobotSetup, observations: list[Observation],
     u_prev = np.zeros(2)
     clock = time.perf_counter
     out: dict[str, list[float]] = {"features": [], "forward": [], "build": [], "solve": [],
-                                   "total": [], "cpu": []}
+                                   "shield": []}
+    led: frozenset[int] = frozenset()
     for obs in observations:
-        c0 = time.process_time()
         t0 = clock()
         z, terms = ext(obs, u_prev)
         t1 = clock()
@@ -163,86 +186,72 @@ def _replay(policy: Policy, setup: RobotSetup, observations: list[Observation],
         t2 = clock()
         qp = policy.stage_qp(first, u_ref, p, terms)
         t3 = clock()
-        u = native.solve(qp.problem()) if native is not None else solve(qp, policy.qp_solver).u
+        if native is not None:
+            native.solve(qp.problem())
+        else:
+            solve(qp, policy.qp_solver)
         t4 = clock()
-        out["cpu"].append((time.process_time() - c0) * 1e6)
-        if u is None:  # the later stages are not part of the timed breakdown
-            u = policy.shield(u_ref, p, terms, lambda _: True).u
-        u_prev = u
+        if policy.qp.liveness:
+            led = frozenset(i for i, first in ext.memory.roles.items() if first)
+        u_prev = policy.shield(u_ref, p, terms, lambda u, o=obs, d=led: runtime.invariant
+                               .holds_after(o.state, u, o.others, d)).u
+        t5 = clock()
         for k, dt in (("features", t1 - t0), ("forward", t2 - t1), ("build", t3 - t2),
-                      ("solve", t4 - t3), ("total", t4 - t0)):
+                      ("solve", t4 - t3), ("shield", t5 - t4)):
             out[k].append(dt * 1e6)
     return out
 
 
+
+def _episodes(scenario: Scenario, make: Callable[[], Any], repeats: int
+              ) -> tuple[Timing, list[_Recorder], str]:
+    """``repeats`` closed-loop episodes: the pooled per-call times, the last episode's
+    recorders and its outcome."""
+    times: list[np.ndarray] = []
+    for _ in range(repeats):
+        recs = [_Recorder(make()) for _ in scenario.agents]
+        rollout = simulate(scenario, recs)
+        times.append(rollout.solve_times.ravel())
+    return Timing.of(np.concatenate(times)), recs, compute_metrics(rollout, None).outcome
+
+
+def _batched(scenario: Scenario, model: ModelFile, k: int) -> float:
+    """Robot-steps per second of the lockstep loop over ``k`` copies of ``scenario``."""
+    simulate_batch([scenario] * k, model)  # the set-up of this size, out of the clock
+    rollouts = simulate_batch([scenario] * k, model)
+    steps = sum(r.solve_times.size for r in rollouts)
+    return steps / float(sum(r.solve_times.sum() for r in rollouts))
+
+
 def bench_distilled(scenario: Scenario, kind: str = "livenet", model: Path | None = None,
-                    backends: list[str] | None = None, qp_solvers: list[str] | None = None,
-                    repeats: int = 3) -> BenchReport:
-    """Expert back-ends and the distilled controller on ``scenario``, side by side."""
-    rows: list[BenchRow] = []
+                    backends: list[str] | None = None, qp_solver: str = DEFAULT_QP_SOLVER,
+                    repeats: int = 3, batch_sizes: tuple[int, ...] = BATCH_SIZES) -> SceneBench:
+    """The expert's back-ends, the reference path and the fast path on ``scenario``."""
     available = backend_availability()
+    expert: dict[str, Timing | str] = {}
+    outcomes: dict[str, str] = {}
     for name in backends or ["fatrop"]:
         reason = available.get(name, f"unknown back-end {name!r}")
         if reason is not None:
-            rows.append(BenchRow("smg-cbf", name, None, None, 0, note=reason))
+            expert[name] = reason
             continue
-        ctrls = [_Recorder(make_controller("smg-cbf", None, backend=name))
-                 for _ in scenario.agents]
-        rollout = simulate(scenario, ctrls)
-        med, p95 = _stats(rollout.solve_times.ravel() * 1e6)
-        cpu = float(np.median(np.concatenate([c.cpu_us for c in ctrls])))
-        rows.append(BenchRow("smg-cbf", name, med, p95, rollout.solve_times.size,
-                             note="set-up excluded", cpu_us=cpu))
-    expert = [r.median_us for r in rows if r.median_us is not None]
-    fastest = min(expert) if expert else None
-    expert_cpu = [r.cpu_us for r in rows if r.cpu_us is not None]
-    fastest_cpu = min(expert_cpu) if expert_cpu else None
-
-    def ratios(med: float | None, cpu: float | None) -> tuple[float | None, float | None]:
-        return (None if fastest is None or not med else fastest / med,
-                None if fastest_cpu is None or not cpu else fastest_cpu / cpu)
-    params_type = LiveNetParams if kind == "livenet" else BarrierNetParams
-    ctrl_type = LiveNetController if kind == "livenet" else BarrierNetController
-    report = BenchReport(rows)
-    first: list[_Recorder] | None = None
-    for solver in qp_solvers or ["piqp"]:
-        params = params_type(model=None if model is None else str(model),
-                             qp_solver=solver)
-        recs = [_Recorder(ctrl_type(params)) for _ in scenario.agents]
-        times, cpus = [], []
-        for _ in range(repeats):
-            recs = [_Recorder(ctrl_type(params)) for _ in scenario.agents]
-            rollout = simulate(scenario, recs)
-            times.append(rollout.solve_times.ravel() * 1e6)
-            cpus += [np.array(r.cpu_us) for r in recs]
-        if first is None:
-            first = recs
-            m = compute_metrics(rollout, None)
-            report.outcome = next(k for k in ("success", "collision", "deadlock", "timeout")
-                                  if getattr(m, k))
-        med, p95 = _stats(np.concatenate(times))
-        cpu = float(np.median(np.concatenate(cpus)))
-        r, rc = ratios(med, cpu)
-        rows.append(BenchRow(kind, f"act, {solver} via qpsolvers", med, p95,
-                             int(sum(t.size for t in times)), r, "", cpu, rc))
-    assert first is not None
-    policy = first[0].inner.policy
+        expert[name], _, outcomes[f"smg-cbf {name}"] = _episodes(
+            scenario, lambda b=name: make_controller("smg-cbf", None, backend=b), repeats)
+    params = KINDS[kind][1](model=None if model is None else str(model), qp_solver=qp_solver)
+    reference, recs, outcomes[f"{kind} reference"] = _episodes(
+        scenario, lambda: make_distilled(kind, params), repeats)
+    fast, _, outcomes[f"{kind} fast"] = _episodes(
+        scenario, lambda: make_distilled(kind, params, runtime="fast"), repeats)
+    policy = recs[0].inner.policy
+    breakdown: dict[str, list[float]] = {}
     n_rows = policy.model.features.n_obstacle_rows + policy.model.features.n_robots
-    for label, native in (("replay, piqp via qpsolvers", None),
-                          ("replay, piqp native API",
-                           NativePiqp(n_rows, QP_SOLVER_OPTIONS["piqp"]))):
-        stages: dict[str, list[float]] = {}
+    native = NativePiqp(n_rows, QP_SOLVER_OPTIONS["piqp"])
+    for label, solver in (("", None), (" (PIQP native API)", native)):
         for _ in range(repeats):
-            for rec in first:
-                for k, v in _replay(policy, rec.setup, rec.observations, native).items():
-                    stages.setdefault(k, []).extend(v)
-        cpu = float(np.median(stages.pop("cpu")))
-        med, p95 = _stats(np.array(stages["total"]))
-        r, rc = ratios(med, cpu)
-        rows.append(BenchRow(kind, label, med, p95, len(stages["total"]), r,
-                             "features + forward + build + solve", cpu, rc))
-        if native is None:
-            report.breakdown = {k: float(np.median(v)) for k, v in stages.items()}
-        else:
-            report.breakdown["solve (native)"] = float(np.median(stages["solve"]))
-    return report
+            for rec in recs:
+                for k, v in _replay(policy, rec.setup, rec.observations, solver).items():
+                    if solver is None or k == "solve":
+                        breakdown.setdefault(k + label, []).extend(v)
+    batched = {k: _batched(scenario, policy.model, k) for k in batch_sizes}
+    return SceneBench(scenario.name, expert, reference, fast, batched,
+                      {k: float(np.median(v)) for k, v in breakdown.items()}, outcomes)

@@ -189,35 +189,75 @@ def register(app: typer.Typer) -> None:
     @bench_app.command("distilled")
     @user_errors
     def bench_distilled_cmd(
-        scenario: Annotated[str, typer.Option(help="Built-in name or YAML file.")] = "doorway",
+        scenarios: Annotated[str, typer.Option(help="Comma-separated built-ins or YAML files.")] = (
+            "doorway,intersection"),
         model: Annotated[Path | None, typer.Option(help="Model file (default: shipped).")] = None,
         kind: Annotated[str, typer.Option(help="livenet or barriernet.")] = "livenet",
         backends: Annotated[str, typer.Option(
-            help="Comma-separated expert NLP back-ends to compare.")] = "fatrop,ipopt",
-        qp_solvers: Annotated[str, typer.Option(
-            help="Comma-separated QP solvers (piqp, clarabel).")] = "piqp",
-        repeats: Annotated[int, typer.Option(min=1, help="Replays of the recorded steps.")] = 3,
+            help="Comma-separated expert NLP back-ends (the fastest is the baseline).")] = (
+            "fatrop,ipopt"),
+        qp_solver: Annotated[str, typer.Option(
+            help="The reference path's QP back-end (piqp, clarabel, exact).")] = "piqp",
+        repeats: Annotated[int, typer.Option(min=1, help="Episodes per path.")] = 3,
+        batch: Annotated[str, typer.Option(
+            help="Comma-separated episode counts of the batched throughput.")] = "1,8,64",
+        json_out: Annotated[Path | None, typer.Option(
+            "--json", help="Also write the figures to this JSON file.")] = None,
     ) -> None:
-        """Per-step time of the distilled controller beside the expert's, with the ratio."""
+        """Expert, reference path and fast path per robot-step, side by side, and the fast
+        path's batched throughput."""
+        import os
+
         from rich.table import Table
 
         from distill.bench import bench_distilled
+        from mpc_smg.control.safety import check_solver
+        from mpc_smg.errors import ParamsError
+        from mpc_smg.runio import write_json
         from mpc_smg.scenarios import get_scenario
 
-        scen = get_scenario(scenario)
-        report = bench_distilled(scen, kind, model, backends.split(","), qp_solvers.split(","),
-                                 repeats)
-        def f(x: float | None, unit: str = "") -> str:
-            return "-" if x is None else f"{x:.1f}{unit}"
+        if kind not in ("livenet", "barriernet"):
+            raise ParamsError(f"--kind: unknown {kind!r}; choose livenet or barriernet")
+        check_solver(qp_solver)
+        try:
+            sizes = tuple(int(k) for k in batch.split(","))
+        except ValueError:
+            raise ParamsError(f"--batch: {batch!r} is not a list of integers") from None
+        if not sizes or min(sizes) < 1:
+            raise ParamsError(f"--batch: {batch!r}: episode counts must be >= 1")
+        scens = [get_scenario(name) for name in scenarios.split(",")]
+        load = os.getloadavg()[0]
+        results = [bench_distilled(scen, kind, model, backends.split(","), qp_solver, repeats,
+                                   sizes) for scen in scens]
+        load_after = os.getloadavg()[0]
 
-        table = Table("controller", "path", "median µs", "p95 µs", "CPU µs", "steps",
-                      "expert / this (wall)", "expert / this (CPU)", "note",
-                      title=f"{scen.name}: per-step time (one robot, one step)")
-        for r in report.rows:
-            table.add_row(r.controller, r.path, f(r.median_us), f(r.p95_us), f(r.cpu_us),
-                          str(r.steps), f(r.ratio, "x"), f(r.cpu_ratio, "x"), r.note)
+        def f(x: float | None, fmt: str = ".3f") -> str:
+            return "-" if x is None else format(x, fmt)
+
+        table = Table("scenario", "expert (fastest) ms", "reference ms", "fast ms",
+                      "expert / reference", "expert / fast",
+                      *(f"batched K={k} robot-steps/s" for k in sizes),
+                      title=f"{kind}: median / p95 per robot-step (set-up apart)")
+        for r in results:
+            best = r.fastest_expert
+            table.add_row(
+                r.scenario, "-" if best is None else
+                f"{best[1].median_ms:.3f} / {best[1].p95_ms:.3f} ({best[0]})",
+                f"{r.reference.median_ms:.3f} / {r.reference.p95_ms:.3f}",
+                f"{r.fast.median_ms:.4f} / {r.fast.p95_ms:.4f}",
+                f(r.ratio(r.reference), ".1f") + "x", f(r.ratio(r.fast), ".1f") + "x",
+                *(f"{r.batched_steps_per_s[k]:,.0f}" for k in sizes))
         console.print(table)
-        if report.breakdown:
-            parts = ", ".join(f"{k} {v:.1f} µs" for k, v in report.breakdown.items())
-            console.print(f"{kind} median breakdown: {parts}")
-        console.print(f"episode outcome with {kind}: {report.outcome}")
+        for r in results:
+            parts = ", ".join(f"{k} {v:.1f}" for k, v in r.breakdown_us.items())
+            console.print(f"{r.scenario}: reference median µs: {parts}")
+            for name, value in r.expert.items():
+                if isinstance(value, str):
+                    console.print(f"{r.scenario}: expert {name}: {value}")
+            console.print(f"{r.scenario}: outcomes: "
+                          + ", ".join(f"{k} {v}" for k, v in r.outcomes.items()))
+        console.print(f"load average (1 min): {load:.2f} before, {load_after:.2f} after")
+        if json_out is not None:
+            write_json(json_out, {r.scenario: r.to_json() | {"load_average": [load, load_after]}
+                                  for r in results})
+            console.print(f"figures: {json_out}")

@@ -125,14 +125,17 @@ def evaluate(model_path: Path) -> str:
 def closed_loop_validation(model_path: Path, n: int, seed: int = VALIDATION_SEED
                            ) -> Counter[tuple[str, str]]:
     """Outcome counts by (family, outcome) over perturbations ``0..n-1`` of ``seed`` (all four
-    families in turn, doorway-28's neighbourhood excluded as in the data)."""
+    families in turn, doorway-28's neighbourhood excluded as in the data), on the fast path in
+    batches of one map (:func:`distill.fast.batch.simulate_many`; the reference path has the
+    same outcomes, ``tests/test_distill_fast.py``)."""
+    from distill.fast.batch import simulate_many
+
     model = load_model(model_path)
     held_out = [scen for _, scen in get_suite("doorway-28")]
-    counts: Counter[tuple[str, str]] = Counter()
-    for index in range(n):
-        pert = draw(index, seed, exclude=held_out)
-        counts[(pert.family, _outcome(_run(model, pert.scenario)))] += 1
-    return counts
+    perts = [draw(index, seed, exclude=held_out) for index in range(n)]
+    rollouts = simulate_many([p.scenario for p in perts], model, model.kind)
+    return Counter((p.family, _outcome(compute_metrics(r, None)))
+                   for p, r in zip(perts, rollouts, strict=True))
 
 
 def main() -> None:

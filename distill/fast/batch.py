@@ -37,7 +37,7 @@ from mpc_smg.model.dynamics import euler_step
 from mpc_smg.scenario import Scenario
 from mpc_smg.sim import Rollout, robot_setups
 
-__all__ = ["batch_metrics", "simulate_batch"]
+__all__ = ["batch_metrics", "simulate_batch", "simulate_many"]
 
 
 @lru_cache(maxsize=256)
@@ -54,19 +54,19 @@ def _model(model: ModelFile | str | Path | None, kind: str) -> ModelFile:
     return get_model(default_model_path(kind) if model is None else model)
 
 
+def _map_key(scen: Scenario) -> tuple[object, ...]:
+    """What episodes stepped in lockstep must share: obstacles, robot count, clock, limits."""
+    caps = scen.capsules()
+    return (caps.start.tobytes(), caps.end.tobytes(), caps.radius.tobytes(), scen.n_agents,
+            scen.dt, scen.limits, scen.goal_tolerance)
+
+
 def _check_one_map(scenarios: Sequence[Scenario]) -> None:
-    first = scenarios[0]
-    ref = (first.capsules(), first.n_agents, first.dt, first.limits, first.goal_tolerance)
+    first = _map_key(scenarios[0])
     for scen in scenarios[1:]:
-        caps = scen.capsules()
-        same = (scen.n_agents == ref[1] and scen.dt == ref[2] and scen.limits == ref[3]
-                and scen.goal_tolerance == ref[4] and len(caps) == len(ref[0])
-                and np.array_equal(caps.start, ref[0].start)
-                and np.array_equal(caps.end, ref[0].end)
-                and np.array_equal(caps.radius, ref[0].radius))
-        if not same:
-            raise ValueError(f"simulate_batch: {scen.name} is not on {first.name}'s map (the "
-                             f"same obstacles, robots, dt, limits and tolerances)")
+        if _map_key(scen) != first:
+            raise ValueError(f"simulate_batch: {scen.name} is not on {scenarios[0].name}'s map "
+                             f"(the same obstacles, robots, dt, limits and tolerances)")
 
 
 def simulate_batch(scenarios: Sequence[Scenario], model: ModelFile | str | Path | None = None,
@@ -119,7 +119,8 @@ def simulate_batch(scenarios: Sequence[Scenario], model: ModelFile | str | Path 
     x = np.array([s.initial_states() for s in scenarios])
     active = horizon > 0
     layers = policy.buffers((E * n,))
-    history: list[tuple[np.ndarray, ...]] = []  # per step: active, x_next, applied, stage, ...
+    record: dict[str, list[np.ndarray]] = {k: [] for k in (
+        "states", "controls", "stage", "solves", "penalty", "live", "time")}
     steps = np.zeros(E, dtype=np.int64)
     while active.any():
         t0 = time.perf_counter()
@@ -134,41 +135,56 @@ def simulate_batch(scenarios: Sequence[Scenario], model: ModelFile | str | Path 
         x_next = euler_step(x.reshape(-1, 4), applied.reshape(-1, 2), dt).reshape(E, n, 4)
         x_next[..., 3] = np.clip(x_next[..., 3], 0.0, lim.v_max)
         x_next[~active] = x[~active]
-        elapsed = time.perf_counter() - t0
-        history.append((active.copy(), x_next, applied.copy(), stage.copy(), solves.copy(),
-                        p[:, :2].reshape(E, n, 2).copy(), buf.counts[..., 2].copy(),
-                        np.full(E, elapsed / (n * int(active.sum())))))
+        for key, value in (("states", x_next), ("controls", applied), ("stage", stage),
+                           ("solves", solves), ("penalty", p[:, :2].reshape(E, n, 2)),
+                           ("live", buf.counts[..., 2])):
+            record[key].append(value.copy())
         steps += active
+        record["time"].append(np.array((time.perf_counter() - t0) / (n * int(active.sum()))))
         done = np.all((np.linalg.norm(x_next[..., :2] - goals, axis=-1) < tol.position)
                       & (x_next[..., 3] < tol.speed), axis=1)
         active = active & (steps < horizon) & ~(done & stop_when_done)
         x = x_next
-    return [_rollout(scen, e, steps[e], history, policy, ss, b[1], mf.kind)
+    stacked = {k: np.stack(v) if v else np.zeros((0, E)) for k, v in record.items()}
+    return [_rollout(scen, {k: v[:steps[e], e] if v.ndim > 1 else v[:steps[e]]
+                            for k, v in stacked.items()}, policy, ss, b[1], mf.kind)
             for e, (scen, ss, b) in enumerate(zip(scenarios, setups, built, strict=True))]
 
 
-def _rollout(scen: Scenario, e: int, T: int, history: list[tuple[np.ndarray, ...]],
-             policy: Policy, setups: list[RobotSetup], setup_time: float, name: str) -> Rollout:
-    rows = [h for h in history if h[0][e]][:T]
+def _rollout(scen: Scenario, rec: dict[str, np.ndarray], policy: Policy,
+             setups: list[RobotSetup], setup_time: float, name: str) -> Rollout:
+    """One episode's :class:`Rollout` from its rows of the batch's record (steps first)."""
     n = scen.n_agents
     codes = np.array([int(s.code) for s in policy.stages] + [int(Fallback.BRAKE)])
     names = np.array([s.name for s in policy.stages] + [BRAKE_STATUS], dtype=object)
-    stage = np.array([h[3][e] for h in rows], dtype=np.int64).reshape(-1, n)
-    solves = np.array([h[4][e] for h in rows]).reshape(-1, n)
-    pen = np.array([h[5][e] for h in rows]).reshape(-1, n, 2)
-    live = np.array([h[6][e] for h in rows]).reshape(-1, n)
-    extras = [[{"p1": float(pen[t, i, 0]), "p2": float(pen[t, i, 1]),
-                "liveness_rows": float(live[t, i]), "qp_solves": float(solves[t, i]),
-                "qp_solver_failures": 0.0} for i in range(n)] for t in range(len(rows))]
-    states = np.concatenate([scen.initial_states()[None],
-                             np.array([h[1][e] for h in rows]).reshape(-1, n, 4)])
+    pen, live, solves = rec["penalty"].tolist(), rec["live"].tolist(), rec["solves"].tolist()
+    extras = [[{"p1": pen[t][i][0], "p2": pen[t][i][1], "liveness_rows": float(live[t][i]),
+                "qp_solves": float(solves[t][i]), "qp_solver_failures": 0.0} for i in range(n)]
+              for t in range(len(pen))]
+    stage = rec["stage"].reshape(-1, n)
     return Rollout(
-        scenario=scen, controller=name, states=states,
-        controls=np.array([h[2][e] for h in rows]).reshape(-1, n, 2),
-        solve_times=np.repeat(np.array([h[7][e] for h in rows]), n).reshape(-1, n),
+        scenario=scen, controller=name,
+        states=np.concatenate([scen.initial_states()[None], rec["states"].reshape(-1, n, 4)]),
+        controls=rec["controls"].reshape(-1, n, 2),
+        solve_times=np.repeat(rec["time"], n).reshape(-1, n),
         fallback=codes[stage], solver_status=names[stage],  # stage -1 (braking): the last
         setup_times=np.full(n, setup_time / n),
         preferred_paths=[s.preferred_path for s in setups], extras=extras)
+
+
+def simulate_many(scenarios: Sequence[Scenario], model: ModelFile | str | Path | None = None,
+                  kind: str = "livenet") -> list[Rollout]:
+    """:func:`simulate_batch` of scenarios on any maps: one batch per map, rollouts in the
+    order given."""
+    groups: dict[tuple[object, ...], list[int]] = {}
+    for index, scen in enumerate(scenarios):
+        groups.setdefault(_map_key(scen), []).append(index)
+    out: list[Rollout | None] = [None] * len(scenarios)
+    for indices in groups.values():
+        for index, rollout in zip(indices, simulate_batch([scenarios[i] for i in indices], model,
+                                                           kind), strict=True):
+            out[index] = rollout
+    return [r for r in out if r is not None]
 
 
 def batch_metrics(scenarios: Sequence[Scenario], model: ModelFile | str | Path | None = None,
