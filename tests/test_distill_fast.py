@@ -11,10 +11,13 @@ kinds (``-s`` prints the counts)."""
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import pytest
+from _cli import smg
 
 from distill.fast import FastLiveNetController
 from distill.plugin import LIVENET
@@ -148,3 +151,40 @@ def test_runtime_is_a_plugin_option() -> None:
         make_controller("barriernet", runtime="turbo")
     assert not isinstance(make_controller("livenet"), FastLiveNetController)
     assert make_controller("barriernet", runtime="fast").name == "barriernet"
+
+
+def test_cli_runtime_option(tmp_path: Path) -> None:
+    """``--runtime`` on run, table and suite (the commands of docs/distillation.md, quick: one
+    scene, whose desired paths the run computes once for the table too; a suite would compute
+    each configuration's)."""
+    res = smg("run", "doorway", "--controller", "livenet", "--runtime", "fast", "--out",
+              str(tmp_path / "run"))
+    assert res.exit_code == 0, res.output
+    assert json.loads((tmp_path / "run" / "metrics.json").read_text())["success"]
+    res = smg("table", "--scenario", "doorway", "--controllers", "livenet,barriernet", "--runs",
+              "1", "--no-oracle", "--runtime", "fast", "--out", str(tmp_path / "table"))
+    assert res.exit_code == 0, res.output
+    rows = json.loads((tmp_path / "table" / "table.json").read_text())["rows"]
+    assert {r["controller"]: r["successes"] for r in rows} == {"livenet": 1, "barriernet": 1}
+    for args, message in ((["run", "doorway", "--runtime", "fast"], "mpc-cbf runs on reference"),
+                          (["table", "--controllers", "smg-cbf", "--runtime", "fast"],
+                           "none of smg-cbf runs on 'fast'"),
+                          (["suite", "doorway-28", "--controller", "livenet", "--runtime", "x"],
+                           "livenet runs on reference, fast, not 'x'")):
+        res = smg(*args)
+        assert res.exit_code == 2 and message in res.output, res.output
+
+
+def test_bench_distilled_json(tmp_path: Path) -> None:
+    out = tmp_path / "bench.json"
+    res = smg("bench", "distilled", "--scenarios", "doorway", "--backends", "fatrop",
+              "--repeats", "1", "--batch", "1,2", "--json", str(out))
+    assert res.exit_code == 0, res.output
+    figures = json.loads(out.read_text())["doorway"]
+    for key in ("expert_ms", "reference_ms", "fast_ms", "ratio_fast", "ratio_reference"):
+        assert figures[key] > 0, key
+    assert figures["ratio_fast"] == pytest.approx(figures["expert_ms"] / figures["fast_ms"])
+    assert set(figures["batched_steps_per_s"]) == {"1", "2"}
+    assert set(figures["outcomes"].values()) == {"success"}
+    res = smg("bench", "distilled", "--batch", "0")
+    assert res.exit_code == 2 and "--batch" in res.output
