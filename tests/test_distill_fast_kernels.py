@@ -136,8 +136,7 @@ def test_features_terms_and_shield_agree(name: str) -> None:
                                         o.state, u, o.others, d))
             stage, solves = robot_shield(
                 obs.state, obs.others, len(obs.others), b.roles, u_ref, p, b.ob, n_ob, b.lv,
-                counts[2], b.box, stages, fast.cap, fast.prm, b.discs, b.G, b.h, b.rows,
-                b.sboxes, b.A, b.r, b.uc, b.u)
+                counts[2], b.box, stages, fast.cap, fast.prm, b.u)
             code = fast.policy.stages[stage].code if stage >= 0 else 8
             assert (int(code), solves) == (int(out.fallback), out.qp_solves), where
             np.testing.assert_allclose(b.u, out.u, rtol=0, atol=1e-12, err_msg=where)
@@ -153,5 +152,4 @@ def fast_features(fast: FastLiveNetController, obs: Observation, u_prev: np.ndar
     b, path = fast.buf, fast.path
     return robot_features(obs.state, obs.others, len(obs.others), u_prev, fast.goal,
                           path.points, path.seg, path.seg_len, path.cum, path.length, fast.look,
-                          fast.cap, fast.prm, b.mem, b.roles, b.z, b.ob, b.lv, b.box, b.discs,
-                          b.ego)
+                          fast.cap, fast.prm, b.mem, b.roles, b.z, b.ob, b.lv, b.box)

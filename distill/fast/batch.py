@@ -106,7 +106,7 @@ def simulate_batch(scenarios: Sequence[Scenario], model: ModelFile | str | Path 
             prm[e, i] = layout.robot_params(su, mf.features, mf.qp, mf.safety)
     look = np.array(mf.features.path_lookahead, float)
     stages = stage_table(policy)
-    buf = RobotBuffers(mf.features, len(stages), n - 1, lead=(E, n))
+    buf = RobotBuffers(mf.features, n - 1, lead=(E, n))
     others = np.zeros((max(n - 1, 1), 5))
     applied = np.zeros((E, n, 2))
     stage = np.zeros((E, n), dtype=np.int64)
@@ -126,11 +126,10 @@ def simulate_batch(scenarios: Sequence[Scenario], model: ModelFile | str | Path 
         t0 = time.perf_counter()
         batch_features(x, radii, active, buf.u, goal, path, seg, seg_len, cum, n_path, length,
                        look, cap, prm, buf.mem, buf.roles, buf.z, buf.ob, buf.lv, buf.box,
-                       buf.counts, others, buf.discs, buf.ego)
+                       buf.counts, others)
         u_ref, p = policy.outputs(buf.z.reshape(E * n, -1), layers)
         batch_shield(x, radii, active, u_ref.reshape(E, n, 2), p.reshape(E, n, -1), buf.ob,
-                     buf.lv, buf.box, buf.counts, buf.roles, stages, cap, prm, others,
-                     buf.discs, buf.G, buf.h, buf.rows, buf.sboxes, buf.A, buf.r, buf.uc, buf.u,
+                     buf.lv, buf.box, buf.counts, buf.roles, stages, cap, prm, others, buf.u,
                      applied, stage, solves)
         x_next = euler_step(x.reshape(-1, 4), applied.reshape(-1, 2), dt).reshape(E, n, 4)
         x_next[..., 3] = np.clip(x_next[..., 3], 0.0, lim.v_max)

@@ -156,8 +156,7 @@ def robot_features(state: np.ndarray, others: np.ndarray, n_others: int, u_prev:
                    goal: np.ndarray, path: np.ndarray, seg: np.ndarray, seg_len: np.ndarray,
                    cum: np.ndarray, length: float, look: np.ndarray, cap: np.ndarray,
                    prm: np.ndarray, mem: np.ndarray, roles: np.ndarray, z: np.ndarray,
-                   ob: np.ndarray, lv: np.ndarray, box: np.ndarray, discs: np.ndarray,
-                   ego: np.ndarray) -> tuple[int, int, int]:
+                   ob: np.ndarray, lv: np.ndarray, box: np.ndarray) -> tuple[int, int, int]:
     """:meth:`distill.features.FeatureExtractor.__call__`: ``z``, the obstacle rows ``ob``
     (returns their counts: capsules, robots), the liveness rows ``lv`` (returns their count) and
     the box; ``mem[0]`` is the path progress, ``roles`` the kept liveness roles."""
@@ -212,7 +211,7 @@ def robot_features(state: np.ndarray, others: np.ndarray, n_others: int, u_prev:
         d_rob[j] = math.sqrt(dx * dx + dy * dy)
     n_rob = min(int(prm[L.N_ROBOTS]), n_others)
     rank = np.argsort(d_rob, kind="mergesort")
-    ego[0], ego[1], ego[2], ego[3], ego[4] = px, py, theta, v, radius
+    ego = np.array([px, py, theta, v, radius])
     seen = np.zeros(n_others, dtype=np.bool_)
     n_live = 0
     for slot in range(n_rob):
@@ -246,6 +245,7 @@ def robot_features(state: np.ndarray, others: np.ndarray, n_others: int, u_prev:
     for j in range(n_others):
         if not seen[j]:
             roles[j] = -1
+    discs = np.empty((max(n_others, 1), 3))
     invariant.bounds(state, others, n_others,
                      free_distance_to_goal(state, goal, prm[L.GOAL_REACH]), cap, prm, discs, box)
     return n_caps, n_rob, n_live
@@ -377,16 +377,20 @@ def _same_qp(G: np.ndarray, h: np.ndarray, m: int, sbox: np.ndarray, G2: np.ndar
 def robot_shield(state: np.ndarray, others: np.ndarray, n_others: int, roles: np.ndarray,
                  u_ref: np.ndarray, p: np.ndarray, ob: np.ndarray, n_ob: int, lv: np.ndarray,
                  n_live: int, box: np.ndarray, stages: np.ndarray, cap: np.ndarray,
-                 prm: np.ndarray, discs: np.ndarray, G: np.ndarray, h: np.ndarray,
-                 rows: np.ndarray, sboxes: np.ndarray, A: np.ndarray, r: np.ndarray,
-                 uc: np.ndarray, out: np.ndarray) -> tuple[int, int]:
+                 prm: np.ndarray, out: np.ndarray) -> tuple[int, int]:
     """:meth:`distill.runtime.Policy.shield` with the exact solver and the invariant's check
     face as ``accept``: the control into ``out``; returns (the stage that gave it, -1 for
-    braking; the QPs solved). ``stages`` rows: (liveness mode, box mode); ``G, h, rows,
-    sboxes``: one slot per stage (the QPs tried, for the identical-QP skip).
+    braking; the QPs solved). ``stages`` rows: (liveness mode, box mode). Its scratch is
+    allocated here (cheaper than passing it in: each array argument costs numba's dispatcher
+    more than an allocation costs inside).
 
     The rows of the robots this one goes first before (``roles`` 1) are left out of the
     invariant's clause 4, by a model with liveness rows only (as the reference's ``led``)."""
+    n_stages, n_rows = stages.shape[0], ob.shape[0] + lv.shape[0]
+    G, h = np.empty((n_stages, n_rows, 2)), np.empty((n_stages, n_rows))
+    rows, sboxes = np.empty(n_stages, dtype=np.int64), np.empty((n_stages, 4))
+    A, r, uc = np.empty((n_rows + 4, 2)), np.empty(n_rows + 4), np.empty(2)
+    discs = np.empty((max(n_others, 1), 3))
     skip = np.zeros(n_others, dtype=np.bool_)
     if prm[L.LIVENESS] > 0.0:
         for j in range(n_others):
@@ -447,8 +451,8 @@ def batch_features(states: np.ndarray, radii: np.ndarray, active: np.ndarray,
                    seg_len: np.ndarray, cum: np.ndarray, n_path: np.ndarray,
                    length: np.ndarray, look: np.ndarray, cap: np.ndarray, prm: np.ndarray,
                    mem: np.ndarray, roles: np.ndarray, z: np.ndarray, ob: np.ndarray,
-                   lv: np.ndarray, box: np.ndarray, counts: np.ndarray, others: np.ndarray,
-                   discs: np.ndarray, ego: np.ndarray) -> None:
+                   lv: np.ndarray, box: np.ndarray, counts: np.ndarray, others: np.ndarray
+                   ) -> None:
     """:func:`robot_features` for every robot of every active episode (leading axes: episode,
     robot; ``path`` and its tables padded, ``n_path`` vertices each)."""
     n = states.shape[1]
@@ -461,8 +465,7 @@ def batch_features(states: np.ndarray, radii: np.ndarray, active: np.ndarray,
             c0, c1, c2 = robot_features(
                 states[e, i], others, n - 1, u_prev[e, i], goal[e, i], path[e, i, :m],
                 seg[e, i, :m - 1], seg_len[e, i, :m - 1], cum[e, i, :m], length[e, i], look,
-                cap, prm[e, i], mem[e, i], roles[e, i], z[e, i], ob[e, i], lv[e, i], box[e, i],
-                discs, ego)
+                cap, prm[e, i], mem[e, i], roles[e, i], z[e, i], ob[e, i], lv[e, i], box[e, i])
             counts[e, i, 0], counts[e, i, 1], counts[e, i, 2] = c0, c1, c2
 
 
@@ -470,9 +473,7 @@ def batch_features(states: np.ndarray, radii: np.ndarray, active: np.ndarray,
 def batch_shield(states: np.ndarray, radii: np.ndarray, active: np.ndarray,
                  u_ref: np.ndarray, p: np.ndarray, ob: np.ndarray, lv: np.ndarray,
                  box: np.ndarray, counts: np.ndarray, roles: np.ndarray, stages: np.ndarray,
-                 cap: np.ndarray, prm: np.ndarray, others: np.ndarray, discs: np.ndarray,
-                 G: np.ndarray, h: np.ndarray, rows: np.ndarray, sboxes: np.ndarray,
-                 A: np.ndarray, r: np.ndarray, uc: np.ndarray, u: np.ndarray,
+                 cap: np.ndarray, prm: np.ndarray, others: np.ndarray, u: np.ndarray,
                  applied: np.ndarray, stage: np.ndarray, solves: np.ndarray) -> None:
     """:func:`robot_shield` for every robot of every active episode: the controls ``u``, the
     simulator's clipped ``applied`` (:func:`clip_control`), the stages and QP counts."""
@@ -485,6 +486,6 @@ def batch_shield(states: np.ndarray, radii: np.ndarray, active: np.ndarray,
             k, s = robot_shield(
                 states[e, i], others, n - 1, roles[e, i], u_ref[e, i], p[e, i], ob[e, i],
                 counts[e, i, 0] + counts[e, i, 1], lv[e, i], counts[e, i, 2], box[e, i],
-                stages, cap, prm[e, i], discs, G, h, rows, sboxes, A, r, uc, u[e, i])
+                stages, cap, prm[e, i], u[e, i])
             stage[e, i], solves[e, i] = k, s
             clip_control(u[e, i, 0], u[e, i, 1], states[e, i, 3], prm[e, i], applied[e, i])

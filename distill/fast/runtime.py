@@ -48,9 +48,7 @@ def stage_table(policy: Policy) -> np.ndarray:
 class RobotBuffers:
     """The preallocated arrays of one robot's kernels (``lead``: a batch's leading shape)."""
 
-    def __init__(self, spec: FeatureSpec, n_stages: int, n_others: int, lead: tuple[int, ...] = ()
-                 ) -> None:
-        rows = spec.n_obstacle_rows + spec.n_robots
+    def __init__(self, spec: FeatureSpec, n_others: int, lead: tuple[int, ...] = ()) -> None:
         self.z = np.zeros((*lead, spec.size))
         self.ob = np.zeros((*lead, spec.n_obstacle_rows, 5))
         self.lv = np.zeros((*lead, spec.n_robots, 3))
@@ -59,16 +57,6 @@ class RobotBuffers:
         self.mem = np.zeros((*lead, 1))
         self.roles = np.full((*lead, max(n_others, 0)), -1, dtype=np.int8)
         self.u = np.zeros((*lead, 2))
-        # scratch, one robot at a time
-        self.discs = np.zeros((max(n_others, 1), 3))
-        self.ego = np.zeros(5)
-        self.G = np.zeros((n_stages, rows, 2))
-        self.h = np.zeros((n_stages, rows))
-        self.rows = np.zeros(n_stages, dtype=np.int64)
-        self.sboxes = np.zeros((n_stages, 4))
-        self.A = np.zeros((rows + 4, 2))
-        self.r = np.zeros(rows + 4)
-        self.uc = np.zeros(2)
 
 
 class FastLiveNetController(LiveNetController):
@@ -87,7 +75,7 @@ class FastLiveNetController(LiveNetController):
         self.goal = np.asarray(setup.goal, float).copy()
         self.look = np.array(model.features.path_lookahead, float)
         self.stage_rows = stage_table(self.policy)
-        self.buf = RobotBuffers(model.features, len(self.policy.stages), setup.n_robots - 1)
+        self.buf = RobotBuffers(model.features, setup.n_robots - 1)
         self.u_prev = np.zeros(2)
         self.extractor = None
         self._ready = True
@@ -105,12 +93,11 @@ class FastLiveNetController(LiveNetController):
         n_caps, n_rob, n_live = robot_features(
             state, others, n_others, self.u_prev, self.goal, path.points, path.seg,
             path.seg_len, path.cum, path.length, self.look, self.cap, self.prm, b.mem, b.roles,
-            b.z, b.ob, b.lv, b.box, b.discs, b.ego)
+            b.z, b.ob, b.lv, b.box)
         u_ref, p = self.policy.outputs(b.z)
         stage, solves = robot_shield(
             state, others, n_others, b.roles, u_ref, p, b.ob, n_caps + n_rob, b.lv, n_live,
-            b.box, self.stage_rows, self.cap, self.prm, b.discs, b.G, b.h, b.rows, b.sboxes,
-            b.A, b.r, b.uc, b.u)
+            b.box, self.stage_rows, self.cap, self.prm, b.u)
         u = b.u.copy()
         self.u_prev = u
         if stage < 0:
