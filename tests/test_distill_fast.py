@@ -12,6 +12,8 @@ kinds (``-s`` prints the counts)."""
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -188,3 +190,10 @@ def test_bench_distilled_json(tmp_path: Path) -> None:
     assert set(figures["outcomes"].values()) == {"success"}
     res = smg("bench", "distilled", "--batch", "0")
     assert res.exit_code == 2 and "--batch" in res.output
+
+
+def test_python_m_distill_fast_readies_the_kernels() -> None:
+    res = subprocess.run([sys.executable, "-m", "distill.fast"], capture_output=True, text=True,
+                         timeout=900)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.startswith("fast path ready: kernels ")
