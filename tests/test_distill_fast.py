@@ -153,6 +153,8 @@ def test_runtime_is_a_plugin_option() -> None:
         make_controller("barriernet", runtime="turbo")
     assert not isinstance(make_controller("livenet"), FastLiveNetController)
     assert make_controller("barriernet", runtime="fast").name == "barriernet"
+    with pytest.raises(RuntimeError, match="act\\(\\) before reset\\(\\)"):
+        make_controller("livenet", runtime="fast").act(Observation(np.zeros(4), np.zeros((0, 5))))
 
 
 def test_cli_runtime_option(tmp_path: Path) -> None:

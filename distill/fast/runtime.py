@@ -11,6 +11,8 @@ shield's stages, their exact QPs and the invariant's check face
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from distill.fast import layout
@@ -65,6 +67,10 @@ class FastLiveNetController(LiveNetController):
 
     runtime = "fast"
 
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._ready = False
+
     def reset(self, setup: RobotSetup) -> None:
         one_blas_thread()
         model = self.policy.model
@@ -81,7 +87,7 @@ class FastLiveNetController(LiveNetController):
         self._ready = True
 
     def act(self, obs: Observation) -> tuple[np.ndarray, StepInfo]:
-        if not getattr(self, "_ready", False):
+        if not self._ready:
             raise RuntimeError(f"{self.name}: act() before reset()")
         b, path = self.buf, self.path
         state = np.ascontiguousarray(obs.state, dtype=float)
