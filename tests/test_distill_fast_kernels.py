@@ -5,10 +5,12 @@ QP solver and the whole shield."""
 from __future__ import annotations
 
 import math
+import types
 
 import numpy as np
 import pytest
 
+from distill.fast.cache import refresh
 from distill.fast.kernels import decide_order, robot_shield, solve_exact, stage_qp
 from distill.fast.runtime import FastLiveNetController, stage_table
 from distill.features import FeatureExtractor
@@ -153,3 +155,30 @@ def fast_features(fast: FastLiveNetController, obs: Observation, u_prev: np.ndar
     return robot_features(obs.state, obs.others, len(obs.others), u_prev, fast.goal,
                           path.points, path.seg, path.seg_len, path.cum, path.length, fast.look,
                           fast.cap, fast.prm, b.mem, b.roles, b.z, b.ob, b.lv, b.box)
+
+
+def test_the_disk_cache_follows_every_source(tmp_path) -> None:
+    """numba sees only a kernel's own file: :func:`distill.fast.cache.refresh` flushes the
+    cache when another source the kernels compile changes, once per change."""
+
+    class FakeCache:
+        cache_path = str(tmp_path / "cache")
+        flushed = 0
+
+        def flush(self) -> None:
+            FakeCache.flushed += 1
+
+    class Kernel:
+        _cache = FakeCache()
+
+    source = tmp_path / "mirror.py"
+    source.write_text("X = 1\n")
+    module = types.ModuleType("mirror")
+    module.__file__ = str(source)
+    refresh([Kernel], [module])
+    refresh([Kernel], [module])
+    assert FakeCache.flushed == 1
+    source.write_text("X = 2\n")
+    refresh([Kernel], [module])
+    refresh([Kernel], [module])
+    assert FakeCache.flushed == 2

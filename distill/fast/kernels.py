@@ -39,8 +39,9 @@ import numba
 import numpy as np
 
 from distill import features as reference_features
-from distill.fast import invariant
+from distill.fast import cache, invariant
 from distill.fast import layout as L
+from mpc_smg.model import dynamics
 
 __all__ = ["BOX_MODES", "LIVENESS_MODES", "batch_features", "batch_shield", "clip_control",
            "decide_order", "robot_features", "robot_shield", "solve_exact", "stage_qp"]
@@ -489,3 +490,11 @@ def batch_shield(states: np.ndarray, radii: np.ndarray, active: np.ndarray,
                 stages, cap, prm[e, i], u[e, i])
             stage[e, i], solves[e, i] = k, s
             clip_control(u[e, i, 0], u[e, i, 1], states[e, i, 3], prm[e, i], applied[e, i])
+
+
+cache.refresh([*(v for v in globals().values() if isinstance(v, numba.core.dispatcher.Dispatcher)),
+               *(v for v in vars(invariant).values()
+                 if isinstance(v, numba.core.dispatcher.Dispatcher))],
+              [invariant, L, reference_features, dynamics, cache])
+"""A kernel's cache written with other sources than these is flushed (:mod:`distill.fast.cache`;
+this module's own changes numba sees by itself)."""
