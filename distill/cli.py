@@ -13,6 +13,7 @@ from typing import Annotated, Any
 import typer
 from rich.progress import TimeElapsedColumn, TimeRemainingColumn
 
+from distill.recipe import Recipe
 from mpc_smg.cli_support import console, err_console, progress_bar, subgroup, user_errors
 
 __all__ = ["register"]
@@ -20,6 +21,10 @@ __all__ = ["register"]
 
 def _command_line() -> str:
     return "smg " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+
+
+_RECIPE = Recipe()
+"""The shipped models' recipe: the defaults of ``smg retrain``."""
 
 
 def register(app: typer.Typer) -> None:
@@ -85,7 +90,8 @@ def register(app: typer.Typer) -> None:
             help="Dataset folder(s) from `smg dataset`.")],
         model: Annotated[str, typer.Option(help="livenet or barriernet.")] = "livenet",
         out: Annotated[Path, typer.Option(help="Model file (.npz).")] = Path("livenet.npz"),
-        epochs: Annotated[int, typer.Option(min=1, help="At most this many epochs.")] = 30,
+        epochs: Annotated[int, typer.Option(
+            min=1, help="At most this many epochs.")] = _RECIPE.epochs,
         batch_size: Annotated[int, typer.Option(min=1, help="Samples per batch.")] = 256,
         lr: Annotated[float, typer.Option(help="Adam learning rate.")] = 1e-3,
         patience: Annotated[int, typer.Option(min=1, help="Early-stopping patience.")] = 5,
@@ -134,17 +140,21 @@ def register(app: typer.Typer) -> None:
         out: Annotated[Path | None, typer.Option(
             help="Where the chosen <kind>.npz files go (default: the package's shipped "
                  "models, which `--controller livenet` then uses).")] = None,
-        seeds: Annotated[str, typer.Option(help="Comma-separated training seeds.")] = "0,1",
+        seeds: Annotated[str, typer.Option(
+            help="Comma-separated training seeds.")] = ",".join(map(str, _RECIPE.seeds)),
         main_episodes: Annotated[int, typer.Option(
-            min=1, help="2-robot perturbations recorded.")] = 690,
+            min=1, help="2-robot perturbations recorded.")] = _RECIPE.main_episodes,
         multi_episodes: Annotated[int, typer.Option(
-            min=0, help="3- and 4-robot perturbations recorded.")] = 120,
-        epochs: Annotated[int, typer.Option(min=1, help="At most this many epochs.")] = 30,
+            min=0, help="3- and 4-robot perturbations recorded.")] = _RECIPE.multi_episodes,
+        epochs: Annotated[int, typer.Option(
+            min=1, help="At most this many epochs.")] = _RECIPE.epochs,
         validation: Annotated[int, typer.Option(
-            min=1, help="Fresh perturbations that choose the seed.")] = 40,
-        workers: Annotated[int, typer.Option(min=1, help="Dask workers (data).")] = 2,
+            min=1, help="Fresh brake-safe perturbations that choose the seed.")
+                                  ] = _RECIPE.validation,
+        workers: Annotated[int, typer.Option(
+            min=1, help="Dask workers (data).")] = _RECIPE.workers,
         jobs: Annotated[int, typer.Option(
-            min=1, help="Trainings and validations at once.")] = 4,
+            min=1, help="Trainings and validations at once.")] = _RECIPE.jobs,
         scheduler: Annotated[str | None, typer.Option(
             help="Address of an existing Dask scheduler (default: a local cluster).")] = None,
     ) -> None:
@@ -152,7 +162,7 @@ def register(app: typer.Typer) -> None:
         import time
 
         from distill.errors import TrainingError
-        from distill.retrain import Recipe, retrain
+        from distill.retrain import retrain
         from distill.runtime import default_model_path
 
         try:

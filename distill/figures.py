@@ -25,6 +25,7 @@ from matplotlib.figure import Figure
 from distill.export import ModelFile, load_model
 from distill.perturb import draw
 from distill.runtime import BarrierNetController, LiveNetController
+from mpc_smg.control.safety import brake_safe_start
 from mpc_smg.metrics import EpisodeMetrics, compute_metrics
 from mpc_smg.reports.plots import plot_speed_profiles, plot_trajectories
 from mpc_smg.scenario import Scenario
@@ -124,14 +125,19 @@ def evaluate(model_path: Path) -> str:
 
 def closed_loop_validation(model_path: Path, n: int, seed: int = VALIDATION_SEED
                            ) -> Counter[tuple[str, str]]:
-    """Outcome counts by (family, outcome) over perturbations ``0..n-1`` of ``seed`` (all four
-    families in turn, doorway-28's neighbourhood excluded as in the data)."""
+    """Outcome counts by (family, outcome) over the first ``n`` perturbations of ``seed`` (all
+    four families in turn, doorway-28's neighbourhood excluded as in the data) whose start keeps
+    the braking invariant (:func:`~mpc_smg.control.safety.brake_safe_start`): from any other
+    start a contact may be unavoidable, and it would say nothing of the model."""
     model = load_model(model_path)
     held_out = [scen for _, scen in get_suite("doorway-28")]
     counts: Counter[tuple[str, str]] = Counter()
-    for index in range(n):
+    index = 0
+    while counts.total() < n:
         pert = draw(index, seed, exclude=held_out)
-        counts[(pert.family, _outcome(_run(model, pert.scenario)))] += 1
+        index += 1
+        if brake_safe_start(pert.scenario):
+            counts[(pert.family, _outcome(_run(model, pert.scenario)))] += 1
     return counts
 
 

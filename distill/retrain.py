@@ -28,7 +28,7 @@ import shutil
 import signal
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from multiprocessing.managers import SyncManager
 from pathlib import Path
 from typing import Any
@@ -36,38 +36,11 @@ from typing import Any
 from distill.dataset import generate, make_tasks
 from distill.export import load_model
 from distill.features import FeatureSpec
+from distill.recipe import Recipe
 
 __all__ = ["Recipe", "retrain"]
 
-KINDS = ("livenet", "barriernet")
-
 Log = Callable[[str], None]
-
-
-@dataclass(frozen=True)
-class Recipe:
-    """The sizes of one retraining; the defaults are the shipped models' recipe."""
-
-    main_episodes: int = 690
-    multi_episodes: int = 120
-    seeds: tuple[int, ...] = (0, 1)
-    kinds: tuple[str, ...] = KINDS
-    epochs: int = 30
-    batch_size: int = 256
-    validation: int = 40
-    workers: int = 2
-    """Dask workers of the local cluster (data generation)."""
-    jobs: int = 4
-    """Trainings (and validations) at once."""
-
-    def __post_init__(self) -> None:
-        bad = [k for k in self.kinds if k not in KINDS]
-        if bad:
-            raise ValueError(f"kinds: unknown {bad}; choose from {', '.join(KINDS)}")
-        if not self.seeds:
-            raise ValueError("seeds: give at least one seed")
-        if self.main_episodes < 1 or self.multi_episodes < 0 or self.validation < 1:
-            raise ValueError("main_episodes and validation must be >= 1, multi_episodes >= 0")
 
 
 def record_data(work: Path, recipe: Recipe, scheduler: str | None, log: Log
@@ -229,9 +202,10 @@ def _atomic_write(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def retrain(work: Path, out: Path, recipe: Recipe = Recipe(), scheduler: str | None = None,
+def retrain(work: Path, out: Path, recipe: Recipe | None = None, scheduler: str | None = None,
             log: Log = print) -> dict[str, Any]:
     """Run the three steps; write ``out/<kind>.npz`` and ``WORK/retrain.json``; return it."""
+    recipe = recipe if recipe is not None else Recipe()
     work.mkdir(parents=True, exist_ok=True)
     data = record_data(work, recipe, scheduler, log)
     candidates = train_candidates(data, work, recipe, log)

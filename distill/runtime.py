@@ -248,12 +248,10 @@ class LiveNetController:
         z, terms = self.extractor(obs, self.u_prev)
         u_ref, p = self.policy.outputs(z)
         state, others = obs.state, obs.others
-        # a leader may leave the pair to its yielder only if the yielder is bound to yield:
-        # BarrierNet has no liveness rows, so its roles bind no one
-        led = (frozenset(i for i, first in self.extractor.memory.roles.items() if first)
-               if self.policy.qp.liveness else frozenset())
+        # roles bind only a controller with liveness rows (not BarrierNet)
+        roles = self.extractor.memory.roles if self.policy.qp.liveness else {}
         out = self.policy.shield(u_ref, p, terms,
-                                 lambda u: self.invariant.holds_after(state, u, others, led))
+                                 lambda u: self.invariant.holds_after(state, u, others, roles))
         self.u_prev = out.u
         extras: dict[str, float] = {"p1": float(p[0]), "p2": float(p[1]),
                                     "liveness_rows": float(len(terms.liveness)),

@@ -15,9 +15,8 @@ from distill.features import FeatureSpec
 from distill.perturb import draw
 from distill.qp_spec import QpSpec
 from distill.runtime import LiveNetController
-from mpc_smg.control.safety import BrakingInvariant, SafetySpec
+from mpc_smg.control.safety import SafetySpec, brake_safe_start
 from mpc_smg.metrics import compute_metrics
-from mpc_smg.model.dynamics import braking_distance
 from mpc_smg.scenario import Scenario, scenario_from_dict
 from mpc_smg.sim import simulate
 
@@ -46,23 +45,8 @@ def _queue(rng: np.random.Generator) -> Scenario:
                              "v": float(rng.uniform(0.0, 0.3))},
                    "goal": [float(3.0 + x), float(rng.normal(0.0, 0.2))]} for x in xs]
         scen = scenario_from_dict({"name": "queue", "duration": DURATION, "agents": agents})
-        if _brake_safe(scen):
+        if brake_safe_start(scen):
             return scen
-
-
-def _brake_safe(scen: Scenario) -> bool:
-    """Whether every robot's start keeps its braking line clear (the invariant's premise; the
-    perturbation families do not guarantee it, e.g. a queued robot at full speed 0.3 m behind
-    a stopped one)."""
-    states = scen.initial_states()
-    rows = np.column_stack([states, scen.radii()])
-    for i in range(scen.n_agents):
-        inv = BrakingInvariant.from_spec(float(rows[i, 4]), scen.capsules(), scen.dt,
-                                         scen.limits, SafetySpec())
-        if braking_distance(float(states[i, 3]), scen.dt, scen.limits.a_max) > (
-                inv.free_distance(states[i], np.delete(rows, i, 0))):
-            return False
-    return True
 
 
 def _scenes(rng: np.random.Generator, episodes: int) -> list[Scenario]:
@@ -76,18 +60,13 @@ def _scenes(rng: np.random.Generator, episodes: int) -> list[Scenario]:
             continue
         scen = draw(index, seed=3).scenario.model_copy(update={"duration": DURATION})
         index += 1
-        if _brake_safe(scen):
+        if brake_safe_start(scen):
             out.append(scen)
     return out
 
 
 @pytest.mark.parametrize("episodes", [
-    100, pytest.param(500, id="500-slow", marks=[
-        pytest.mark.slow,
-        pytest.mark.xfail(strict=True, reason=(
-            "known: episode 201 (doorway3-s3-00174) collides, -6.9 mm: a reckless leader turns "
-            "into the robot that yields to it, and clause 4 leaves a led pair to the yielder "
-            "(docs/safety.md, 'What it assumes'; the issue stays open)"))])])
+    100, pytest.param(500, id="500-slow", marks=pytest.mark.slow)])
 def test_a_reckless_network_never_touches_anything(tmp_path: Path, episodes: int) -> None:
     rng = np.random.default_rng(0)
     models = [load_model(_reckless(tmp_path / f"r{k}.npz", k)) for k in range(5)]

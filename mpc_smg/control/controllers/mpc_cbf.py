@@ -98,9 +98,10 @@ class MpcCbfController:
                             info: dict[str, float]) -> dict[str, np.ndarray | float]:
         return {}
 
-    def _led(self) -> frozenset[int]:
-        """Rows of the observation this robot goes first before (MPC-CBF: none)."""
-        return frozenset()
+    def _roles(self) -> dict[int, bool]:
+        """Liveness roles by row of the observation, for the invariant (MPC-CBF: none; its
+        conflicts bind no one)."""
+        return {}
 
     def _robot_row_steps(self, others: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per slot: plan steps with a robot decay row, and steps with a hard clearance row."""
@@ -168,7 +169,7 @@ class MpcCbfController:
             (Fallback.TURN_HELD, "safety filter, turn held", lambda: safety_filter("turn_held")),
             (Fallback.SLOWEST, "safety filter, slowest", lambda: safety_filter("slowest"))]
         u, code, _, _ = first_safe(
-            attempts, lambda u: self.invariant.holds_after(state, u, obs.others, self._led()),
+            attempts, lambda u: self.invariant.holds_after(state, u, obs.others, self._roles()),
             braking_control(float(state[3]), dt, lim.a_max))
         last = results[-1]
         if code <= Fallback.RELAXED_NLP:

@@ -138,8 +138,8 @@ class SmgCbfController(MpcCbfController):
             del self.roles[index]
         return conflicts
 
-    def _led(self) -> frozenset[int]:
-        return frozenset(i for i, first in self.roles.items() if first)
+    def _roles(self) -> dict[int, bool]:
+        return dict(self.roles)
 
     def _robot_row_steps(self, others: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         decay, hard = super()._robot_row_steps(others)

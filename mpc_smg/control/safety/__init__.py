@@ -17,6 +17,7 @@ from mpc_smg.control.safety.filter import filter_qp
 from mpc_smg.control.safety.invariant import (
     BRAKING_LINE_FRACTIONS,
     BrakingInvariant,
+    brake_safe_start,
     braking_paths_clear,
     control_bounds,
     free_distance_ahead,
@@ -61,6 +62,7 @@ __all__ = [
     "SafetySpec",
     "Stage",
     "StepQp",
+    "brake_safe_start",
     "braking_paths_clear",
     "check_solver",
     "control_bounds",

@@ -11,12 +11,16 @@ heading from ``x`` (:func:`mpc_smg.model.dynamics.braking_control`, which covers
    one's) at the nearest point where it could stop
    (:func:`mpc_smg.model.dynamics.braking_distance_min`),
 
-and when, in addition, for every other moving robot ahead (speed above ``stopped_speed``, its
-centre in front of this robot's heading normal) that this robot does not go first before (its
-liveness role, :func:`mpc_smg.model.liveness.decide_order`), this robot applying its control now and
-braking fully from the next step never touches that robot doing the same after its own control
-this step, for next speeds ``v_j - a dt``, ``v_j`` and ``v_j + a dt`` and next headings
-``theta_j`` and ``theta_j +- omega_max dt`` (clause 4, :func:`braking_paths_clear`).
+and when, in addition, for every other moving robot (speed above ``stopped_speed``) that is
+ahead (its centre in front of this robot's heading normal) or shares a liveness conflict with
+this one (their roles, :func:`mpc_smg.model.liveness.decide_order`, passed as ``roles``),
+wherever it is, this robot applying its control now and braking fully from the next step never
+touches that robot doing the same after its own control this step (clause 4,
+:func:`braking_paths_clear`), for that control sampled as
+
+* next speeds ``v_j - a dt``, ``v_j`` and ``v_j + a dt`` and next headings ``theta_j`` and
+  ``theta_j +- omega_max dt`` (nine samples), in general;
+* braking along its heading only, when that robot yields to this one.
 
 **Two faces.** :meth:`BrakingInvariant.bounds` is the box face: it caps the next speed so that
 the next state, if the robot holds its heading, is brake-safe against 1-3 (:func:`control_bounds`
@@ -38,14 +42,21 @@ acceptable control can always brake, and:
 * against robots crossing ahead, the guarantee covers exactly the sampled next speeds and
   turns of the other robot this step (the extremes and the middle), *assuming* that robot
   brakes from its next step on when it must: the induction holds when every robot keeps the
-  invariant. In a pair with liveness roles only the robot that yields checks clause 4 (both
-  robots decide the roles identically, from the same two states), *assuming* the yielder is
-  bound to yield by liveness constraints (SMG-CBF, LiveNet; not MPC-CBF or BarrierNet, whose
-  roles bind no one and which pass no ``led`` rows) and the leader keeps moving along its
-  path: a leader that also braked for the yielder would stop both (it cost the expert 4 s of
-  intersection-4's makespan when both checked); a leader that left the pair to a BarrierNet
-  "yielder" was rammed by it once it stopped in the leader's lane (validation perturbation 3
-  of seed 99, -52 mm).
+  invariant. A pair with no role is checked by the robot that has the other ahead (two robots
+  behind each other's heading normals move apart while both brake). A pair with liveness roles
+  (both robots decide them identically, from the same two states) is checked by both, wherever
+  they are: with the "ahead" rule alone, a leader coming from behind a yielder's normal was
+  checked by no one (closed-loop validation of the shipped LiveNet, doorway-3 perturbations 62
+  and 78 of seed 99: -4.7 mm and -22.7 mm). The state after a step stays safe for both braking
+  in each of the four cases:
+  the yielder's control kept clause 4 against every sample of the leader's (its braking
+  included) or the yielder brakes, and the leader's control kept clause 4 against the yielder's
+  braking or the leader brakes (braking from a safe pair keeps it safe). The leader thus never
+  steers or speeds into the yielder's braking path, yet is not held back by the yielder's
+  other options: when the leader checked all nine samples of the yielder too, both braked for
+  each other (it cost the expert 4 s of intersection-4's makespan), and when it checked none a
+  reckless leader turned into its yielder (the reckless-network test, -6.9 mm). MPC-CBF and
+  BarrierNet, whose roles bind no one, pass no roles.
 
 Robots behind this one are not its concern (for a leader, braking only makes a follower's task
 harder; the follower keeps the leader clear). Observation noise or delay is outside the
@@ -56,7 +67,9 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
+from types import MappingProxyType
 
 import numpy as np
 
@@ -64,11 +77,12 @@ from mpc_smg.control.safety.shield import SafetySpec
 from mpc_smg.control.safety.tolerances import HARD_MARGIN, LENGTH_TOL, SPEED_TOL
 from mpc_smg.model.dynamics import braking_distance, braking_distance_min, braking_speed_cap
 from mpc_smg.model.geometry import Capsules, ray_free_distance
-from mpc_smg.scenario import Limits
+from mpc_smg.scenario import Limits, Scenario
 
 __all__ = [
     "BRAKING_LINE_FRACTIONS",
     "BrakingInvariant",
+    "brake_safe_start",
     "braking_paths_clear",
     "control_bounds",
     "free_distance_ahead",
@@ -118,14 +132,17 @@ def free_distance_ahead(state: np.ndarray, radius: float, caps: Capsules, others
 
 
 def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others: np.ndarray,
-                        dt: float, limits: Limits, stopped_speed: float) -> bool:
+                        dt: float, limits: Limits, stopped_speed: float,
+                        roles: Mapping[int, bool] = MappingProxyType({})) -> bool:
     """Clause 4 of the module docstring: this robot, applying ``u`` now and braking fully from
     the next step, stays clear of every other moving robot ahead of it (speed above
     ``stopped_speed``; clause 2 covers the others) that does the same after its own control this
     step (which does not move it this step, under forward Euler), for next speeds
     ``v - a_max dt``, ``v`` and ``v + a_max dt`` within ``[0, v_max]`` and next headings
     ``theta - omega_max dt``, ``theta`` and ``theta + omega_max dt`` (nine samples of what it can
-    do this step).
+    do this step). ``roles``: row -> whether this robot goes first before that robot; such rows
+    are checked wherever they are, and against a row this robot goes first before only the
+    yielder's own fallback is sampled: it brakes along its heading from now on.
 
     Within a step every robot moves along a straight line at a constant speed (forward Euler),
     so a pair's closest approach in each step is exact.
@@ -135,8 +152,10 @@ def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others:
     c_next, s_next = math.cos(th + float(u[0]) * dt), math.sin(th + float(u[0]) * dt)
     v_next = min(max(v + float(u[1]) * dt, 0.0), limits.v_max)
     step, turn = limits.a_max * dt, limits.omega_max * dt
-    for x, y, th_j, v_j, r_j in np.asarray(others, dtype=float).reshape(-1, 5).tolist():
-        if v_j <= stopped_speed + SPEED_TOL or (x - px) * c + (y - py) * s <= 0.0:
+    rows = np.asarray(others, dtype=float).reshape(-1, 5).tolist()
+    for row, (x, y, th_j, v_j, r_j) in enumerate(rows):
+        if v_j <= stopped_speed + SPEED_TOL or (
+                row not in roles and (x - px) * c + (y - py) * s <= 0.0):
             continue
         reach = radius + r_j
         v_j_top = min(v_j + step, limits.v_max)
@@ -145,9 +164,13 @@ def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others:
         if math.hypot(x - px, y - py) >= reach + travel:
             continue  # too far apart to meet before both have stopped
         jc0, js0 = math.cos(th_j), math.sin(th_j)
-        turns = [(math.cos(th_j + w * turn), math.sin(th_j + w * turn)) for w in (-1.0, 0.0, 1.0)]
-        for vj_next, (jc_next, js_next) in itertools.product(
-                {max(v_j - step, 0.0), v_j, v_j_top}, turns):
+        if roles.get(row, False):
+            samples = [(max(v_j - step, 0.0), (jc0, js0))]
+        else:
+            turns = [(math.cos(th_j + w * turn), math.sin(th_j + w * turn))
+                     for w in (-1.0, 0.0, 1.0)]
+            samples = list(itertools.product({max(v_j - step, 0.0), v_j, v_j_top}, turns))
+        for vj_next, (jc_next, js_next) in samples:
             ex, ey, ec, es, ev = px, py, c, s, max(v, 0.0)
             jx, jy, jc, js, jv = x, y, jc0, js0, max(v_j, 0.0)
             for k in itertools.count():  # ends: both speeds fall by a_max dt a step
@@ -205,10 +228,10 @@ class BrakingInvariant:
         return control_bounds(float(state[3]), self.dt, self.limits, free)
 
     def holds_after(self, state: np.ndarray, u: np.ndarray, others: np.ndarray,
-                    led: frozenset[int] = frozenset()) -> bool:
-        """The check face: whether the state that ``u`` leads to is brake-safe. ``led``: rows
-        of ``others`` that this robot goes first before (a liveness role), left out of clause 4:
-        the robot that yields keeps that pair's braking paths apart."""
+                    roles: Mapping[int, bool] = MappingProxyType({})) -> bool:
+        """The check face: whether the state that ``u`` leads to is brake-safe. ``roles``: row
+        of ``others`` -> whether this robot goes first before it (liveness roles), for clause 4
+        (:func:`braking_paths_clear`)."""
         dt, a_max = self.dt, self.limits.a_max
         px, py, theta, v = (float(x) for x in state)
         v_next = min(max(v + float(u[1]) * dt, 0.0), self.limits.v_max)
@@ -216,6 +239,23 @@ class BrakingInvariant:
                           theta + float(u[0]) * dt, v_next])
         return (braking_distance(v_next, dt, a_max) <= self.free_distance(after, others)
                 + LENGTH_TOL
-                and braking_paths_clear(state, u, self.reach,
-                                        others if not led else np.delete(others, list(led), 0),
-                                        dt, self.limits, self.stopped_speed))
+                and braking_paths_clear(state, u, self.reach, others, dt, self.limits,
+                                        self.stopped_speed, roles))
+
+
+def brake_safe_start(scenario: Scenario, spec: SafetySpec | None = None) -> bool:
+    """Whether every robot starts brake-safe against the walls, the stopped robots and its
+    leaders (clauses 1-3): the invariant's premise. From a start that is not (a robot at full
+    speed 0.3 m behind a stopped one, as random perturbations can draw), no controller can
+    avoid the contact, so such a start tests no controller's safety."""
+    spec = spec if spec is not None else SafetySpec()
+    states = scenario.initial_states()
+    rows = np.column_stack([states, scenario.radii()])
+    caps = scenario.capsules()
+    for i in range(scenario.n_agents):
+        invariant = BrakingInvariant.from_spec(float(rows[i, 4]), caps, scenario.dt,
+                                               scenario.limits, spec)
+        if braking_distance(float(states[i, 3]), scenario.dt, scenario.limits.a_max) > (
+                invariant.free_distance(states[i], np.delete(rows, i, 0)) + LENGTH_TOL):
+            return False
+    return True

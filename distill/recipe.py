@@ -1,0 +1,37 @@
+"""The recipe of ``smg retrain``: its sizes, one default each (the command's options read them
+from here). A module of its own, with no heavy import, so that the command line stays light."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = ["KINDS", "Recipe"]
+
+KINDS = ("livenet", "barriernet")
+"""The model kinds a retraining builds."""
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """The sizes of one retraining; the defaults are the shipped models' recipe."""
+
+    main_episodes: int = 690
+    multi_episodes: int = 120
+    seeds: tuple[int, ...] = (0, 1)
+    kinds: tuple[str, ...] = KINDS
+    epochs: int = 30
+    batch_size: int = 256
+    validation: int = 200
+    workers: int = 2
+    """Dask workers of the local cluster (data generation)."""
+    jobs: int = 4
+    """Trainings (and validations) at once."""
+
+    def __post_init__(self) -> None:
+        bad = [k for k in self.kinds if k not in KINDS]
+        if bad:
+            raise ValueError(f"kinds: unknown {bad}; choose from {', '.join(KINDS)}")
+        if not self.seeds:
+            raise ValueError("seeds: give at least one seed")
+        if self.main_episodes < 1 or self.multi_episodes < 0 or self.validation < 1:
+            raise ValueError("main_episodes and validation must be >= 1, multi_episodes >= 0")
