@@ -177,7 +177,7 @@ def _replay(policy: Policy, setup: RobotSetup, observations: list[Observation],
     clock = time.perf_counter
     out: dict[str, list[float]] = {"features": [], "forward": [], "build": [], "solve": [],
                                    "shield": []}
-    led: frozenset[int] = frozenset()
+    roles: dict[int, bool] = {}
     for obs in observations:
         t0 = clock()
         z, terms = ext(obs, u_prev)
@@ -192,8 +192,8 @@ def _replay(policy: Policy, setup: RobotSetup, observations: list[Observation],
             solve(qp, policy.qp_solver)
         t4 = clock()
         if policy.qp.liveness:
-            led = frozenset(i for i, first in ext.memory.roles.items() if first)
-        u_prev = policy.shield(u_ref, p, terms, lambda u, o=obs, d=led: runtime.invariant
+            roles = dict(ext.memory.roles)  # as the controller passes them
+        u_prev = policy.shield(u_ref, p, terms, lambda u, o=obs, d=roles: runtime.invariant
                                .holds_after(o.state, u, o.others, d)).u
         t5 = clock()
         for k, dt in (("features", t1 - t0), ("forward", t2 - t1), ("build", t3 - t2),

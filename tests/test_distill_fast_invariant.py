@@ -5,7 +5,7 @@ The invariant is the reference's to change: when a clause, a stage or a constant
 these tests fail (naming the case) until :mod:`distill.fast.invariant` is ported. Every face is
 compared: the free distance (ray cast, stopped robots, leaders), the box
 (:meth:`BrakingInvariant.bounds`), the braking paths and the check face
-(:meth:`BrakingInvariant.holds_after`, with random ``led`` rows)."""
+(:meth:`BrakingInvariant.holds_after`, with random liveness ``roles``)."""
 
 from __future__ import annotations
 
@@ -91,8 +91,8 @@ def test_ray_cast_agrees_with_discs() -> None:
 @pytest.mark.parametrize("name", MAPS)
 @pytest.mark.parametrize("stopped_speed", [0.0, 0.05])
 def test_check_face_agrees(name: str, stopped_speed: float) -> None:
-    """``holds_after`` and ``braking_paths_clear`` for random controls and random ``led`` rows;
-    both verdicts must occur, or the comparison says little."""
+    """``holds_after`` and ``braking_paths_clear`` for random controls and random liveness
+    roles (none, goes first, yields); both verdicts must occur, or the comparison says little."""
     rng, setup, ref, cap, prm, box = _world(name, stopped_speed, seed=7 + len(name))
     lim = setup.limits
     discs = np.zeros((8, 3))
@@ -101,16 +101,14 @@ def test_check_face_agrees(name: str, stopped_speed: float) -> None:
         state, others = _draw(rng, box, lim.v_max, int(rng.integers(0, 4)))
         u = np.array([rng.uniform(-lim.omega_max, lim.omega_max),
                       rng.uniform(-lim.a_max, lim.a_max)])
-        led_mask = rng.random(len(others)) < 0.3
-        led = frozenset(np.flatnonzero(led_mask).tolist())
-        want = ref.holds_after(state, u, others, led)
-        roles = np.where(led_mask, 1, rng.choice([-1, 0], len(others))).astype(np.int8)
-        got = fast.holds_after(state, u[0], u[1], others, len(others), roles == 1, cap, prm,
-                               discs)
+        roles = rng.choice([-1, 0, 1], len(others), p=[0.4, 0.3, 0.3]).astype(np.int8)
+        mapping = {j: bool(r == 1) for j, r in enumerate(roles.tolist()) if r >= 0}
+        want = ref.holds_after(state, u, others, mapping)
+        got = fast.holds_after(state, u[0], u[1], others, len(others), roles, cap, prm, discs)
         assert got == want, f"case {case}: holds_after {got} != reference {want}"
-        paths = braking_paths_clear(state, u, ref.reach, others, ref.dt, lim, stopped_speed)
-        assert fast.braking_paths_clear(*state, *u, others, len(others),
-                                        np.zeros(len(others), bool), prm) == paths, (
+        paths = braking_paths_clear(state, u, ref.reach, others, ref.dt, lim, stopped_speed,
+                                    mapping)
+        assert fast.braking_paths_clear(*state, *u, others, len(others), roles, prm) == paths, (
             f"case {case}: braking paths")
         verdicts[want] += 1
     assert min(verdicts.values()) > CASES // 20, verdicts

@@ -132,9 +132,9 @@ def test_features_terms_and_shield_agree(name: str) -> None:
                 np.testing.assert_allclose(sbox, [*want.lb, *want.ub], rtol=0, atol=1e-12,
                                            err_msg=where)
                 np.testing.assert_allclose(uc, want.u_ref, rtol=0, atol=1e-12, err_msg=where)
-            led = frozenset(i for i, first in ext.memory.roles.items() if first)
+            roles = dict(ext.memory.roles)
             out = ref.policy.shield(u_ref, p, terms,
-                                    lambda u, o=obs, d=led: ref.invariant.holds_after(
+                                    lambda u, o=obs, d=roles: ref.invariant.holds_after(
                                         o.state, u, o.others, d))
             stage, solves = robot_shield(
                 obs.state, obs.others, len(obs.others), b.roles, u_ref, p, b.ob, n_ob, b.lv,

@@ -26,7 +26,8 @@ into the compiled code (numba's disk cache would keep a stale copy).
 
 Obstacle arrays: ``cap`` rows ``(sx, sy, gx, gy, len2, length, r, ex, ey)``
 (:attr:`mpc_smg.model.geometry.Capsules.segments` plus the end point);
-``others`` rows ``(x, y, theta, v, r)``; ``skip`` flags rows left out of clause 4 (``led``).
+``others`` rows ``(x, y, theta, v, r)``; ``roles`` per row of ``others``: 1 this robot goes
+first, 0 it yields, -1 no liveness role (the reference's ``roles`` mapping).
 """
 
 from __future__ import annotations
@@ -175,10 +176,11 @@ def bounds(state: np.ndarray, others: np.ndarray, n_others: int, free: float,
 
 @jit
 def braking_paths_clear(px: float, py: float, th: float, v: float, u0: float, u1: float,
-                        others: np.ndarray, n_others: int, skip: np.ndarray,
+                        others: np.ndarray, n_others: int, roles: np.ndarray,
                         prm: np.ndarray) -> bool:
-    """:func:`mpc_smg.control.safety.invariant.braking_paths_clear` (rows with ``skip`` left
-    out)."""
+    """:func:`mpc_smg.control.safety.invariant.braking_paths_clear`: a row with a role is
+    checked wherever it is, and against a row this robot goes first before only its braking is
+    sampled."""
     dt, a_max, v_max = prm[L.DT], prm[L.A_MAX], prm[L.V_MAX]
     radius = prm[L.REACH]
     stopped = prm[L.STOPPED] + prm[L.SPEED_TOL]
@@ -187,10 +189,8 @@ def braking_paths_clear(px: float, py: float, th: float, v: float, u0: float, u1
     v_next = min(max(v + u1 * dt, 0.0), v_max)
     step, turn = a_max * dt, prm[L.OMEGA_MAX] * dt
     for j in range(n_others):
-        if skip[j]:
-            continue
         x, y, th_j, v_j, r_j = others[j, 0], others[j, 1], others[j, 2], others[j, 3], others[j, 4]
-        if v_j <= stopped or (x - px) * c + (y - py) * s <= 0.0:
+        if v_j <= stopped or (roles[j] < 0 and (x - px) * c + (y - py) * s <= 0.0):
             continue
         reach = radius + r_j
         v_j_top = min(v_j + step, v_max)
@@ -199,10 +199,13 @@ def braking_paths_clear(px: float, py: float, th: float, v: float, u0: float, u1
         if math.hypot(x - px, y - py) >= reach + travel:
             continue
         jc0, js0 = math.cos(th_j), math.sin(th_j)
-        for which in range(3):
+        leads = roles[j] == 1  # the yielder's own fallback only: braking along its heading
+        for which in range(1 if leads else 3):
             vj_next = max(v_j - step, 0.0) if which == 0 else (v_j if which == 1 else v_j_top)
-            for w in (-1.0, 0.0, 1.0):
-                jc_next, js_next = math.cos(th_j + w * turn), math.sin(th_j + w * turn)
+            for k_turn in range(1 if leads else 3):
+                w = 0.0 if leads else k_turn - 1.0
+                jc_next, js_next = ((jc0, js0) if leads else
+                                    (math.cos(th_j + w * turn), math.sin(th_j + w * turn)))
                 ex, ey, ec, es, ev = px, py, c, s, max(v, 0.0)
                 jx, jy, jc, js, jv = x, y, jc0, js0, max(v_j, 0.0)
                 k = 0
@@ -227,8 +230,9 @@ def braking_paths_clear(px: float, py: float, th: float, v: float, u0: float, u1
 
 @jit
 def holds_after(state: np.ndarray, u0: float, u1: float, others: np.ndarray, n_others: int,
-                skip: np.ndarray, cap: np.ndarray, prm: np.ndarray, discs: np.ndarray) -> bool:
-    """:meth:`mpc_smg.control.safety.BrakingInvariant.holds_after` (``skip``: its ``led``)."""
+                roles: np.ndarray, cap: np.ndarray, prm: np.ndarray, discs: np.ndarray) -> bool:
+    """:meth:`mpc_smg.control.safety.BrakingInvariant.holds_after` (``roles``: its ``roles``
+    mapping as an array)."""
     dt, a_max = prm[L.DT], prm[L.A_MAX]
     px, py, theta, v = state[0], state[1], state[2], state[3]
     v_next = min(max(v + u1 * dt, 0.0), prm[L.V_MAX])
@@ -236,4 +240,4 @@ def holds_after(state: np.ndarray, u0: float, u1: float, others: np.ndarray, n_o
     ay = py + v * math.sin(theta) * dt
     free = free_distance_ahead(ax, ay, theta + u0 * dt, cap, others, n_others, prm, discs)
     return (braking_distance(v_next, dt, a_max) <= free + prm[L.LENGTH_TOL]
-            and braking_paths_clear(px, py, theta, v, u0, u1, others, n_others, skip, prm))
+            and braking_paths_clear(px, py, theta, v, u0, u1, others, n_others, roles, prm))

@@ -385,17 +385,16 @@ def robot_shield(state: np.ndarray, others: np.ndarray, n_others: int, roles: np
     allocated here (cheaper than passing it in: each array argument costs numba's dispatcher
     more than an allocation costs inside).
 
-    The rows of the robots this one goes first before (``roles`` 1) are left out of the
-    invariant's clause 4, by a model with liveness rows only (as the reference's ``led``)."""
+    The liveness roles reach the invariant's clause 4 only from a model with liveness rows (as
+    the reference passes ``roles`` for LiveNet and none for BarrierNet)."""
     n_stages, n_rows = stages.shape[0], ob.shape[0] + lv.shape[0]
     G, h = np.empty((n_stages, n_rows, 2)), np.empty((n_stages, n_rows))
     rows, sboxes = np.empty(n_stages, dtype=np.int64), np.empty((n_stages, 4))
     A, r, uc = np.empty((n_rows + 4, 2)), np.empty(n_rows + 4), np.empty(2)
     discs = np.empty((max(n_others, 1), 3))
-    skip = np.zeros(n_others, dtype=np.bool_)
+    binding = np.full(n_others, -1, np.int8)
     if prm[L.LIVENESS] > 0.0:
-        for j in range(n_others):
-            skip[j] = roles[j] == 1
+        binding[:] = roles[:n_others]
     solves = 0
     for k in range(stages.shape[0]):
         m = stage_qp(stages[k, 0], stages[k, 1], u_ref, p, ob, n_ob, lv, n_live, box, prm,
@@ -413,7 +412,7 @@ def robot_shield(state: np.ndarray, others: np.ndarray, n_others: int, roles: np
         if not solve_exact(uc, G[solves - 1], h[solves - 1], m, sboxes[solves - 1],
                            prm[L.FEAS_TOL], A, r, out):
             continue
-        if invariant.holds_after(state, out[0], out[1], others, n_others, skip, cap, prm,
+        if invariant.holds_after(state, out[0], out[1], others, n_others, binding, cap, prm,
                                  discs):
             return k, solves
     out[0], out[1] = 0.0, box[1]
