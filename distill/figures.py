@@ -23,7 +23,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from distill.export import ModelFile, load_model
-from distill.perturb import draw
+from distill.perturb import Perturbation, draw
 from distill.runtime import BarrierNetController, LiveNetController
 from mpc_smg.control.safety import brake_safe_start
 from mpc_smg.metrics import EpisodeMetrics, compute_metrics
@@ -33,7 +33,7 @@ from mpc_smg.scenarios import get_scenario, get_suite
 from mpc_smg.sim import simulate
 
 __all__ = ["VALIDATION_SEED", "closed_loop_validation", "evaluate", "plot_training",
-           "write_figures"]
+           "validation_perturbations", "write_figures"]
 
 SCENARIOS = ("doorway", "intersection", "doorway-3", "intersection-4")
 VALIDATION_SEED = 99
@@ -123,25 +123,31 @@ def evaluate(model_path: Path) -> str:
     return "\n".join(lines)
 
 
-def closed_loop_validation(model_path: Path, n: int, seed: int = VALIDATION_SEED
-                           ) -> Counter[tuple[str, str]]:
-    """Outcome counts by (family, outcome) over the first ``n`` perturbations of ``seed`` (all
-    four families in turn, doorway-28's neighbourhood excluded as in the data) whose start keeps
-    the braking invariant (:func:`~mpc_smg.control.safety.brake_safe_start`): from any other
-    start a contact may be unavoidable, and it would say nothing of the model. Driven on the
-    fast path in batches of one map (:func:`distill.fast.batch.simulate_many`; the reference
-    path has the same outcomes, ``tests/test_distill_fast.py``)."""
-    from distill.fast.batch import simulate_many
-
-    model = load_model(model_path)
+def validation_perturbations(n: int, seed: int = VALIDATION_SEED) -> list[Perturbation]:
+    """The first ``n`` perturbations of ``seed`` (all four families in turn, doorway-28's
+    neighbourhood excluded as in the data) whose start keeps the braking invariant
+    (:func:`~mpc_smg.control.safety.brake_safe_start`): from any other start a contact may be
+    unavoidable, and it would say nothing of the model."""
     held_out = [scen for _, scen in get_suite("doorway-28")]
-    perts = []
+    perts: list[Perturbation] = []
     index = 0
     while len(perts) < n:
         pert = draw(index, seed, exclude=held_out)
         index += 1
         if brake_safe_start(pert.scenario):
             perts.append(pert)
+    return perts
+
+
+def closed_loop_validation(model_path: Path, n: int, seed: int = VALIDATION_SEED
+                           ) -> Counter[tuple[str, str]]:
+    """Outcome counts by (family, outcome) over :func:`validation_perturbations`, driven on the
+    fast path in batches of one map (:func:`distill.fast.batch.simulate_many`; the reference
+    path has the same outcomes, ``tests/test_distill_fast.py``)."""
+    from distill.fast.batch import simulate_many
+
+    model = load_model(model_path)
+    perts = validation_perturbations(n, seed)
     rollouts = simulate_many([p.scenario for p in perts], model, model.kind)
     return Counter((p.family, _outcome(compute_metrics(r, None)))
                    for p, r in zip(perts, rollouts, strict=True))

@@ -199,3 +199,21 @@ def test_python_m_distill_fast_readies_the_kernels() -> None:
                          timeout=900)
     assert res.returncode == 0, res.stderr
     assert res.stdout.startswith("fast path ready: kernels ")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["livenet", "barriernet"])
+def test_validation_outcomes_agree(kind: str) -> None:
+    """The closed-loop validation (batched, fast path) counts what the reference path counts,
+    episode by episode, on the shipped models."""
+    from distill.fast.batch import simulate_many
+    from distill.figures import validation_perturbations
+
+    perts = validation_perturbations(40)
+    fast = [_outcome(r)[0] for r in simulate_many([p.scenario for p in perts], kind=kind)]
+    ref = [_outcome(simulate(p.scenario, [make_controller(kind) for _ in p.scenario.agents]))[0]
+           for p in perts]
+    print(f"\n{kind} validation: fast {fast.count('success')}/40 solved, reference "
+          f"{ref.count('success')}/40")
+    assert fast == ref, [(p.label, f, r) for p, f, r in zip(perts, fast, ref, strict=True)
+                         if f != r]
