@@ -9,7 +9,9 @@ Pipeline (each step is a module and an ``smg`` sub-command):
 * :mod:`distill.model`, :mod:`distill.qp_layer`, :mod:`distill.train` - ``smg train``: LiveNet
   (or BarrierNet) trained end to end through a differentiable QP (torch, training only);
 * :mod:`distill.export` - one ``.npz`` per model (plain arrays and JSON, no pickle);
-* :mod:`distill.runtime` - :class:`~distill.runtime.LiveNetController`, numpy only;
+* :mod:`distill.runtime` - :class:`~distill.runtime.LiveNetController`, numpy only (the
+  reference path);
+* :mod:`distill.fast` - the same controller on compiled kernels (numba), and batched rollouts;
 * :mod:`distill.bench` - ``smg bench distilled``.
 
 Nothing here imports torch at module level except the training modules; the runtime needs no
