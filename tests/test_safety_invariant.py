@@ -11,7 +11,12 @@ import numpy as np
 import pytest
 
 from distill.features import free_distance_to_goal
-from mpc_smg.control.safety import BrakingInvariant, braking_paths_clear, control_bounds
+from mpc_smg.control.safety import (
+    BrakingInvariant,
+    SafetySpec,
+    braking_paths_clear,
+    control_bounds,
+)
 from mpc_smg.control.safety import free_distance_ahead as _free_distance_ahead
 from mpc_smg.model.dynamics import braking_control, braking_speed_cap, euler_step
 from mpc_smg.model.geometry import Capsules, point_distances, ray_free_distance
@@ -267,3 +272,83 @@ def test_braking_keeps_a_brake_safe_state_brake_safe() -> None:
             assert point_distances(x[:2], wall)[0] >= 0.1
             assert np.hypot(*(x[:2] - parked[0, :2])) >= 0.2
         assert abs(x[3]) < 1e-12  # stopped
+
+
+def test_a_pair_with_roles_is_checked_by_both_wherever_they_are() -> None:
+    """A leader coming from behind its yielder's heading normal: by the "ahead" rule alone the
+    yielder would not check it (and the leader would leave the pair to the yielder); with roles
+    the yielder checks all nine samples of the leader and the leader checks the yielder's
+    braking, and here both see the coming contact."""
+    lim, dt, r = LIMITS, 0.2, 0.1
+    yielder = np.array([0.0, -0.3, math.radians(30.0), 0.2])
+    leader = np.array([-0.4, 0.0, 0.0, 0.3])
+    coast = np.array([0.0, 0.0])
+    assert (leader[:2] - yielder[:2]) @ [math.cos(yielder[2]), math.sin(yielder[2])] < 0.0
+    as_row = {name: np.array([[*x, r]]) for name, x in (("y", yielder), ("l", leader))}
+    assert braking_paths_clear(yielder, coast, r, as_row["l"], dt, lim, STOPPED)  # no roles
+    assert not braking_paths_clear(yielder, coast, r, as_row["l"], dt, lim, STOPPED, {0: False})
+    assert not braking_paths_clear(leader, coast, r, as_row["y"], dt, lim, STOPPED, {0: True})
+
+
+def test_a_leader_samples_only_its_yielders_braking() -> None:
+    """Against a yielder the leader assumes the yielder's fallback (braking), not its full
+    throttle: a crossing the nine samples reject is accepted for the leader."""
+    lim, dt, r = LIMITS, 0.2, 0.1
+    leader = np.array([-0.55, 0.0, 0.0, 0.3])
+    yielder_row = np.array([_robot(0.0, -0.46, math.pi / 2, 0.2)])
+    coast = np.array([0.0, 0.0])
+    assert not braking_paths_clear(leader, coast, r, yielder_row, dt, lim, STOPPED)
+    assert not braking_paths_clear(leader, coast, r, yielder_row, dt, lim, STOPPED, {0: False})
+    assert braking_paths_clear(leader, coast, r, yielder_row, dt, lim, STOPPED, {0: True})
+
+
+def test_a_pair_that_keeps_its_roles_never_collides_whatever_the_leader_does() -> None:
+    """The four-case argument of the invariant's docstring: a reckless leader (random turns and
+    throttle, braking whenever its pick fails the check face) and a yielder that does the same
+    under its own roles never touch, from random crossings that are safe to brake from, the
+    leader starting behind the yielder's normal in some of them, and robots that stop and
+    start again in most."""
+    rng = np.random.default_rng(5)
+    dt, r, tried, from_behind = 0.2, 0.1, 0, 0
+    inv = BrakingInvariant.from_spec(r, Capsules.empty(), dt, LIMITS, SafetySpec())
+    roles = ({0: True}, {0: False})  # robot 0 leads, robot 1 yields
+    while tried < 300:
+        x = np.array([[-rng.uniform(0.2, 1.2), rng.normal(0.0, 0.1), rng.normal(0.0, 0.3),
+                       rng.uniform(0.0, LIMITS.v_max)],
+                      [rng.normal(0.0, 0.2), -rng.uniform(0.2, 1.2),
+                       math.pi / 2 + rng.normal(0.0, 0.5), rng.uniform(0.0, LIMITS.v_max)]])
+        others = [np.array([[*x[1 - i], r]]) for i in range(2)]
+        if not all(inv.holds_after(x[i], braking_control(float(x[i, 3]), dt, LIMITS.a_max),
+                                   others[i], roles[i]) for i in range(2)):
+            continue  # already too late to brake
+        tried += 1
+        h1 = np.array([math.cos(x[1, 2]), math.sin(x[1, 2])])
+        from_behind += bool((x[0, :2] - x[1, :2]) @ h1 < 0.0)
+        for _ in range(40):
+            u = []
+            for i in range(2):
+                pick = np.array([rng.uniform(-LIMITS.omega_max, LIMITS.omega_max),
+                                 rng.uniform(-LIMITS.a_max, LIMITS.a_max)])
+                ok = inv.holds_after(x[i], pick, np.array([[*x[1 - i], r]]), roles[i])
+                u.append(pick if ok else braking_control(float(x[i, 3]), dt, LIMITS.a_max))
+            x = euler_step(x, np.array(u), dt)
+            x[:, 3] = np.clip(x[:, 3], 0.0, LIMITS.v_max)
+            assert np.linalg.norm(x[0, :2] - x[1, :2]) >= 2 * r
+    assert from_behind > 10
+
+
+def test_a_robot_at_rest_is_clear_to_stay_and_checks_everyone_to_start() -> None:
+    """Staying at rest needs no clause 4 (the others keep clear of a stopped robot); starting
+    checks every robot, a stopped one and one behind included, with all nine samples."""
+    lim, dt, r = LIMITS, 0.2, 0.1
+    resting = np.array([0.0, 0.0, 0.0, 0.0])
+    stay, start = np.array([0.3, 0.0]), np.array([0.0, lim.a_max])
+    closing_from_behind = np.array([_robot(-0.25, -0.02, 0.0, 0.3)])
+    assert braking_paths_clear(resting, stay, r, closing_from_behind, dt, lim, 0.0)
+    assert not braking_paths_clear(resting, start, r, closing_from_behind, dt, lim, 0.0)
+    assert not braking_paths_clear(resting, start, r, closing_from_behind, dt, lim, 0.0,
+                                   {0: True})  # no role relief for a start
+    parked_close = np.array([_robot(0.203, 0.0, math.pi, 0.0)])  # may start towards this one
+    assert not braking_paths_clear(resting, start, r, parked_close, dt, lim, 0.0)
+    assert braking_paths_clear(resting, start, r, np.array([_robot(1.0, 0.0, math.pi, 0.0)]),
+                               dt, lim, 0.0)

@@ -22,6 +22,10 @@ touches that robot doing the same after its own control this step (clause 4,
   ``theta_j +- omega_max dt`` (nine samples), in general;
 * braking along its heading only, when that robot yields to this one.
 
+A robot at rest that stays at rest meets clause 4 (it is an obstacle the others' clause 2 keeps
+away from); one that starts from rest meets it against every other robot, stopped or moving,
+ahead or not, with the nine samples and no role relief.
+
 **Two faces.** :meth:`BrakingInvariant.bounds` is the box face: it caps the next speed so that
 the next state, if the robot holds its heading, is brake-safe against 1-3 (:func:`control_bounds`
 with :meth:`BrakingInvariant.free_distance`). :meth:`BrakingInvariant.holds_after` is the check
@@ -35,7 +39,10 @@ it brake-safe (it stays on its own braking line, which only shortens), so a robo
 acceptable control can always brake, and:
 
 * it never touches a wall (1 needs nothing of the others);
-* it never touches a stopped robot, *assuming* stopped robots stay where they are;
+* it never touches a stopped robot, *assuming* stopped robots stay where they are, which
+  every robot keeps: one that starts from rest checks all the others first (a start that the
+  others, taking it for an obstacle, did not cover, let a yielder touch a leader that had
+  stopped and started again in the randomized four-case test);
 * it never rear-ends a leader, *assuming* the leader's motion is at least as far along as its
   nearest stopping point: it keeps moving or brakes, with the same ``a_max``, and does not
   reverse (the robots cannot) or turn back across the follower's line;
@@ -142,7 +149,10 @@ def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others:
     ``theta - omega_max dt``, ``theta`` and ``theta + omega_max dt`` (nine samples of what it can
     do this step). ``roles``: row -> whether this robot goes first before that robot; such rows
     are checked wherever they are, and against a row this robot goes first before only the
-    yielder's own fallback is sampled: it brakes along its heading from now on.
+    yielder's own fallback is sampled: it brakes along its heading from now on. A robot at rest
+    that stays at rest is clear (the others' clause 2 keeps away from it); one that starts
+    checks every other robot, stopped ones included (they may start too), with all nine
+    samples: the others took it for an obstacle that stays, so none of them covered its start.
 
     Within a step every robot moves along a straight line at a constant speed (forward Euler),
     so a pair's closest approach in each step is exact.
@@ -152,10 +162,14 @@ def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others:
     c_next, s_next = math.cos(th + float(u[0]) * dt), math.sin(th + float(u[0]) * dt)
     v_next = min(max(v + float(u[1]) * dt, 0.0), limits.v_max)
     step, turn = limits.a_max * dt, limits.omega_max * dt
+    at_rest = v <= stopped_speed + SPEED_TOL
+    starting = at_rest and v_next > stopped_speed + SPEED_TOL
+    if at_rest and not starting:
+        return True  # an obstacle that stays where it is: clause 2 of every other robot
     rows = np.asarray(others, dtype=float).reshape(-1, 5).tolist()
     for row, (x, y, th_j, v_j, r_j) in enumerate(rows):
-        if v_j <= stopped_speed + SPEED_TOL or (
-                row not in roles and (x - px) * c + (y - py) * s <= 0.0):
+        if not starting and (v_j <= stopped_speed + SPEED_TOL or (
+                row not in roles and (x - px) * c + (y - py) * s <= 0.0)):
             continue
         reach = radius + r_j
         v_j_top = min(v_j + step, limits.v_max)
@@ -164,7 +178,7 @@ def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others:
         if math.hypot(x - px, y - py) >= reach + travel:
             continue  # too far apart to meet before both have stopped
         jc0, js0 = math.cos(th_j), math.sin(th_j)
-        if roles.get(row, False):
+        if roles.get(row, False) and not starting:
             samples = [(max(v_j - step, 0.0), (jc0, js0))]
         else:
             turns = [(math.cos(th_j + w * turn), math.sin(th_j + w * turn))
