@@ -53,10 +53,12 @@ def register(app: typer.Typer) -> None:
 
         fams = tuple(f.strip() for f in families.split(",") if f.strip())
         from distill.perturb import FAMILIES
+        from mpc_smg.runio import check_folder
 
         bad = [f for f in fams if f not in FAMILIES]
         if bad:
             raise DatasetError(f"--families: unknown {bad}; choose from {', '.join(FAMILIES)}")
+        check_folder(out)
         tasks = make_tasks(out, FeatureSpec(), seed, suite=suite, random=random, families=fams,
                            params_dir=params, exclude_suite=exclude_suite)
         stats = {"ok": 0, "failed": 0, "rows": 0}
@@ -99,7 +101,12 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Train LiveNet/BarrierNet through the QP layer and export the best epoch."""
         from distill.errors import TrainingError
+        from mpc_smg.runio import check_folder
 
+        if out.is_dir():
+            raise TrainingError(f"--out: {out} is a folder; give the model file to write "
+                                f"(e.g. {out / (model + '.npz')})")
+        check_folder(out.parent)
         try:
             from distill.train import TrainConfig, train
         except ModuleNotFoundError as exc:
@@ -154,6 +161,7 @@ def register(app: typer.Typer) -> None:
         from distill.errors import TrainingError
         from distill.retrain import Recipe, retrain
         from distill.runtime import default_model_path
+        from mpc_smg.runio import check_folder
 
         try:
             import torch  # noqa: F401
@@ -176,12 +184,14 @@ def register(app: typer.Typer) -> None:
             err_console.print(f"[{time.perf_counter() - t0:7.0f} s] {line}")
 
         target = out if out is not None else default_model_path("livenet").parent
+        check_folder(work, "--work")
+        check_folder(target)
         try:
             summary = retrain(work, target, recipe, scheduler=scheduler, log=log)
         except KeyboardInterrupt:
             err_console.print(f"interrupted; finished work is kept in {work}: rerun the same "
                               f"command to resume")
-            raise typer.Exit(130) from None
+            raise  # the exit status (130, 143) is the signal's: mpc_smg.cli_support.SmgGroup
         for kind, c in summary["chosen"].items():
             console.print(f"{kind}: seed {c['seed']} -> {c['file']}")
         console.print(f"summary: {work / 'retrain.json'}")

@@ -16,7 +16,7 @@ import typer
 from rich.progress import Progress, TimeElapsedColumn
 from rich.table import Table
 
-from mpc_smg.cli_support import console, progress_bar, subgroup, user_errors
+from mpc_smg.cli_support import SmgGroup, console, progress_bar, subgroup, user_errors
 from mpc_smg.errors import SmgError
 from mpc_smg.plugins import plugin_entry_points
 
@@ -25,7 +25,7 @@ __all__ = ["COMMANDS_GROUP", "app", "main", "smg_app"]
 COMMANDS_GROUP = "mpc_smg.commands"
 """Entry-point group of sub-commands: each names a ``register(app: typer.Typer)``."""
 
-app = typer.Typer(add_completion=False, no_args_is_help=True,
+app = typer.Typer(cls=SmgGroup, add_completion=False, no_args_is_help=True,
                   help="Safe and live multi-robot navigation in constrained spaces.")
 bench_app = subgroup(app, "bench")
 

@@ -1,5 +1,6 @@
 """What every ``smg`` sub-command shares, ours and the plugins' (``tuning``, ``distill``): the
-consoles, the one-line user error, the progress bar and the command groups.
+consoles, the one-line user error, the exit status of an interruption, the progress bar and the
+command groups.
 
 It imports only typer and rich, so that a plugin's command module can import it at module level
 without importing :mod:`mpc_smg.cli` (which loads the plugins) or anything heavy.
@@ -9,16 +10,24 @@ from __future__ import annotations
 
 import functools
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
 
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, ProgressColumn, TextColumn
+from typer.core import TyperGroup
 
+from mpc_smg import interrupts
 from mpc_smg.errors import SmgError
 
-__all__ = ["GROUPS", "console", "err_console", "progress_bar", "subgroup", "user_errors"]
+try:  # recent Typer carries its own copy of Click, whose exceptions its parser raises
+    from typer._click import exceptions as click_errors
+except ImportError:  # older Typer runs on Click itself
+    from click import exceptions as click_errors  # type: ignore[no-redef]
+
+__all__ = ["GROUPS", "SmgGroup", "console", "err_console", "error_line", "progress_bar",
+           "subgroup", "user_errors"]
 
 console = Console(width=None if sys.stdout.isatty() else 200)
 """Results (stdout); 200 columns when redirected, so tables are not wrapped in files."""
@@ -28,24 +37,93 @@ err_console = Console(stderr=True)
 F = TypeVar("F", bound=Callable[..., Any])
 
 
+def error_line(message: str) -> None:
+    """The one line of a user error on stderr."""
+    err_console.print(f"error: {message}", markup=False, highlight=False, soft_wrap=True)
+
+
+def _os_reason(exc: OSError) -> str:
+    """``PATH: reason`` of an operating-system error (read-only disk, a file where a folder is
+    expected, no space left), without Python's ``[Errno N]``."""
+    where = exc.filename if exc.filename is not None else ""
+    reason = exc.strerror or str(exc)
+    return f"{where}: {reason}" if where else reason
+
+
 def user_errors(func: F) -> F:
-    """Turn our own errors into one line on stderr and exit status 2 (no traceback)."""
+    """Turn our own errors, and the operating system's about files and folders, into one line on
+    stderr and exit status 2 (no traceback)."""
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
             return func(*args, **kwargs)
-        except (SmgError, FileExistsError) as exc:
-            err_console.print(f"error: {exc}", markup=False, highlight=False, soft_wrap=True)
+        except SmgError as exc:
+            error_line(str(exc))
+            raise typer.Exit(2) from None
+        except OSError as exc:
+            error_line(_os_reason(exc))
             raise typer.Exit(2) from None
 
     return wrapper  # type: ignore[return-value]
 
 
+class SmgGroup(TyperGroup):
+    """The ``smg`` command group: Typer's, with three things every command gets once.
+
+    * SIGINT and SIGTERM stop the command at once (:mod:`mpc_smg.interrupts`): one line on
+      stderr and exit status 130 (SIGINT) or 143 (SIGTERM).
+    * Click's own usage errors (``--runs -1``, ``--runs abc``, an extra argument) are the
+      project's one line and exit status 2, not a boxed panel.
+    * ``smg`` alone prints the help.
+    """
+
+    def main(self, args: Sequence[str] | None = None, prog_name: str | None = None,
+             complete_var: str | None = None, standalone_mode: bool = True,
+             **extra: Any) -> Any:
+        if not standalone_mode:
+            return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        with interrupts.handled():
+            try:
+                status = super().main(args, prog_name, complete_var, standalone_mode=False,
+                                      **extra)
+            except click_errors.NoArgsIsHelpError as exc:
+                typer.echo(exc.format_message())
+                status = 0
+            except click_errors.UsageError as exc:
+                where = exc.ctx.command_path if exc.ctx is not None else "smg"
+                error_line(f"{exc.format_message()} (see `{where} --help`)")
+                status = 2
+            except click_errors.ClickException as exc:
+                error_line(exc.format_message())
+                status = exc.exit_code
+            except typer.Abort:
+                status = 130
+            signum = interrupts.received()
+            if signum is not None:
+                err_console.print(f"interrupted ({interrupts.signal_name(signum)}); nothing "
+                                  f"half-written is left", markup=False, highlight=False)
+                status = 128 + signum
+        sys.exit(status if isinstance(status, int) else 0)
+
+
+class _Progress(Progress):
+    """A progress bar whose every update is also a point where a swallowed interruption is
+    raised again (:func:`mpc_smg.interrupts.check`)."""
+
+    def update(self, *args: Any, **kwargs: Any) -> None:
+        interrupts.check()
+        super().update(*args, **kwargs)
+
+    def advance(self, *args: Any, **kwargs: Any) -> None:
+        interrupts.check()
+        super().advance(*args, **kwargs)
+
+
 def progress_bar(*columns: ProgressColumn | str, transient: bool = True) -> Progress:
     """A progress bar on stderr: description, bar, done/total, then ``columns``."""
-    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                    *columns, console=err_console, transient=transient)
+    return _Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                     *columns, console=err_console, transient=transient)
 
 
 GROUPS = {

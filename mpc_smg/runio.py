@@ -1,14 +1,17 @@
 """Run folders: everything one ``smg run`` produced, written all-or-nothing.
 
 A run is assembled in a hidden temporary folder beside the target and renamed into place at the
-end, so an interrupted or failed run leaves no half-written folder behind.
+end, so an interrupted or failed run leaves no half-written folder behind; the next run into the
+same place removes what a killed one (SIGKILL) could not.
 """
 
 from __future__ import annotations
 
+import glob
 import json
 import os
 import shutil
+import socket
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -17,30 +20,89 @@ from typing import Any
 
 import numpy as np
 
+from mpc_smg.errors import SmgError
+from mpc_smg.interrupts import deferred
 from mpc_smg.metrics import EpisodeMetrics
 from mpc_smg.sim import Rollout
 
-__all__ = ["staged_folder", "write_json", "write_rollout"]
+__all__ = ["STAGING", "check_folder", "process_alive", "staged_folder", "sweep_stale", "write_json",
+           "write_rollout"]
+
+
+STAGING = ".{name}.{host}-{pid}."
+"""Prefix of a staging folder beside its target: the host and process that own it, so that a
+folder left by a process that died without clean-up (SIGKILL, power loss) can be told apart from
+one still being written, even on a folder shared between machines."""
+
+
+def _staging_prefix(name: str, pid: int | None = None) -> str:
+    return STAGING.format(name=name, host=socket.gethostname(), pid=os.getpid() if pid is None
+                          else pid)
+
+
+def process_alive(pid: int) -> bool:
+    """A process ``pid`` exists on this host (someone else's counts)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # another user's process
+    return True
+
+
+def sweep_stale(target: Path) -> list[Path]:
+    """Remove the staging folders of ``target`` left by dead processes of this host."""
+    head = _staging_prefix(target.name, 0).removesuffix("0.")
+    removed = []
+    for tmp in target.parent.glob(f"{glob.escape(head)}*"):
+        pid = tmp.name.removeprefix(head).split(".", 1)[0]
+        if tmp.is_dir() and pid.isdigit() and not process_alive(int(pid)):
+            shutil.rmtree(tmp, ignore_errors=True)
+            removed.append(tmp)
+    return removed
+
+
+def check_folder(target: Path, option: str = "--out", empty: bool = False) -> None:
+    """Refuse, before anything is written, an output folder that names a file (or, with
+    ``empty``, one that holds anything) or has a file where one of its parents should be."""
+    for place in (target, *target.parents):
+        if place.exists():
+            if not place.is_dir():
+                raise SmgError(f"{option}: {place} exists and is a file, not a folder")
+            break
+    if empty and target.is_dir() and any(target.iterdir()):
+        raise SmgError(f"{option}: {target} exists and is not empty")
 
 
 @contextmanager
 def staged_folder(target: Path) -> Iterator[Path]:
-    """Yield a temporary folder that becomes ``target`` only if the block succeeds."""
+    """Yield a temporary folder that becomes ``target`` only if the block succeeds.
+
+    On any exception, Ctrl-C and SIGTERM included (:mod:`mpc_smg.interrupts`), the temporary
+    folder is removed with those signals held back, so nothing half-written is left.
+    """
     target = Path(target)
-    if target.exists() and any(target.iterdir()):
-        raise FileExistsError(f"--out: {target} exists and is not empty")
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
+    check_folder(target, empty=True)
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        sweep_stale(target)
+        tmp = Path(tempfile.mkdtemp(prefix=_staging_prefix(target.name), dir=target.parent))
+    except OSError as exc:
+        raise SmgError(f"--out: cannot create a folder in {target.parent} "
+                       f"({exc.strerror or exc})") from exc
     umask = os.umask(0)
     os.umask(umask)
     tmp.chmod(0o777 & ~umask)  # mkdtemp makes it private; a run folder is an ordinary folder
     try:
         yield tmp
+        check_folder(target, empty=True)  # another process may have filled it meanwhile
         if target.exists():
             target.rmdir()
         tmp.rename(target)
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        with deferred():
+            shutil.rmtree(tmp, ignore_errors=True)
         raise
 
 

@@ -2,7 +2,10 @@
 
 Every model forbids unknown fields and rejects non-finite numbers, so a typo in a file is an
 error, never a silent default. :func:`load_scenario` turns every problem into one
-:class:`~mpc_smg.errors.ScenarioError` whose message names the field and the reason.
+:class:`~mpc_smg.errors.ScenarioError` whose message names the file, the field and the reason.
+
+A scenario must also stay within limits that keep one episode tractable (:data:`MAX_AGENTS`,
+:data:`MAX_STEPS`, :data:`MAX_COORDINATE`, :data:`MAX_EXTENT`; docs/scenario-format.md says why).
 """
 
 from __future__ import annotations
@@ -18,8 +21,14 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from mpc_smg.errors import ScenarioError
 from mpc_smg.model.geometry import Capsules, point_distances
+from mpc_smg.model.paths import preferred_path
+from mpc_smg.yamlio import read_yaml
 
 __all__ = [
+    "MAX_AGENTS",
+    "MAX_COORDINATE",
+    "MAX_EXTENT",
+    "MAX_STEPS",
     "Agent",
     "Circle",
     "CircleObstacle",
@@ -32,6 +41,19 @@ __all__ = [
     "load_scenario",
     "scenario_from_dict",
 ]
+
+MAX_AGENTS = 16
+"""Robots per scenario. Each robot solves its own problem every step and sees every other robot,
+so a step costs about ``n**2``; 16 robots already take minutes per episode with the experts."""
+MAX_STEPS = 10_000
+"""Control steps per episode (``duration / dt``): 2000 s at the default 0.2 s."""
+MAX_COORDINATE = 1000.0
+"""m; the largest ``|x|`` or ``|y|`` of any point. Far from the origin, a step of a few
+millimetres is lost in the rounding of the position (and 1e300 overflows to NaN)."""
+MAX_EXTENT = 20.0
+"""m; the whole scene (obstacles, starts, goals, waypoints, with their radii) fits in a square
+of this side. A preferred path is searched on a 1 cm grid over its leg: 20 m takes a few
+seconds, and the memory grows with the square of the extent."""
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False, strict=True)]
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False, strict=True)]
@@ -124,6 +146,16 @@ class Scenario(_Strict):
     def _consistent(self) -> Scenario:
         if not self.agents:
             raise ValueError("agents: the robot list is empty")
+        if len(self.agents) > MAX_AGENTS:
+            raise ValueError(f"agents: {len(self.agents)} robots; at most {MAX_AGENTS}")
+        steps = self.duration / self.dt
+        if steps < 1 - 1e-9:
+            raise ValueError(f"duration: {self.duration:g} s is shorter than one step "
+                             f"(dt {self.dt:g} s)")
+        if steps > MAX_STEPS:
+            raise ValueError(f"duration: {self.duration:g} s is {steps:.3g} steps of "
+                             f"{self.dt:g} s; at most {MAX_STEPS} steps")
+        self._check_extent()
         caps = self.capsules()
         for i, agent in enumerate(self.agents):
             if agent.start.v > self.limits.v_max:
@@ -147,6 +179,42 @@ class Scenario(_Strict):
                         f"agents[{j}].start: robots {i} and {j} overlap at the start "
                         f"(centres {dist:.3f} m apart, radii sum {a.radius + b.radius:.3f} m)")
         return self
+
+    def _boxes(self) -> list[tuple[str, tuple[float, float, float, float]]]:
+        """Every placed thing by field name, as ``(xmin, ymin, xmax, ymax)`` with its radius."""
+        out: list[tuple[str, tuple[float, float, float, float]]] = []
+
+        def add(field: str, points: list[tuple[float, float]], r: float = 0.0) -> None:
+            xs, ys = [p[0] for p in points], [p[1] for p in points]
+            out.append((field, (min(xs) - r, min(ys) - r, max(xs) + r, max(ys) + r)))
+
+        for k, ob in enumerate(self.obstacles):
+            if isinstance(ob, CircleObstacle):
+                add(f"obstacles[{k}].circle", [ob.circle.center], ob.circle.radius)
+            else:
+                add(f"obstacles[{k}].segment", [ob.segment.start, ob.segment.end])
+        for i, a in enumerate(self.agents):
+            add(f"agents[{i}].start", [(a.start.x, a.start.y)], a.radius)
+            add(f"agents[{i}].goal", [a.goal], a.radius)
+            for j, p in enumerate(a.via):
+                add(f"agents[{i}].via[{j}]", [p])
+        return out
+
+    def _check_extent(self) -> None:
+        boxes = self._boxes()
+        for field, box in boxes:
+            if max(abs(v) for v in box) > MAX_COORDINATE:
+                raise ValueError(f"{field}: a coordinate is beyond {MAX_COORDINATE:g} m of the "
+                                 f"origin")
+        corners = np.array([b for _, b in boxes])
+        lo, hi = corners[:, :2].min(axis=0), corners[:, 2:].max(axis=0)
+        if np.all(hi - lo <= MAX_EXTENT):
+            return
+        centre = np.median((corners[:, :2] + corners[:, 2:]) / 2, axis=0)
+        reach = np.maximum(np.abs(corners[:, :2] - centre), np.abs(corners[:, 2:] - centre))
+        far = boxes[int(np.argmax(reach.max(axis=1)))][0]
+        raise ValueError(f"{far}: the scene spans {hi[0] - lo[0]:.3g} m x {hi[1] - lo[1]:.3g} m; "
+                         f"it must fit in a {MAX_EXTENT:g} m square")
 
     # Derived numeric views -------------------------------------------------------------
     @property
@@ -183,6 +251,19 @@ class Scenario(_Strict):
                      if s.theta == "facing_goal" else float(s.theta))
             rows.append((s.x, s.y, theta, s.v))
         return np.array(rows, dtype=float)
+
+    def preferred_paths(self) -> list[np.ndarray]:
+        """Each robot's preferred path (:func:`mpc_smg.model.paths.preferred_path`); a robot
+        with none raises a ScenarioError that names it."""
+        caps, starts = self.capsules(), self.initial_states()
+        paths = []
+        for i, agent in enumerate(self.agents):
+            try:
+                paths.append(preferred_path(starts[i, :2], np.array(agent.goal), agent.radius,
+                                            caps, via=[np.array(p) for p in agent.via]))
+            except ScenarioError as exc:
+                raise ScenarioError(f"agents[{i}]: {exc}") from None
+        return paths
 
     def goals(self) -> np.ndarray:
         return np.array([a.goal for a in self.agents], dtype=float)
@@ -278,20 +359,11 @@ def scenario_from_dict(data: Any, source: str = "scenario") -> Scenario:
 
 
 def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario YAML file."""
-    path = Path(path)
+    """Read and validate a scenario YAML file (:func:`mpc_smg.yamlio.read_yaml`: duplicate keys
+    are refused, ``1e-1`` is a number), including that every robot has a preferred path."""
+    scenario = scenario_from_dict(read_yaml(path, ScenarioError), source=str(path))
     try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ScenarioError(f"{path}: cannot read the file ({exc.strerror})") from exc
-    except UnicodeDecodeError as exc:
-        raise ScenarioError(f"{path}: not a valid YAML file (not UTF-8 text)") from exc
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" (line {mark.line + 1})" if mark is not None else ""
-        problem = getattr(exc, "problem", None)
-        why = f": {problem}" if problem else ""
-        raise ScenarioError(f"{path}: not a valid YAML file{where}{why}") from exc
-    return scenario_from_dict(data, source=str(path))
+        scenario.preferred_paths()
+    except ScenarioError as exc:
+        raise ScenarioError(f"{path}: {exc}") from None
+    return scenario

@@ -10,7 +10,6 @@ import numpy as np
 
 from mpc_smg.control.controllers.base import Controller, Observation, RobotSetup, StepInfo
 from mpc_smg.model.dynamics import clip_control, euler_step
-from mpc_smg.model.paths import preferred_path
 from mpc_smg.scenario import Scenario
 
 __all__ = ["Rollout", "robot_setups", "simulate"]
@@ -51,11 +50,8 @@ class Rollout:
 def robot_setups(scenario: Scenario) -> list[RobotSetup]:
     """Each robot's private set-up: its goal, its preferred path and the shared static map."""
     caps = scenario.capsules()
-    starts = scenario.initial_states()
     setups = []
-    for i, agent in enumerate(scenario.agents):
-        path = preferred_path(starts[i, :2], np.array(agent.goal), agent.radius, caps,
-                              via=[np.array(p) for p in agent.via])
+    for agent, path in zip(scenario.agents, scenario.preferred_paths(), strict=True):
         setups.append(RobotSetup(dt=scenario.dt, limits=scenario.limits,
                                  goal_tolerance=scenario.goal_tolerance,
                                  goal=np.array(agent.goal, dtype=float), radius=agent.radius,

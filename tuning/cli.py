@@ -109,6 +109,7 @@ def tune_cmd(
     import optuna
 
     from mpc_smg.control.controllers import read_params_for
+    from mpc_smg.runio import check_folder
     from tuning.report import write_figures, write_summary
     from tuning.space import load_space
     from tuning.study import TuneSettings, open_storage, safe_url, tune_configuration
@@ -118,6 +119,7 @@ def tune_cmd(
     base_params = read_params_for(controller, base) if base is not None else None
     search = load_space(controller, space, base_params)
     folder = out if out is not None else Path("runs") / f"tune-{target}-{controller}"
+    check_folder(folder)
     settings = TuneSettings(out=folder, study=study or f"{controller}-{target}"
                             + ("-multi" if multi else ""), trials=trials, storage=storage,
                             workers=workers, multi=multi, force=force, seed=seed)
@@ -154,7 +156,7 @@ def tune_cmd(
         err_console.print(f"interrupted: finished trials are kept in "
                           f"{safe_url(settings.storage_url)}; run the same command to resume",
                           markup=False, highlight=False, soft_wrap=True)
-        raise typer.Exit(130) from None
+        raise  # the exit status (130, 143) is the signal's: mpc_smg.cli_support.SmgGroup
     console.print(_results_table(results, f"{target} / {controller}"))
     console.print(f"summary: {folder / 'summary.md'} ({time.perf_counter() - t0:.0f} s); "
                   f"parameters: {folder / 'params'}")

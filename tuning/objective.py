@@ -25,8 +25,8 @@ single-objective mode these are two more constraints, ``delta_path - delta_path_
 can be written instead of trading one figure for the other. They are in metres and m/s, far
 below 1, so any hard violation (a count) still weighs more in the sampler's ranking.
 
-Every trial records its outcome and figures as user attributes (:meth:`Evaluation.attrs`), and
-the ``worker`` (host:pid) that ran it.
+Every trial records its outcome and figures as user attributes (:meth:`Evaluation.attrs`);
+:mod:`tuning.runner` adds the ``worker`` (host:pid) that ran it.
 
 **Multi-objective mode** minimises ``(delta_path, delta_v, makespan)``; an episode without a
 makespan (not every robot arrived, so it is infeasible anyway) counts the scenario's duration.
@@ -34,8 +34,6 @@ makespan (not every robot arrived, so it is infeasible anyway) counts the scenar
 
 from __future__ import annotations
 
-import os
-import socket
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -156,7 +154,6 @@ class Objective:
         self.baseline = baseline if baseline is not None and baseline.feasible else None
 
     def __call__(self, trial: optuna.Trial) -> float | tuple[float, float, float]:
-        trial.set_user_attr("worker", f"{socket.gethostname()}:{os.getpid()}")  # who ran it
         ev = evaluate(self.scenario, self.space.controller, self.space.suggest(trial),
                       self.desired_paths)
         constraints = dict(ev.violations)

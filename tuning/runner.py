@@ -30,22 +30,32 @@ away needlessly costs a pause, never a trial. A queued trial turned away because
 comes first is closed rather than put back: put back, the queue would hand it out again before
 the baseline, forever.
 
-**Close-out.** When the budget is complete, queued trials that nobody needs any more (the retry
-of a killed trial whose place another trial took) are closed FAIL with ``not_run``: a finished
-study holds no RUNNING or WAITING trial of its own making.
+**Close-out.** When the budget is complete, the process waits until no trial is RUNNING (a
+trial asked in a race is turned away within a moment; a dead process's is failed as below), and
+queued trials that nobody needs any more (the retry of a killed trial whose place another trial
+took) are closed FAIL with ``not_run``: a finished study holds no RUNNING or WAITING trial. A
+rerun of a configuration that is already complete does the same (:func:`close_out`), so the
+trials of a run killed at its very end are cleaned up too.
 
-**Heartbeat.** Recorded as soon as a trial exists and then every ``heartbeat_interval`` seconds
+**Heartbeat and dead processes.** Each trial records the ``worker`` (``host:pid``) that asked
+it. Its heartbeat is recorded as soon as it exists and then every ``heartbeat_interval`` seconds
 by a thread, through the storage's public :meth:`~optuna.storages.RDBStorage.record_heartbeat`;
 a killed process's trial goes silent and the next waiting or starting process fails it
 (:func:`optuna.storages.fail_stale_trials`), which queues its parameters once more
-(:class:`~optuna.storages.RetryHeartbeatStaleTrialCallback`).
+(:class:`~optuna.storages.RetryHeartbeatStaleTrialCallback`). A trial of a process of *this*
+host that no longer exists is failed (and retried) the same way at once, without waiting for
+the grace period: a rerun right after ``kill -9`` of ``smg tune --workers 2`` neither waits nor
+counts the dead processes' trials.
 """
 
 from __future__ import annotations
 
+import copy
 import gc
 import logging
+import os
 import random
+import socket
 import threading
 import time
 import warnings
@@ -59,14 +69,17 @@ from optuna.exceptions import ExperimentalWarning, UpdateFinishedTrialError
 from optuna.storages import RDBStorage
 from optuna.trial import FrozenTrial, TrialState
 
+from mpc_smg.runio import process_alive
 from tuning.errors import TuningError
 from tuning.objective import BASELINE_ATTR
 
-__all__ = ["NOT_RUN_ATTR", "POLL_INTERVAL", "Budget", "run_to_budget"]
+__all__ = ["NOT_RUN_ATTR", "POLL_INTERVAL", "WORKER_ATTR", "Budget", "close_out", "run_to_budget"]
 
 NOT_RUN_ATTR = "not_run"
 """User attribute of a trial closed without running: why (``budget``, ``baseline first``,
 ``baseline twice``)."""
+WORKER_ATTR = "worker"
+"""User attribute of every trial: ``host:pid`` of the process that asked it."""
 POLL_INTERVAL = 1.0
 """s between two looks at the study while waiting for other processes' trials."""
 MAX_FAILURES = 3
@@ -97,10 +110,32 @@ def _queued(t: FrozenTrial) -> bool:
     return "fixed_params" in t.system_attrs or "failed_trial" in t.system_attrs
 
 
-def _fail_stale(study: optuna.Study) -> None:
+def _this_worker() -> str:
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def _dead_here(t: FrozenTrial) -> bool:
+    """The trial's process ran on this host and no longer exists."""
+    host, _, pid = str(t.user_attrs.get(WORKER_ATTR, "")).rpartition(":")
+    return host == socket.gethostname() and pid.isdigit() and not process_alive(int(pid))
+
+
+def _fail_stale(study: optuna.Study, storage: RDBStorage) -> None:
+    """Fail (and queue once more) the RUNNING trials of dead processes: silent ones past the
+    grace period (Optuna), and this host's whose process is gone (at once)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ExperimentalWarning)
         optuna.storages.fail_stale_trials(study)
+    retry = storage.get_failed_trial_callback()
+    for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        if not _dead_here(t):
+            continue
+        try:
+            failed = storage.set_trial_state_values(t._trial_id, TrialState.FAIL)
+        except UpdateFinishedTrialError:  # another process got there first
+            continue
+        if failed and retry is not None:
+            retry(study, copy.deepcopy(storage.get_trial(t._trial_id)))
 
 
 def _baseline_pending(trials: Sequence[FrozenTrial], states: tuple[TrialState, ...]) -> bool:
@@ -150,12 +185,23 @@ def _close_queue(study: optuna.Study, storage: RDBStorage) -> None:
         _close(storage, t._trial_id, "budget")
 
 
-def _wait_for_room(study: optuna.Study, budget: Budget,
+def close_out(study: optuna.Study, storage: RDBStorage) -> None:
+    """Once the budget is complete: wait until no trial is RUNNING (dead processes' trials are
+    failed as they are found) and close the queued trials nobody needs."""
+    while True:
+        _fail_stale(study, storage)
+        _close_queue(study, storage)
+        if not study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+            return
+        time.sleep(POLL_INTERVAL)
+
+
+def _wait_for_room(study: optuna.Study, storage: RDBStorage, budget: Budget,
                    on_change: Callable[[optuna.Study], None] | None) -> bool:
     """Wait until a trial may start (True) or the budget is complete (False)."""
     seen = -1
     while True:
-        _fail_stale(study)
+        _fail_stale(study, storage)
         trials = study.get_trials(deepcopy=False)
         complete = sum(t.state == TrialState.COMPLETE for t in trials)
         if complete != seen and seen >= 0 and on_change is not None:
@@ -226,13 +272,14 @@ def run_to_budget(study: optuna.Study, storage: RDBStorage, budget: Budget,
     Raises :class:`TuningError` after :data:`MAX_FAILURES` failed trials in a row.
     """
     ran = failures = 0
-    while _wait_for_room(study, budget, on_trial):
+    while _wait_for_room(study, storage, budget, on_trial):
         with warnings.catch_warnings():
             # Optuna warns that heartbeats are meant for Study.optimize: this loop sends them
             warnings.filterwarnings("ignore", "Heartbeat of storage", UserWarning)
             trial = study.ask()
         heartbeat = _Heartbeat(storage, trial._trial_id)
         try:
+            trial.set_user_attr(WORKER_ATTR, _this_worker())
             reason = _admit(study, trial, budget)
             if reason is not None:
                 _turn_away(study, storage, trial, reason)
@@ -255,5 +302,5 @@ def run_to_budget(study: optuna.Study, storage: RDBStorage, budget: Budget,
             raise TuningError(f"study {budget.name}: {failures} trials in a row failed (see "
                               f"the warnings above); fix the cause and run the same command "
                               f"again to resume")
-    _close_queue(study, storage)
+    close_out(study, storage)
     return ran

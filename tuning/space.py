@@ -25,10 +25,10 @@ from types import MappingProxyType
 from typing import Any
 
 import optuna
-import yaml
 from pydantic import BaseModel
 
 from mpc_smg.control.controllers import EXPERTS, params_type, parse_params
+from mpc_smg.yamlio import read_yaml
 from tuning.errors import TuningError
 
 __all__ = ["PRESETS", "SPECS", "Dimension", "ParamSpec", "SearchSpace", "build_space", "load_space"]
@@ -214,11 +214,5 @@ def load_space(controller: str, path: str | Path | None = None,
         fixed = {d.name: {"value": getattr(full.base, d.name)} for d in full.dimensions
                  if d.name not in keep}
         return build_space(controller, full.base, fixed, source=f"--space {path}")
-    path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise TuningError(f"--space: cannot read {path} ({exc.strerror})") from exc
-    except yaml.YAMLError as exc:
-        raise TuningError(f"--space: {path} is not a valid YAML file") from exc
+    data = read_yaml(path, TuningError, label=f"--space: {path}")
     return build_space(controller, base, data, source=str(path))

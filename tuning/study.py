@@ -10,7 +10,8 @@
   parameter file is skipped (``force`` starts it again). Every trial sends a heartbeat: a RUNNING
   trial whose process was killed goes silent and, after ``grace_period`` seconds, the next
   process that starts or waits for a trial (in any worker, on any machine) marks it FAIL and
-  queues its parameters once more. Ctrl-C marks the running trial FAIL at once. Nothing is ever
+  queues its parameters once more; a trial of a dead process of this host is failed at once
+  (:mod:`tuning.runner`). Ctrl-C or SIGTERM marks the running trial FAIL at once. Nothing is ever
   counted twice.
 * **Workers.** ``workers`` processes (this one and ``workers - 1`` spawned ones), and any other
   process or machine on the same storage, run trials until the study has exactly ``trials``
@@ -50,7 +51,7 @@ from optuna.study import StudyDirection
 from optuna.trial import FrozenTrial, TrialState
 from sqlalchemy.engine import make_url
 
-from mpc_smg import __version__
+from mpc_smg import __version__, interrupts
 from mpc_smg.control.controllers import save_params
 from mpc_smg.reference import desired_paths
 from mpc_smg.scenario import Scenario
@@ -63,7 +64,7 @@ from tuning.objective import (
     Objective,
     choose,
 )
-from tuning.runner import Budget, run_to_budget
+from tuning.runner import Budget, close_out, run_to_budget
 from tuning.space import SearchSpace
 
 __all__ = [
@@ -285,6 +286,7 @@ def _take_part(study: optuna.Study, storage: RDBStorage, plan: _Plan, worker: in
 def _worker_main(plan: _Plan, worker: int) -> None:
     """Entry point of a spawned worker process."""
     optuna.logging.set_verbosity(optuna.logging.WARNING)
+    interrupts.install()  # SIGTERM too fails the running trial instead of leaving it RUNNING
     try:
         storage = open_storage(plan.storage, plan.grace_period)
         study = optuna.load_study(study_name=plan.name, storage=storage)
@@ -393,7 +395,9 @@ def tune_configuration(config: Configuration, space: SearchSpace, settings: Tune
             on_trial(_complete(s), best.evaluation.score if best else None)
 
     report(study)
-    if not skipped:
+    if skipped:
+        close_out(study, storage)  # a run killed at its very end may have left trials behind
+    else:
         _run_trials(study, storage, plan, settings.workers, report)
     trials = study.get_trials(deepcopy=True)
     choice = choose(trials)

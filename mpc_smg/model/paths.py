@@ -47,8 +47,12 @@ def _leg(a: np.ndarray, b: np.ndarray, radius: float, caps: Capsules) -> np.ndar
         path = _grid_path(a, b, caps, clear)
         if path is not None:
             return _prune(path, caps, clear)
-    raise ScenarioError(f"no collision-free path from {tuple(np.round(a, 3))} to "
-                        f"{tuple(np.round(b, 3))} around the obstacles")
+    raise ScenarioError(f"no collision-free path from {_point(a)} to {_point(b)} around the "
+                        f"obstacles (radius {radius:g} m)")
+
+
+def _point(p: np.ndarray) -> str:
+    return f"({float(p[0]):.3f}, {float(p[1]):.3f})"
 
 
 def _visible(a: np.ndarray, b: np.ndarray, caps: Capsules, clear: float) -> bool:

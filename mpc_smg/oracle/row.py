@@ -9,7 +9,6 @@ from collections.abc import Callable
 import numpy as np
 
 from mpc_smg.cache import cache_get, cache_key, cache_put
-from mpc_smg.errors import ScenarioError
 from mpc_smg.metrics import compute_metrics
 from mpc_smg.oracle.result import OracleResult, Status
 from mpc_smg.oracle.search import (
@@ -23,7 +22,6 @@ from mpc_smg.oracle.search import (
 )
 from mpc_smg.reference import desired_paths, solo_scenario
 from mpc_smg.scenario import Scenario
-from mpc_smg.sim import robot_setups
 
 __all__ = ["CACHE_KIND", "ORACLE_VERSION", "oracle_cache_key", "oracle_row", "solve_oracle"]
 
@@ -76,10 +74,7 @@ def solve_oracle(scenario: Scenario, margin: float = 0.0,
     conflict = first_step_conflict(scenario, margin)
     if conflict is not None:
         return finish("infeasible", conflict, lower_bound_s=lower_s)
-    try:
-        paths = [s.preferred_path for s in robot_setups(scenario)]
-    except ScenarioError as exc:
-        return finish("unsolved", f"no initial guess: {exc}", lower_bound_s=lower_s)
+    paths = scenario.preferred_paths()  # a robot without one: ScenarioError (bad input)
 
     solo: list[Found] = []
     for i in range(scenario.n_agents):

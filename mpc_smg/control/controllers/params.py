@@ -15,6 +15,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from mpc_smg.errors import ParamsError
+from mpc_smg.yamlio import read_yaml
 
 __all__ = ["MpcCbfParams", "load_params", "parse_params", "save_params"]
 
@@ -81,14 +82,7 @@ def parse_params(model: type[P], data: Any, source: str = "params") -> P:
 
 def load_params(path: str | Path, model: type[P]) -> P:
     """Read a YAML or JSON parameter file (JSON is YAML) into ``model``."""
-    path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ParamsError(f"{path}: cannot read the file ({exc.strerror})") from exc
-    except yaml.YAMLError as exc:
-        raise ParamsError(f"{path}: not a valid YAML or JSON file") from exc
-    return parse_params(model, data, source=str(path))
+    return parse_params(model, read_yaml(path, ParamsError), source=str(path))
 
 
 def save_params(params: BaseModel, path: str | Path) -> Path:
