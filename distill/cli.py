@@ -61,6 +61,11 @@ def register(app: typer.Typer) -> None:
         check_folder(out)
         tasks = make_tasks(out, FeatureSpec(), seed, suite=suite, random=random, families=fams,
                            params_dir=params, exclude_suite=exclude_suite)
+        defaults = [t.label for t in tasks if params is not None and not t.params_source]
+        if defaults:
+            err_console.print(f"warning: --params: no file for {len(defaults)} of {len(tasks)} "
+                              f"configurations, which use the defaults: {', '.join(defaults)}",
+                              markup=False, highlight=False, soft_wrap=True)
         stats = {"ok": 0, "failed": 0, "rows": 0}
         with progress_bar(TimeElapsedColumn(), TimeRemainingColumn()) as bar:
             task = bar.add_task("perturbations", total=len(tasks))

@@ -248,6 +248,10 @@ def make_tasks(out: Path, spec: FeatureSpec, seed: int, suite: str | None = None
         params, source = lookup(label.removeprefix(f"{suite}_") if suite else label)
         tasks.append(Task(index, label, family, scen.model_dump(mode="json"), params, source,
                           seed, spec.to_dict(), str(out)))
+    if params_dir is not None and not any(t.params_source for t in tasks):
+        first = items[0][1].removeprefix(f"{suite}_") if suite else items[0][1]
+        raise DatasetError(f"--params: {params_dir} has no parameter file for any of the "
+                           f"{len(tasks)} configurations (expected names like {first}.json)")
     return tasks
 
 

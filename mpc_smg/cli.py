@@ -243,12 +243,17 @@ def bench_expert_cmd(
     """
     from mpc_smg.bench import bench_expert
     from mpc_smg.control.controllers import EXPERTS, params_type
+    from mpc_smg.control.nlp import BACKENDS
     from mpc_smg.scenarios import get_scenario
 
     scens = [get_scenario(s) for s in scenarios.split(",")]
     for name in controllers.split(","):
         if name not in EXPERTS:
             raise SmgError(f"--controllers: unknown controller {name!r}")
+    for name in backends.split(","):
+        if name not in BACKENDS:
+            raise SmgError(f"--backends: unknown back-end {name!r}; choose from "
+                           f"{', '.join(BACKENDS)}")
     table = Table("scenario", "controller", "back-end", "median ms", "p95 ms", "x fastest",
                   "x per robot", "set-up s", "fallback share", "note",
                   title=f"per-step solve time, one robot, horizon {horizon}")

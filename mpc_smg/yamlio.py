@@ -54,7 +54,7 @@ def read_yaml(path: str | Path, error: type[SmgError], label: str | None = None)
     try:
         text = path.read_text(encoding="utf-8")
     except UnicodeDecodeError as exc:
-        raise error(f"{where}: not a YAML file (not UTF-8 text)") from exc
+        raise error(f"{where}: not a valid YAML file (not UTF-8 text)") from exc
     except OSError as exc:
         reason = "a folder, not a file" if path.is_dir() else exc.strerror
         raise error(f"{where}: cannot read the file ({reason})") from exc

@@ -126,7 +126,7 @@ def _fail_stale(study: optuna.Study, storage: RDBStorage) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ExperimentalWarning)
         optuna.storages.fail_stale_trials(study)
-    retry = storage.get_failed_trial_callback()
+    retry = storage.get_heartbeat_stale_trial_callback()
     for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
         if not _dead_here(t):
             continue

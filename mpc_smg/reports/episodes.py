@@ -77,7 +77,8 @@ def perturb_starts(scenario: Scenario, seed: int, run: int) -> Scenario:
 def params_for(controller: str, source: Path | None, labels: Iterable[str]
                ) -> Callable[[str], BaseModel | None]:
     """Parameters per configuration: one file for all, or a folder of ``<label>.json`` files
-    (the tuner's output); a configuration without a file uses the defaults."""
+    (the tuner's output); a configuration without a file uses the defaults, and a folder with
+    a file for none of them is an error (its names do not match)."""
     if source is None:
         return lambda label: None
     if source.is_file():
@@ -86,9 +87,13 @@ def params_for(controller: str, source: Path | None, labels: Iterable[str]
     if not source.is_dir():
         raise ParamsError(f"--params: {source} is neither a file nor a folder")
     found: dict[str, BaseModel] = {}
+    labels = list(labels)
     for label in labels:
         for name in (f"{label}.json", f"{label}.yaml"):
             if (source / name).is_file():
                 found[label] = read_params_for(controller, source / name)
                 break
+    if labels and not found:
+        raise ParamsError(f"--params: {source} has no parameter file for any of the "
+                          f"{len(labels)} configurations (expected names like {labels[0]}.json)")
     return found.get
