@@ -292,15 +292,18 @@ def test_resume_counts_complete_trials_and_skips_finished_configurations(
 
 
 def _wait_for(out: Path, state: TrialState, proc: subprocess.Popen[str],
-              timeout: float = 180.0) -> None:
-    """Poll the study file read-only (never creating it) until a trial is in ``state``."""
+              timeout: float = 180.0, count: int = 1) -> None:
+    """Poll the study file read-only (never creating it) until ``count`` trials are in
+    ``state``."""
     db = out / "studies.db"
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         assert proc.poll() is None, proc.communicate()
         try:
             with closing(sqlite3.connect(f"file:{db}?mode=ro", uri=True)) as con:
-                if con.execute("SELECT 1 FROM trials WHERE state = ?", (state.name,)).fetchone():
+                row = con.execute("SELECT COUNT(*) FROM trials WHERE state = ?",
+                                  (state.name,)).fetchone()
+                if row[0] >= count:
                     return
         except sqlite3.OperationalError:  # no file or no tables yet
             pass
@@ -348,6 +351,33 @@ def test_interrupted_and_killed_runs_lose_nothing_and_repeat_nothing(
     # queued again with what the killed trial had suggested (all of it, unless killed sooner)
     assert len(retried) == 1 and running[0].params.items() <= retried[0].params.items()
     assert len(_param_sets(result.complete)) == 3
+
+
+def test_a_rerun_right_after_kill_9_of_two_workers_leaves_no_orphans(
+        tmp_path: Path, fast_scenario: Path) -> None:
+    """SIGKILL of the process group of ``smg tune --workers 2`` while both workers run a trial,
+    then the same command at once (well inside the 20 s heartbeat grace): the dead processes'
+    trials are failed and retried, and the study ends with exactly the budget."""
+    out, name = tmp_path / "out", "smg-cbf-fast-doorway/fast-doorway"
+    args = ("tune", str(fast_scenario), "--trials", "3", "--workers", "2", "--seed", "6",
+            "--out", str(out))
+    proc = subprocess.Popen([sys.executable, "-m", "mpc_smg.cli", *args], text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            start_new_session=True)  # its own process group, workers included
+    _wait_for(out, TrialState.COMPLETE, proc)  # the baseline, which runs alone
+    _wait_for(out, TrialState.RUNNING, proc, count=2)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.communicate()
+    killed = {t.number for t in _study(out, name).get_trials(states=(TrialState.RUNNING,))}
+    assert len(killed) == 2
+
+    res = smg_process(*args)
+    assert res.returncode == 0, res.stderr
+    trials = _study(out, name).get_trials()
+    states = [t.state for t in trials]
+    assert TrialState.RUNNING not in states and TrialState.WAITING not in states
+    assert states.count(TrialState.COMPLETE) == 3
+    assert {t.number for t in trials if t.state == TrialState.FAIL} >= killed
 
 
 def test_two_local_workers_share_one_study(tmp_path: Path, fast_scenario: Path) -> None:
