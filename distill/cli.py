@@ -13,7 +13,15 @@ from typing import Annotated, Any
 import typer
 from rich.progress import TimeElapsedColumn, TimeRemainingColumn
 
-from mpc_smg.cli_support import console, err_console, progress_bar, subgroup, user_errors
+from mpc_smg.cli_support import (
+    RUNS,
+    console,
+    default_out,
+    err_console,
+    progress_bar,
+    subgroup,
+    user_errors,
+)
 
 __all__ = ["register"]
 
@@ -39,7 +47,9 @@ def register(app: typer.Typer) -> None:
         params: Annotated[Path | None, typer.Option(
             help="Folder of tuned <configuration>.json files (defaults when absent).")] = None,
         seed: Annotated[int, typer.Option(help="Seed of the perturbations.")] = 0,
-        out: Annotated[Path, typer.Option(help="Dataset folder.")] = Path("data/distill"),
+        out: Annotated[Path | None, typer.Option(
+            help="Dataset folder (default runs/dataset-SUITE or runs/dataset-randomN); reused "
+                 "to resume.")] = None,
         scheduler: Annotated[str | None, typer.Option(
             help="Address of an existing Dask scheduler (default: a local cluster).")] = None,
         workers: Annotated[int, typer.Option(min=1, help="Local cluster workers.")] = 2,
@@ -58,6 +68,7 @@ def register(app: typer.Typer) -> None:
         bad = [f for f in fams if f not in FAMILIES]
         if bad:
             raise DatasetError(f"--families: unknown {bad}; choose from {', '.join(FAMILIES)}")
+        out = out or default_out("dataset", suite or f"random{random}", stamped=False)
         check_folder(out)
         tasks = make_tasks(out, FeatureSpec(), seed, suite=suite, random=random, families=fams,
                            params_dir=params, exclude_suite=exclude_suite)
@@ -91,7 +102,8 @@ def register(app: typer.Typer) -> None:
         data: Annotated[list[Path], typer.Argument(
             help="Dataset folder(s) from `smg dataset`.")],
         model: Annotated[str, typer.Option(help="livenet or barriernet.")] = "livenet",
-        out: Annotated[Path, typer.Option(help="Model file (.npz).")] = Path("livenet.npz"),
+        out: Annotated[Path | None, typer.Option(
+            help="Model file (.npz; default runs/MODEL.npz); OUT.ckpt.pt resumes it.")] = None,
         epochs: Annotated[int, typer.Option(min=1, help="At most this many epochs.")] = 30,
         batch_size: Annotated[int, typer.Option(min=1, help="Samples per batch.")] = 256,
         lr: Annotated[float, typer.Option(help="Adam learning rate.")] = 1e-3,
@@ -108,6 +120,7 @@ def register(app: typer.Typer) -> None:
         from distill.errors import TrainingError
         from mpc_smg.runio import check_folder
 
+        out = out or RUNS / f"{model}.npz"
         if out.is_dir():
             raise TrainingError(f"--out: {out} is a folder; give the model file to write "
                                 f"(e.g. {out / (model + '.npz')})")
@@ -142,7 +155,7 @@ def register(app: typer.Typer) -> None:
     def retrain_cmd(
         work: Annotated[Path, typer.Option(
             help="Working folder: datasets, candidate models, validation counts.")
-                        ] = Path("data/retrain"),
+                        ] = RUNS / "retrain",
         out: Annotated[Path | None, typer.Option(
             help="Where the chosen <kind>.npz files go (default: the package's shipped "
                  "models, which `--controller livenet` then uses).")] = None,

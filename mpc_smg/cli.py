@@ -8,7 +8,6 @@ solver, torch or matplotlib.
 
 from __future__ import annotations
 
-from datetime import datetime
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -16,7 +15,14 @@ import typer
 from rich.progress import Progress, TimeElapsedColumn
 from rich.table import Table
 
-from mpc_smg.cli_support import SmgGroup, console, progress_bar, subgroup, user_errors
+from mpc_smg.cli_support import (
+    SmgGroup,
+    console,
+    default_out,
+    progress_bar,
+    subgroup,
+    user_errors,
+)
 from mpc_smg.errors import SmgError
 from mpc_smg.plugins import plugin_entry_points
 
@@ -79,7 +85,7 @@ def run_cmd(
     # an expert checks its NLP back-end, a distilled controller its QP solver, before any step
     ctrls = [make_controller(controller, param_obj, backend=backend, **options)
              for _ in range(scen.n_agents)]
-    target = out or Path("runs") / f"{scen.name}-{controller}-{datetime.now():%Y%m%d-%H%M%S}"
+    target = out or default_out(scen.name, controller)
     with staged_folder(target) as folder:
         with _progress() as bar:
             task = bar.add_task(f"{scen.name} / {controller}", total=scen.n_steps)
@@ -119,13 +125,13 @@ def _metrics_table(m: dict[str, Any], title: str) -> Table:
     return table
 
 
-def _episode_figures(folder: Path, stem: str, episode: Any) -> None:
+def _episode_figures(folder: Path, stem: str, episode: Any, title: str) -> None:
     from mpc_smg.reports.plots import plot_barrier_values, plot_speed_profiles, plot_trajectories
 
     plot_trajectories(episode.rollout, folder / f"{stem}_trajectories.png",
-                      desired_paths=episode.desired)
-    plot_speed_profiles(episode.rollout, folder / f"{stem}_speed_profiles.png")
-    plot_barrier_values(episode.rollout, folder / f"{stem}_barrier_values.png")
+                      desired_paths=episode.desired, title=title)
+    plot_speed_profiles(episode.rollout, folder / f"{stem}_speed_profiles.png", title=title)
+    plot_barrier_values(episode.rollout, folder / f"{stem}_barrier_values.png", title=title)
 
 
 @app.command("table")
@@ -138,7 +144,8 @@ def table_cmd(
     seed: Annotated[int, typer.Option(help="Seed of the start perturbations.")] = 0,
     backend: Annotated[str | None, typer.Option(help="NLP back-end of the experts.")] = None,
     oracle: Annotated[bool, typer.Option(help="Add the centralised optimum row.")] = True,
-    out: Annotated[Path | None, typer.Option(help="Output folder.")] = None,
+    out: Annotated[Path | None, typer.Option(
+        help="Output folder (default runs/table-TIME).")] = None,
     model: Annotated[Path | None, typer.Option(
         help="Model file for the distilled controller of its kind (default: shipped).")] = None,
 ) -> None:
@@ -158,7 +165,7 @@ def table_cmd(
             raise SmgError(f"--controllers: unknown controller {name!r}; "
                            f"choose from {', '.join(CONTROLLERS)}")
     models = model_for(model, ctrl_list)
-    target = out or Path("tables") / f"table-{datetime.now():%Y%m%d-%H%M%S}"
+    target = out or default_out("table")
     rows = []
     with staged_folder(target) as folder:
         with _progress() as bar:
@@ -172,7 +179,9 @@ def table_cmd(
                                               models=models)
                 rows += scen_rows
                 for ctrl, episode in first.items():
-                    _episode_figures(folder, f"{scen.name}_{ctrl}", episode)
+                    _episode_figures(folder, f"{scen.name}_{ctrl}", episode,
+                                     f"{scen.name}: {ctrl}, run 0 of {runs} (unperturbed "
+                                     f"starts; seed {seed})")
         text = table_markdown(rows)
         (folder / "table.md").write_text(
             f"# Table 1 ({runs} runs per controller, seed {seed})\n{text}", encoding="utf-8")
@@ -191,7 +200,8 @@ def suite_cmd(
         help="One parameter file, or a folder of <configuration>.json files.")] = None,
     backend: Annotated[str | None, typer.Option(help="NLP back-end of the experts.")] = None,
     oracle: Annotated[bool, typer.Option(help="Add each configuration's T*.")] = False,
-    out: Annotated[Path | None, typer.Option(help="Output folder.")] = None,
+    out: Annotated[Path | None, typer.Option(
+        help="Output folder (default runs/SUITE-CONTROLLER-TIME).")] = None,
     model: Annotated[Path | None, typer.Option(
         help="Model file of a distilled controller (default: the shipped one).")] = None,
 ) -> None:
@@ -207,7 +217,7 @@ def suite_cmd(
         raise SmgError(f"--controller: unknown controller {controller!r}")
     chosen_model = model_for(model, [controller]).get(controller)
     n = len(get_suite(suite))
-    target = out or Path("tables") / f"{suite}-{controller}-{datetime.now():%Y%m%d-%H%M%S}"
+    target = out or default_out(suite, controller)
     with staged_folder(target) as folder:
         with _progress() as bar:
             task = bar.add_task(suite, total=n)

@@ -11,6 +11,8 @@ from __future__ import annotations
 import functools
 import sys
 from collections.abc import Callable, Sequence
+from datetime import datetime
+from pathlib import Path
 from typing import Any, TypeVar
 
 import typer
@@ -26,8 +28,22 @@ try:  # recent Typer carries its own copy of Click, whose exceptions its parser 
 except ImportError:  # older Typer runs on Click itself
     from click import exceptions as click_errors  # type: ignore[no-redef]
 
-__all__ = ["GROUPS", "SmgGroup", "console", "err_console", "error_line", "progress_bar",
-           "subgroup", "user_errors"]
+__all__ = ["GROUPS", "RUNS", "SmgGroup", "console", "default_out", "err_console", "error_line",
+           "progress_bar", "subgroup", "user_errors"]
+
+RUNS = Path("runs")
+"""Where every command writes when it is given no ``--out``: one convention for all of them."""
+
+
+def default_out(*parts: str, stamped: bool = True) -> Path:
+    """``runs/PART-PART-...``, plus ``-YYYYmmdd-HHMMSS`` when ``stamped``.
+
+    A one-shot command (``run``, ``oracle``, ``table``, ``suite``, ``report solvers``) writes a
+    new, stamped folder each time; a resumable one (``tune``, ``dataset``, ``train``,
+    ``retrain``) a fixed name, which the same command finds again to resume.
+    """
+    name = "-".join(parts)
+    return RUNS / (f"{name}-{datetime.now():%Y%m%d-%H%M%S}" if stamped else name)
 
 console = Console(width=None if sys.stdout.isatty() else 200)
 """Results (stdout); 200 columns when redirected, so tables are not wrapped in files."""

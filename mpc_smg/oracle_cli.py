@@ -9,14 +9,13 @@ anything is written.
 from __future__ import annotations
 
 import math
-from datetime import datetime
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
-from rich.console import Console
 from rich.table import Table
 
+from mpc_smg.cli_support import console, default_out, err_console, user_errors
 from mpc_smg.errors import SmgError
 
 if TYPE_CHECKING:
@@ -25,15 +24,13 @@ if TYPE_CHECKING:
 
 __all__ = ["oracle_table", "register"]
 
-_console = Console()
-_err = Console(stderr=True)
-
 
 def register(app: typer.Typer) -> None:
     """Add the ``oracle`` command to ``app``."""
     app.command("oracle")(oracle_cmd)
 
 
+@user_errors
 def oracle_cmd(
     scenario: Annotated[str, typer.Argument(help="Built-in name or YAML file.")],
     margin: Annotated[float, typer.Option(help="Extra clearance beyond touching, m.")] = 0.0,
@@ -41,11 +38,7 @@ def oracle_cmd(
         help="Run folder (default runs/NAME-oracle-TIME).")] = None,
 ) -> None:
     """Minimum makespan T*, solo times and the least-speed-change plan of one scenario."""
-    try:
-        _run(scenario, margin, out)
-    except (SmgError, FileExistsError) as exc:
-        _err.print(f"error: {exc}", markup=False, highlight=False, soft_wrap=True)
-        raise typer.Exit(2) from None
+    _run(scenario, margin, out)
 
 
 def _run(name: str, margin: float, out: Path | None) -> None:
@@ -56,17 +49,17 @@ def _run(name: str, margin: float, out: Path | None) -> None:
     if not math.isfinite(margin) or margin < 0:
         raise _UsageError(f"--margin: must be a finite number >= 0, got {margin}")
     scen = get_scenario(name)
-    target = out or Path("runs") / f"{scen.name}-oracle-{datetime.now():%Y%m%d-%H%M%S}"
+    target = out or default_out(scen.name, "oracle")
     with staged_folder(target) as folder:
-        result = oracle_row(scen, margin, on_attempt=lambda a: _err.print(
+        result = oracle_row(scen, margin, on_attempt=lambda a: err_console.print(
             f"  {a.objective} {a.n_reach * scen.dt:5.1f} s  {a.label:<32} {a.status} "
             f"({a.iterations} it, {a.wall_time_s:.2f} s)", markup=False, highlight=False,
             soft_wrap=True))
         write_json(folder / "oracle.json", result.figures())
         if result.status == "solved":
             _write_plans(folder, scen, result)
-    _console.print(oracle_table(result.figures()))
-    _console.print(f"run folder: {target}")
+    console.print(oracle_table(result.figures()))
+    console.print(f"run folder: {target}")
 
 
 class _UsageError(SmgError, ValueError):
@@ -88,13 +81,18 @@ def _write_plans(folder: Path, scen: Scenario, result: OracleResult) -> None:
     arrays["dt"] = np.array(scen.dt)
     np.savez_compressed(folder / "plans.npz", allow_pickle=False, **arrays)
     refs = desired_paths(scen)
-    for label, controls in (("trajectories", result.time_controls),
-                            ("trajectories_smooth", result.smooth_controls)):
+    for label, controls, title in (
+            ("trajectories", result.time_controls,
+             f"{scen.name}: oracle, minimum makespan T* = {result.T_star_s:.1f} s"),
+            ("trajectories_smooth", result.smooth_controls,
+             f"{scen.name}: oracle, least speed change, reach by "
+             f"{result.smooth_reach_s or 0:.1f} s")):
         if controls is None:
             continue
         plan = Plan(states=np.zeros((controls.shape[0] + 1, scen.n_agents, 4)),
                     controls=controls, reach_step=controls.shape[0])
-        plot_trajectories(resimulate(scen, plan), folder / f"{label}.png", desired_paths=refs)
+        plot_trajectories(resimulate(scen, plan), folder / f"{label}.png", desired_paths=refs,
+                          title=title)
 
 
 def oracle_table(fig: dict[str, Any]) -> Table:

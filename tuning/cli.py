@@ -19,7 +19,7 @@ import typer
 from rich.progress import Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from mpc_smg.cli_support import console, err_console, progress_bar, user_errors
+from mpc_smg.cli_support import console, default_out, err_console, progress_bar, user_errors
 from tuning.errors import TuningError
 
 if TYPE_CHECKING:
@@ -118,7 +118,7 @@ def tune_cmd(
     target, configs = _configurations(scenario, suite)
     base_params = read_params_for(controller, base) if base is not None else None
     search = load_space(controller, space, base_params)
-    folder = out if out is not None else Path("runs") / f"tune-{target}-{controller}"
+    folder = out if out is not None else default_out("tune", target, controller, stamped=False)
     check_folder(folder)
     settings = TuneSettings(out=folder, study=study or f"{controller}-{target}"
                             + ("-multi" if multi else ""), trials=trials, storage=storage,

@@ -102,8 +102,10 @@ def _plot_importances(result: StudyResult, imp: dict[str, float], path: Path) ->
     fig = new_figure(6.0, 0.8 + 0.28 * len(names))
     ax = fig.add_subplot()
     ax.barh(names, [imp[n] for n in names], color="C0")
-    ax.set_xlabel("importance for a good score (PED-ANOVA, feasible trials)")
-    ax.set_title(f"{result.study_name}: parameter importances")
+    n = sum(e.feasible for _, e in _evaluated(result))
+    ax.set_xlabel(f"importance for a good score (PED-ANOVA over {n} feasible trials)")
+    ax.set_title(f"{result.study_name}: parameter importances, {n} of "
+                 f"{len(result.complete)} complete trials ranked")
     ax.grid(alpha=0.3, axis="x")
     return save_png(fig, path)
 

@@ -105,12 +105,31 @@ def _snapshot_indices(n_states: int, count: int) -> np.ndarray:
     return np.unique(np.linspace(0, n_states - 1, min(count, n_states)).round().astype(int))
 
 
+def _moved_snapshots(pos: np.ndarray, snapshots: np.ndarray, spacing: float) -> list[int]:
+    """The snapshots before the last (the final disc is drawn apart) at least ``spacing`` away
+    from the previous one kept and from the final position."""
+    kept: list[int] = []
+    for k in snapshots[:-1]:
+        far_from_last = not kept or np.linalg.norm(pos[k] - pos[kept[-1]]) >= spacing
+        if far_from_last and np.linalg.norm(pos[k] - pos[-1]) >= spacing:
+            kept.append(int(k))
+    return kept
+
+
+def _title(rollout: Rollout, title: str | None) -> str:
+    """``title``, by default ``SCENARIO: CONTROLLER``: a figure says what it shows."""
+    return title or f"{rollout.scenario.name}: {rollout.controller}"
+
+
 def plot_trajectories(rollout: Rollout, path: str | os.PathLike[str],
-                      desired_paths: Sequence[np.ndarray] | None = None) -> Path:
+                      desired_paths: Sequence[np.ndarray] | None = None,
+                      title: str | None = None) -> Path:
     """Paths driven, preferred and desired, with robot discs at a few times and fallback steps.
 
     ``desired_paths[i]`` (m, 2) is robot ``i``'s reference for ``delta_path`` (its solo
     MPC-CBF run), drawn dotted. Steps where a robot's controller fell back are marked ``x``.
+    A robot that has not moved a radius since its last drawn snapshot gets no new one, so the
+    time labels of a stopped robot do not pile up.
     """
     scenario = rollout.scenario
     states, radii, goals = rollout.states, scenario.radii(), scenario.goals()
@@ -125,7 +144,7 @@ def plot_trajectories(rollout: Rollout, path: str | os.PathLike[str],
         handles.append(line)
         ax.plot(*pos[0], "o", color=color, mfc="white", ms=7)
         ax.plot(*goals[i], "*", color=color, ms=13)
-        for k in snapshots[:-1]:
+        for k in _moved_snapshots(pos, snapshots, radii[i]):
             ax.add_patch(Circle(tuple(pos[k]), radii[i], color=color, alpha=0.15))
             ax.annotate(f"{rollout.times[k]:.1f} s", tuple(pos[k]), xytext=(0, 9),
                         textcoords="offset points", fontsize=7, color=color, ha="center")
@@ -151,23 +170,32 @@ def plot_trajectories(rollout: Rollout, path: str | os.PathLike[str],
     ax.autoscale_view()
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.set_title(f"{scenario.name}: {rollout.controller}")
+    ax.set_title(_title(rollout, title))
     ax.legend(handles=handles, fontsize=7, loc="best")
     return save_png(fig, path)
 
 
-def plot_speed_profiles(rollout: Rollout, path: str | os.PathLike[str]) -> Path:
-    """Speed of every robot over time against ``v_max`` (who slows down to yield, and when)."""
+_DASHES = ("-", "--", "-.", ":")
+
+
+def plot_speed_profiles(rollout: Rollout, path: str | os.PathLike[str],
+                        title: str | None = None) -> Path:
+    """Speed of every robot over time against ``v_max`` (who slows down to yield, and when).
+
+    Each robot has its own dash pattern and a thinner line than the one drawn before it, so
+    robots driving at the same speed stay visible one on top of the other.
+    """
     scenario = rollout.scenario
     fig = new_figure(7.0, 3.5)
     ax = fig.add_subplot()
     for i, color in enumerate(_colors(scenario.n_agents)):
-        ax.plot(rollout.times, rollout.states[:, i, 3], color=color, label=f"robot {i}")
+        ax.plot(rollout.times, rollout.states[:, i, 3], color=color, label=f"robot {i}",
+                ls=_DASHES[i % len(_DASHES)], lw=max(1.0, 3.0 - 0.6 * i))
     ax.axhline(scenario.limits.v_max, color="k", ls="--", lw=1, label="$v_{max}$")
     ax.set_ylim(bottom=min(0.0, float(rollout.states[:, :, 3].min())) - 0.01)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("speed [m/s]")
-    ax.set_title(f"{scenario.name}: {rollout.controller}")
+    ax.set_title(_title(rollout, title))
     ax.legend(fontsize=8, loc="best")
     ax.grid(alpha=0.3)
     return save_png(fig, path)
@@ -193,7 +221,8 @@ def _clearances(rollout: Rollout) -> tuple[np.ndarray | None, np.ndarray | None]
     return to_obstacles, to_robots
 
 
-def plot_barrier_values(rollout: Rollout, path: str | os.PathLike[str]) -> Path:
+def plot_barrier_values(rollout: Rollout, path: str | os.PathLike[str],
+                        title: str | None = None) -> Path:
     """Per robot, the least clearance to obstacles and to other robots; below 0 is a collision."""
     scenario = rollout.scenario
     n = scenario.n_agents
@@ -210,7 +239,7 @@ def plot_barrier_values(rollout: Rollout, path: str | os.PathLike[str]) -> Path:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="upper right")
     axes[-1].set_xlabel("time [s]")
-    axes[0].set_title(f"{scenario.name}: {rollout.controller}")
+    axes[0].set_title(_title(rollout, title))
     return save_png(fig, path)
 
 

@@ -8,14 +8,13 @@ is written; the folder appears only once the whole report is written.
 
 from __future__ import annotations
 
-from datetime import datetime
 from pathlib import Path
 from typing import Annotated
 
 import typer
 from rich.console import Console
 
-from mpc_smg.cli_support import subgroup
+from mpc_smg.cli_support import default_out, subgroup, user_errors
 from mpc_smg.errors import SmgError
 
 __all__ = ["QUICK_HORIZONS", "QUICK_STEPS", "register", "solvers_cmd"]
@@ -49,6 +48,7 @@ def _horizons(text: str) -> list[int]:
     return sorted(set(values))
 
 
+@user_errors
 def solvers_cmd(
     scenario: Annotated[str, typer.Option(help="Built-in name or YAML file.")] = "doorway",
     horizons: Annotated[str | None, typer.Option(
@@ -63,15 +63,11 @@ def solvers_cmd(
         min=1.0, help="Wall time per episode after which it is stopped as too slow, s "
         "(default 300).")] = None,
     out: Annotated[Path | None, typer.Option(
-        help="Report folder (default reports/solvers-NAME-TIME).")] = None,
+        help="Report folder (default runs/solvers-NAME-TIME).")] = None,
     quick: Annotated[bool, typer.Option(help="Short horizon, few steps, one controller.")] = False,
 ) -> None:
     """Which NLP and QP back-ends to use on this scenario, measured side by side."""
-    try:
-        _run(scenario, horizons, steps, controllers, budget, out, quick)
-    except (SmgError, FileExistsError) as exc:
-        _err.print(f"error: {exc}", markup=False, highlight=False, soft_wrap=True)
-        raise typer.Exit(2) from None
+    _run(scenario, horizons, steps, controllers, budget, out, quick)
 
 
 def _run(name: str, horizons: str | None, steps: int | None, controllers: str | None,
@@ -89,7 +85,7 @@ def _run(name: str, horizons: str | None, steps: int | None, controllers: str | 
             raise _UsageError(f"--controllers: unknown controller {ctrl!r}; "
                               f"choose from {', '.join(CONTROLLERS)}")
     scen = get_scenario(name)
-    target = out or Path("reports") / f"solvers-{scen.name}-{datetime.now():%Y%m%d-%H%M%S}"
+    target = out or default_out("solvers", scen.name)
     command = (f"smg report solvers --scenario {name} --horizons {','.join(map(str, chosen))}"
                f" --controllers {','.join(ctrls)}"
                + (f" --steps {steps or QUICK_STEPS}" if steps or quick else "")
