@@ -88,9 +88,11 @@ def run_cmd(
     target = out or default_out(scen.name, controller)
     with staged_folder(target) as folder:
         with _progress() as bar:
-            task = bar.add_task(f"{scen.name} / {controller}", total=scen.n_steps)
+            solo = bar.add_task("reference paths (each robot alone, cached)",
+                                total=scen.n_agents)
+            refs = desired_paths(scen, progress=lambda i, n: bar.update(solo, completed=i))
+            task = bar.add_task(f"{scen.name} / {controller}: episode steps", total=scen.n_steps)
             rollout = simulate(scen, ctrls, progress=lambda t, n: bar.update(task, completed=t))
-        refs = desired_paths(scen)
         metrics = compute_metrics(rollout, refs)
         write_rollout(folder, rollout, metrics)
         plot_trajectories(rollout, folder / "trajectories.png", desired_paths=refs)
@@ -173,6 +175,9 @@ def table_cmd(
             for scen in scens:
                 def tick(ctrl: str, name: str = scen.name) -> None:
                     bar.update(task, advance=1, description=f"{name} / {ctrl}")
+
+                if oracle:  # the oracle row comes first and may take a minute
+                    bar.update(task, description=f"{scen.name} / oracle")
 
                 scen_rows, first = table_rows(scen, ctrl_list, runs, seed,
                                               backend or DEFAULT_BACKEND, oracle, progress=tick,

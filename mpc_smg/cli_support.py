@@ -17,7 +17,14 @@ from typing import Any, TypeVar
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, ProgressColumn, TextColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    ProgressColumn,
+    TaskID,
+    TextColumn,
+)
 from typer.core import TyperGroup
 
 from mpc_smg import interrupts
@@ -125,11 +132,25 @@ class SmgGroup(TyperGroup):
 
 class _Progress(Progress):
     """A progress bar whose every update is also a point where a swallowed interruption is
-    raised again (:func:`mpc_smg.interrupts.check`)."""
+    raised again (:func:`mpc_smg.interrupts.check`). Where stderr is not a terminal (a log, a
+    pipe, CI) there is no bar; each phase (a new task, a new description) prints one line."""
 
-    def update(self, *args: Any, **kwargs: Any) -> None:
+    def add_task(self, description: str, *args: Any, **kwargs: Any) -> TaskID:
+        self._log_phase(description, kwargs.get("total"))
+        return super().add_task(description, *args, **kwargs)
+
+    def update(self, task_id: TaskID, *args: Any, **kwargs: Any) -> None:
         interrupts.check()
-        super().update(*args, **kwargs)
+        description = kwargs.get("description")
+        if description is not None and description != self._tasks[task_id].description:
+            self._log_phase(description, self._tasks[task_id].total)
+        super().update(task_id, *args, **kwargs)
+
+    def _log_phase(self, description: str, total: float | None) -> None:
+        if not self.console.is_terminal:
+            of = f" ({total:g})" if total else ""
+            self.console.print(f"{description}{of} ...", markup=False, highlight=False,
+                               soft_wrap=True)
 
     def advance(self, *args: Any, **kwargs: Any) -> None:
         interrupts.check()

@@ -6,6 +6,8 @@ are deterministic, so they are cached on disk by the scenario's content.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from mpc_smg.cache import cache_get, cache_key, cache_put
@@ -29,11 +31,12 @@ def solo_scenario(scenario: Scenario, index: int) -> Scenario:
     return Scenario.model_validate(data)
 
 
-def desired_paths(scenario: Scenario, backend: str = "ipopt") -> list[np.ndarray]:
+def desired_paths(scenario: Scenario, backend: str = "ipopt",
+                  progress: Callable[[int, int], None] | None = None) -> list[np.ndarray]:
     """(T_i, 2) positions of each robot's solo MPC-CBF run, up to its arrival.
 
     IPOPT, not the default back-end, drives the reference: the yardstick must not move when the
-    default back-end changes."""
+    default back-end changes. ``progress(done, n_robots)`` is called after each robot."""
     out = []
     for i in range(scenario.n_agents):
         solo = solo_scenario(scenario, i)
@@ -45,4 +48,6 @@ def desired_paths(scenario: Scenario, backend: str = "ipopt") -> list[np.ndarray
             hit = rollout.states[:, 0, :2].tolist()
             cache_put("desired-paths", key, hit)
         out.append(np.asarray(hit, dtype=float))
+        if progress is not None:
+            progress(i + 1, scenario.n_agents)
     return out
