@@ -213,7 +213,7 @@ def suite_cmd(
     """Run a controller on every configuration of a suite; one row each and a pass count."""
     from mpc_smg.control.controllers import CONTROLLERS
     from mpc_smg.control.nlp import DEFAULT_BACKEND
-    from mpc_smg.reports.episodes import model_for
+    from mpc_smg.reports.episodes import model_for, params_for
     from mpc_smg.reports.suite import suite_markdown, suite_rows
     from mpc_smg.runio import staged_folder, write_json
     from mpc_smg.scenarios import get_suite
@@ -221,11 +221,12 @@ def suite_cmd(
     if controller not in CONTROLLERS:
         raise SmgError(f"--controller: unknown controller {controller!r}")
     chosen_model = model_for(model, [controller]).get(controller)
-    n = len(get_suite(suite))
+    labels = [label for label, _ in get_suite(suite)]
+    params_for(controller, params, labels)  # a bad file or folder fails before any output
     target = out or default_out(suite, controller)
     with staged_folder(target) as folder:
         with _progress() as bar:
-            task = bar.add_task(suite, total=n)
+            task = bar.add_task(suite, total=len(labels))
             rows = suite_rows(suite, controller, params, backend or DEFAULT_BACKEND, oracle,
                               progress=lambda label: bar.update(task, advance=1,
                                                                 description=label),
