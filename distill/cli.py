@@ -63,7 +63,7 @@ def register(app: typer.Typer) -> None:
 
         fams = tuple(f.strip() for f in families.split(",") if f.strip())
         from distill.perturb import FAMILIES
-        from mpc_smg.runio import check_folder
+        from mpc_smg.runio import check_folder, make_folder
 
         bad = [f for f in fams if f not in FAMILIES]
         if bad:
@@ -77,7 +77,7 @@ def register(app: typer.Typer) -> None:
             err_console.print(f"warning: --params: no file for {len(defaults)} of {len(tasks)} "
                               f"configurations, which use the defaults: {', '.join(defaults)}",
                               markup=False, highlight=False, soft_wrap=True)
-        out.mkdir(parents=True, exist_ok=True)  # a read-only place fails here, before the bar
+        make_folder(out)  # a read-only place fails here, before the progress bar
         stats = {"ok": 0, "failed": 0, "rows": 0}
         with progress_bar(TimeElapsedColumn(), TimeRemainingColumn()) as bar:
             task = bar.add_task("perturbations", total=len(tasks))

@@ -25,8 +25,8 @@ from mpc_smg.interrupts import deferred
 from mpc_smg.metrics import EpisodeMetrics
 from mpc_smg.sim import Rollout
 
-__all__ = ["STAGING", "check_folder", "process_alive", "staged_folder", "sweep_stale", "write_json",
-           "write_rollout"]
+__all__ = ["STAGING", "check_folder", "make_folder", "process_alive", "staged_folder",
+           "sweep_stale", "write_json", "write_rollout"]
 
 
 STAGING = ".{name}.{host}-{pid}."
@@ -73,6 +73,16 @@ def check_folder(target: Path, option: str = "--out", empty: bool = False) -> No
             break
     if empty and target.is_dir() and any(target.iterdir()):
         raise SmgError(f"{option}: {target} exists and is not empty")
+
+
+def make_folder(target: Path, option: str = "--out") -> Path:
+    """Create the folder of a resumable command (kept between runs), or one clear error."""
+    check_folder(target, option)
+    try:
+        target.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise SmgError(f"{option}: cannot create {target} ({exc.strerror or exc})") from exc
+    return target
 
 
 @contextmanager

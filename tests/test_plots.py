@@ -128,3 +128,44 @@ def test_interrupted_animation_leaves_no_file(tmp_path: Path,
     with pytest.raises(ValueError, match="max_frames"):
         animate(_rollout(), tmp_path / "run.gif", max_frames=1)
     assert list(tmp_path.iterdir()) == []
+
+
+def _drawn(monkeypatch: pytest.MonkeyPatch) -> list[Figure]:
+    """The figures the plot functions save, kept for inspection."""
+    import mpc_smg.reports.plots as plots
+
+    figures: list[Figure] = []
+    real = plots.save_png
+
+    def keep(fig: Figure, path: Path) -> Path:
+        figures.append(fig)
+        return real(fig, path)
+
+    monkeypatch.setattr(plots, "save_png", keep)
+    return figures
+
+
+def test_a_stopped_robot_gets_no_pile_of_time_labels(tmp_path: Path,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    rollout = _rollout(40)
+    rollout.states[5:, 1, :2] = rollout.states[5, 1, :2]  # robot 1 stops at 1.0 s
+    rollout.states[5:, 1, 3] = 0.0
+    figures = _drawn(monkeypatch)
+    plot_trajectories(rollout, tmp_path / "t.png", title="tiny: hand, run 0 of 3")
+    ax = figures[0].axes[0]
+    labels = {text.get_color(): [] for text in ax.texts}
+    for text in ax.texts:
+        labels[text.get_color()].append(text.get_text())
+    assert labels["C0"] == ["0.0 s", "2.0 s", "4.0 s", "6.0 s"]  # the moving robot
+    assert labels["C1"] == ["0.0 s"]  # then still: its final disc marks the rest
+    assert ax.get_title() == "tiny: hand, run 0 of 3"
+
+
+def test_robots_at_the_same_speed_stay_visible(tmp_path: Path,
+                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    figures = _drawn(monkeypatch)
+    plot_speed_profiles(_rollout(), tmp_path / "s.png")  # both robots at 0.2 m/s throughout
+    lines = [ln for ln in figures[0].axes[0].lines if ln.get_label().startswith("robot")]
+    assert len({(ln.get_linestyle(), ln.get_linewidth()) for ln in lines}) == len(lines) == 2
+    assert lines[0].get_linewidth() > lines[1].get_linewidth()  # the one below shows around
+    assert figures[0].axes[0].get_title() == "tiny: hand"

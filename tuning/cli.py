@@ -109,7 +109,7 @@ def tune_cmd(
     import optuna
 
     from mpc_smg.control.controllers import read_params_for
-    from mpc_smg.runio import check_folder
+    from mpc_smg.runio import check_folder, make_folder
     from tuning.report import write_figures, write_summary
     from tuning.space import load_space
     from tuning.study import TuneSettings, open_storage, safe_url, tune_configuration
@@ -125,9 +125,9 @@ def tune_cmd(
                             workers=workers, multi=multi, force=force, seed=seed)
     if storage is not None:
         db = open_storage(storage)  # a bad URL fails before anything is written
-        folder.mkdir(parents=True, exist_ok=True)
+        make_folder(folder)
     else:
-        folder.mkdir(parents=True, exist_ok=True)
+        make_folder(folder)
         db = open_storage(settings.storage_url)
     meta = {"target": target, "controller": controller, "study": settings.study,
             "storage": safe_url(settings.storage_url), "trials": trials, "multi": multi,
