@@ -36,6 +36,7 @@ import hashlib
 import json
 import os
 import zipfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -220,7 +221,8 @@ def _header_error(exc: ValidationError) -> str:
     return f"{field}: {reason}" if field else reason
 
 
-def _check_shapes(path: Path, a: dict[str, np.ndarray], f: FeatureSpec, heads: list[str]) -> None:
+def _check_shapes(path: Path, a: dict[str, np.ndarray], f: FeatureSpec,
+                  heads: Sequence[str]) -> None:
     n, H = f.size, len(heads)
     W0, W1 = a["shared.W"], a["heads.W1"]
     hidden = W0.shape[1] if W0.ndim == 2 else -1

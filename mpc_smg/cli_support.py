@@ -103,13 +103,15 @@ class SmgGroup(TyperGroup):
 
     def main(self, args: Sequence[str] | None = None, prog_name: str | None = None,
              complete_var: str | None = None, standalone_mode: bool = True,
-             **extra: Any) -> Any:
+             windows_expand_args: bool = True, **extra: Any) -> Any:
+        call = functools.partial(super().main, args, prog_name, complete_var,
+                                 standalone_mode=False, windows_expand_args=windows_expand_args,
+                                 **extra)
         if not standalone_mode:
-            return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+            return call()
         with interrupts.handled():
             try:
-                status = super().main(args, prog_name, complete_var, standalone_mode=False,
-                                      **extra)
+                status = call()
             except click_errors.NoArgsIsHelpError as exc:
                 typer.echo(exc.format_message())
                 status = 0
