@@ -44,8 +44,10 @@ a killed process's trial goes silent and the next waiting or starting process fa
 (:func:`optuna.storages.fail_stale_trials`), which queues its parameters once more
 (:class:`~optuna.storages.RetryHeartbeatStaleTrialCallback`). A trial of a process of *this*
 host that no longer exists is failed (and retried) the same way at once, without waiting for
-the grace period: a rerun right after ``kill -9`` of ``smg tune --workers 2`` neither waits nor
-counts the dead processes' trials.
+the grace period: a rerun right after ``kill -9`` of ``smg tune --workers 2`` neither waits for
+nor counts the dead processes' trials. A trial whose process died between asking it and
+recording its first heartbeat is invisible to Optuna's check; it is failed once it has gone
+unclaimed for the grace period.
 """
 
 from __future__ import annotations
@@ -62,6 +64,7 @@ import warnings
 from collections.abc import Callable, Sequence
 from contextlib import suppress
 from dataclasses import dataclass
+from datetime import datetime
 from typing import Any
 
 import optuna
@@ -80,6 +83,8 @@ NOT_RUN_ATTR = "not_run"
 ``baseline twice``)."""
 WORKER_ATTR = "worker"
 """User attribute of every trial: ``host:pid`` of the process that asked it."""
+WORKER_TRIAL_ATTR = "worker_trial"
+"""User attribute: the id of the trial whose ``worker`` it is (see :func:`_claimed`)."""
 POLL_INTERVAL = 1.0
 """s between two looks at the study while waiting for other processes' trials."""
 MAX_FAILURES = 3
@@ -114,21 +119,37 @@ def _this_worker() -> str:
     return f"{socket.gethostname()}:{os.getpid()}"
 
 
+def _claimed(t: FrozenTrial) -> bool:
+    """The trial's ``worker`` is the process that asked *this* trial (a retry carries the user
+    attributes of the trial it retries, the dead worker's among them, until it is claimed)."""
+    return t.user_attrs.get(WORKER_TRIAL_ATTR) == t._trial_id
+
+
 def _dead_here(t: FrozenTrial) -> bool:
     """The trial's process ran on this host and no longer exists."""
     host, _, pid = str(t.user_attrs.get(WORKER_ATTR, "")).rpartition(":")
-    return host == socket.gethostname() and pid.isdigit() and not process_alive(int(pid))
+    return (_claimed(t) and host == socket.gethostname() and pid.isdigit()
+            and not process_alive(int(pid)))
+
+
+def _never_claimed(t: FrozenTrial, grace: float | None) -> bool:
+    """Asked by a process that died before it recorded a heartbeat or who it is (Optuna's
+    heartbeat check never sees such a trial): unclaimed for longer than the grace period."""
+    return (not _claimed(t) and grace is not None and t.datetime_start is not None
+            and (datetime.now() - t.datetime_start).total_seconds() > grace)
 
 
 def _fail_stale(study: optuna.Study, storage: RDBStorage) -> None:
     """Fail (and queue once more) the RUNNING trials of dead processes: silent ones past the
-    grace period (Optuna), and this host's whose process is gone (at once)."""
+    grace period (Optuna), this host's whose process is gone (at once), and those never
+    claimed by any process (past the grace period)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ExperimentalWarning)
         optuna.storages.fail_stale_trials(study)
     retry = storage.get_heartbeat_stale_trial_callback()
+    grace = storage.grace_period if storage.get_heartbeat_interval() is not None else None
     for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
-        if not _dead_here(t):
+        if not (_dead_here(t) or _never_claimed(t, grace)):
             continue
         try:
             failed = storage.set_trial_state_values(t._trial_id, TrialState.FAIL)
@@ -280,6 +301,7 @@ def run_to_budget(study: optuna.Study, storage: RDBStorage, budget: Budget,
         heartbeat = _Heartbeat(storage, trial._trial_id)
         try:
             trial.set_user_attr(WORKER_ATTR, _this_worker())
+            trial.set_user_attr(WORKER_TRIAL_ATTR, trial._trial_id)
             reason = _admit(study, trial, budget)
             if reason is not None:
                 _turn_away(study, storage, trial, reason)
