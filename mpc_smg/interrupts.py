@@ -34,10 +34,6 @@ class Interrupted(KeyboardInterrupt):
         super().__init__(signal_name(signum))
         self.signum = signum
 
-    @property
-    def exit_status(self) -> int:
-        return 128 + self.signum
-
 
 def _handler(signum: int, frame: FrameType | None) -> None:
     global _received
