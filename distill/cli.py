@@ -14,7 +14,15 @@ import typer
 from rich.progress import TimeElapsedColumn, TimeRemainingColumn
 
 from distill.recipe import Recipe
-from mpc_smg.cli_support import console, err_console, progress_bar, subgroup, user_errors
+from mpc_smg.cli_support import (
+    RUNS,
+    console,
+    default_out,
+    err_console,
+    progress_bar,
+    subgroup,
+    user_errors,
+)
 
 __all__ = ["register"]
 
@@ -44,7 +52,9 @@ def register(app: typer.Typer) -> None:
         params: Annotated[Path | None, typer.Option(
             help="Folder of tuned <configuration>.json files (defaults when absent).")] = None,
         seed: Annotated[int, typer.Option(help="Seed of the perturbations.")] = 0,
-        out: Annotated[Path, typer.Option(help="Dataset folder.")] = Path("data/distill"),
+        out: Annotated[Path | None, typer.Option(
+            help="Dataset folder (default runs/dataset-SUITE or runs/dataset-randomN); reused "
+                 "to resume.")] = None,
         scheduler: Annotated[str | None, typer.Option(
             help="Address of an existing Dask scheduler (default: a local cluster).")] = None,
         workers: Annotated[int, typer.Option(min=1, help="Local cluster workers.")] = 2,
@@ -58,12 +68,21 @@ def register(app: typer.Typer) -> None:
 
         fams = tuple(f.strip() for f in families.split(",") if f.strip())
         from distill.perturb import FAMILIES
+        from mpc_smg.runio import check_folder, make_folder
 
         bad = [f for f in fams if f not in FAMILIES]
         if bad:
             raise DatasetError(f"--families: unknown {bad}; choose from {', '.join(FAMILIES)}")
+        out = out or default_out("dataset", suite or f"random{random}", stamped=False)
+        check_folder(out)
         tasks = make_tasks(out, FeatureSpec(), seed, suite=suite, random=random, families=fams,
                            params_dir=params, exclude_suite=exclude_suite)
+        defaults = [t.label for t in tasks if params is not None and not t.params_source]
+        if defaults:
+            err_console.print(f"warning: --params: no file for {len(defaults)} of {len(tasks)} "
+                              f"configurations, which use the defaults: {', '.join(defaults)}",
+                              markup=False, highlight=False, soft_wrap=True)
+        make_folder(out)  # a read-only place fails here, before the progress bar
         stats = {"ok": 0, "failed": 0, "rows": 0}
         with progress_bar(TimeElapsedColumn(), TimeRemainingColumn()) as bar:
             task = bar.add_task("perturbations", total=len(tasks))
@@ -89,9 +108,9 @@ def register(app: typer.Typer) -> None:
         data: Annotated[list[Path], typer.Argument(
             help="Dataset folder(s) from `smg dataset`.")],
         model: Annotated[str, typer.Option(help="livenet or barriernet.")] = "livenet",
-        out: Annotated[Path, typer.Option(help="Model file (.npz).")] = Path("livenet.npz"),
-        epochs: Annotated[int, typer.Option(
-            min=1, help="At most this many epochs.")] = _RECIPE.epochs,
+        out: Annotated[Path | None, typer.Option(
+            help="Model file (.npz; default runs/MODEL.npz); OUT.ckpt.pt resumes it.")] = None,
+        epochs: Annotated[int, typer.Option(min=1, help="At most this many epochs.")] = 30,
         batch_size: Annotated[int, typer.Option(min=1, help="Samples per batch.")] = 256,
         lr: Annotated[float, typer.Option(help="Adam learning rate.")] = 1e-3,
         patience: Annotated[int, typer.Option(min=1, help="Early-stopping patience.")] = 5,
@@ -105,7 +124,13 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Train LiveNet/BarrierNet through the QP layer and export the best epoch."""
         from distill.errors import TrainingError
+        from mpc_smg.runio import check_folder
 
+        out = out or RUNS / f"{model}.npz"
+        if out.is_dir():
+            raise TrainingError(f"--out: {out} is a folder; give the model file to write "
+                                f"(e.g. {out / (model + '.npz')})")
+        check_folder(out.parent)
         try:
             from distill.train import TrainConfig, train
         except ModuleNotFoundError as exc:
@@ -136,7 +161,7 @@ def register(app: typer.Typer) -> None:
     def retrain_cmd(
         work: Annotated[Path, typer.Option(
             help="Working folder: datasets, candidate models, validation counts.")
-                        ] = Path("data/retrain"),
+                        ] = RUNS / "retrain",
         out: Annotated[Path | None, typer.Option(
             help="Where the chosen <kind>.npz files go (default: the package's shipped "
                  "models, which `--controller livenet` then uses).")] = None,
@@ -164,6 +189,7 @@ def register(app: typer.Typer) -> None:
         from distill.errors import TrainingError
         from distill.retrain import retrain
         from distill.runtime import default_model_path
+        from mpc_smg.runio import check_folder
 
         try:
             import torch  # noqa: F401
@@ -186,12 +212,14 @@ def register(app: typer.Typer) -> None:
             err_console.print(f"[{time.perf_counter() - t0:7.0f} s] {line}")
 
         target = out if out is not None else default_model_path("livenet").parent
+        check_folder(work, "--work")
+        check_folder(target)
         try:
             summary = retrain(work, target, recipe, scheduler=scheduler, log=log)
         except KeyboardInterrupt:
             err_console.print(f"interrupted; finished work is kept in {work}: rerun the same "
                               f"command to resume")
-            raise typer.Exit(130) from None
+            raise  # the exit status (130, 143) is the signal's: mpc_smg.cli_support.SmgGroup
         for kind, c in summary["chosen"].items():
             console.print(f"{kind}: seed {c['seed']} -> {c['file']}")
         console.print(f"summary: {work / 'retrain.json'}")
