@@ -320,34 +320,13 @@ def _check_spec(out: Path, spec: dict[str, Any]) -> None:
 
 def _run_on_dask(todo: list[Task], scheduler: str | None, workers: int
                  ) -> Iterable[tuple[dict[str, Any], bytes | None]]:
-    import logging
-
     from dask.base import tokenize
-    from dask.distributed import Client, LocalCluster, as_completed
 
-    logging.getLogger("distributed").setLevel(logging.ERROR)
-    cluster = None
-    if scheduler is None:
-        env = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-        # CRITICAL: a worker whose heartbeat outlives the scheduler at shutdown logs an ERROR
-        # with a traceback; a task's own error still reaches us through its future.
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=":0", silence_logs=logging.CRITICAL,
-                               env=env)
-        client = Client(cluster)
-    else:
-        client = Client(scheduler)
-    try:
-        # the key names the task's content: on a shared scheduler, another run's task of the same
-        # label (other parameters, another folder) is never mistaken for this one
-        futures = [client.submit(record_task, t, key=f"distill-{t.label}-{tokenize(t)}")
-                   for t in todo]
-        for fut in as_completed(futures):
-            yield fut.result()
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+    from mpc_smg.dask_pool import dask_client, run_tasks
+
+    with dask_client(scheduler, workers) as client:
+        yield from run_tasks(client, record_task, todo,
+                             key=lambda t: f"distill-{t.label}-{tokenize(t)}")
 
 
 def _manifest(tasks: list[Task], summaries: dict[str, dict[str, Any]], wall: float,

@@ -53,6 +53,7 @@ from mpc_smg.control.safety import (
     stage_keep,
     stage_rows,
     step_qp,
+    with_margin,
 )
 from mpc_smg.errors import ParamsError
 from mpc_smg.model.geometry import merge_circle_chains
@@ -247,7 +248,8 @@ class LiveNetController:
             raise RuntimeError(f"{self.name}: act() before reset()")
         z, terms = self.extractor(obs, self.u_prev)
         u_ref, p = self.policy.outputs(z)
-        state, others = obs.state, obs.others
+        state = obs.state
+        others = with_margin(obs.others, self.setup.sensing_margin)  # the invariant's view
         # a leader may leave the pair to its yielder only if the yielder is bound to yield:
         # BarrierNet has no liveness rows, so its roles bind no one
         led = (frozenset(i for i, first in self.extractor.memory.roles.items() if first)

@@ -1,4 +1,9 @@
-"""Decentralised closed-loop simulator: one controller per robot, all stepped together."""
+"""Decentralised closed-loop simulator: one controller per robot, all stepped together.
+
+With a :class:`~mpc_smg.sensing.Sensing` model, each robot observes the others with seeded
+noise and a delay (:func:`mpc_smg.sensing.perceive`); every controller is told the margin its
+safety checks keep for it (``RobotSetup.sensing_margin``).
+"""
 
 from __future__ import annotations
 
@@ -9,9 +14,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mpc_smg.control.controllers.base import Controller, Observation, RobotSetup, StepInfo
+from mpc_smg.control.safety.sensing import sensing_margin
 from mpc_smg.model.dynamics import clip_control, euler_step
 from mpc_smg.model.paths import preferred_path
 from mpc_smg.scenario import Scenario
+from mpc_smg.sensing import Sensing, perceive
 
 __all__ = ["Rollout", "robot_setups", "simulate"]
 
@@ -48,8 +55,12 @@ class Rollout:
         return np.arange(self.states.shape[0]) * self.scenario.dt
 
 
-def robot_setups(scenario: Scenario) -> list[RobotSetup]:
-    """Each robot's private set-up: its goal, its preferred path and the shared static map."""
+def robot_setups(scenario: Scenario, sensing: Sensing | None = None) -> list[RobotSetup]:
+    """Each robot's private set-up: its goal, its preferred path, the shared static map and the
+    margin for the ``sensing`` model's noise and delay."""
+    lim = scenario.limits
+    margin = 0.0 if sensing is None else sensing_margin(
+        sensing.position, sensing.heading, sensing.speed, sensing.delay, scenario.dt, lim.v_max)
     caps = scenario.capsules()
     starts = scenario.initial_states()
     setups = []
@@ -60,30 +71,39 @@ def robot_setups(scenario: Scenario) -> list[RobotSetup]:
                                  goal_tolerance=scenario.goal_tolerance,
                                  goal=np.array(agent.goal, dtype=float), radius=agent.radius,
                                  obstacles=caps, preferred_path=path,
-                                 n_robots=scenario.n_agents))
+                                 n_robots=scenario.n_agents, sensing_margin=margin))
     return setups
 
 
-def _observations(states: np.ndarray, radii: np.ndarray) -> list[Observation]:
+def _observations(states: np.ndarray, seen: np.ndarray, radii: np.ndarray
+                  ) -> list[Observation]:
+    """Robot ``i``: its own true state, and row ``i`` of ``seen`` ((n, n, 4), what each robot
+    observes of every robot) without its own entry, with the radii."""
     n = states.shape[0]
-    full = np.concatenate([states, radii[:, None]], axis=1)
-    return [Observation(state=states[i].copy(), others=np.delete(full, i, axis=0))
+    return [Observation(state=states[i].copy(),
+                        others=np.delete(np.concatenate([seen[i], radii[:, None]], axis=1), i,
+                                         axis=0))
             for i in range(n)]
 
 
 def simulate(scenario: Scenario, controllers: Sequence[Controller],
              progress: Callable[[int, int], None] | None = None,
-             stop_when_done: bool = True) -> Rollout:
+             stop_when_done: bool = True, sensing: Sensing | None = None,
+             sensing_seed: int | Sequence[int] = 0) -> Rollout:
     """Run one episode. ``controllers[i]`` drives robot ``i`` and sees only its observation.
 
     The episode ends after ``scenario.duration`` or, with ``stop_when_done``, once every robot
     is within the goal tolerance. Controls are clipped to the limits and non-finite ones replaced
-    by braking, so no NaN reaches the dynamics.
+    by braking, so no NaN reaches the dynamics. ``sensing``: the noise and delay of what each
+    robot observes of the others (none: the true states), drawn from
+    ``numpy.random.default_rng(sensing_seed)``.
     """
     n = scenario.n_agents
     if len(controllers) != n:
         raise ValueError(f"controllers: expected {n} (one per robot), got {len(controllers)}")
-    setups = robot_setups(scenario)
+    sensing = sensing if sensing is not None and not sensing.exact else None
+    rng = np.random.default_rng(sensing_seed)
+    setups = robot_setups(scenario, sensing)
     setup_times = np.zeros(n)
     for i, (ctrl, setup) in enumerate(zip(controllers, setups, strict=True)):
         t0 = time.perf_counter()
@@ -97,7 +117,11 @@ def simulate(scenario: Scenario, controllers: Sequence[Controller],
     controls, solve_times, fallback, status, extras = [], [], [], [], []
     for t in range(T):
         x = states[-1]
-        obs = _observations(x, radii)
+        if sensing is None:
+            seen = np.broadcast_to(x, (n, n, 4))
+        else:
+            seen = perceive(states[max(t - sensing.delay, 0)], sensing, rng)
+        obs = _observations(x, seen, radii)
         u_t = np.zeros((n, 2))
         times_t = np.zeros(n)
         infos: list[StepInfo] = []

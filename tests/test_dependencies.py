@@ -66,9 +66,10 @@ def _fresh(code: str) -> list[str]:
     return ast.literal_eval(res.stdout.strip().splitlines()[-1])
 
 
-@pytest.mark.parametrize("module", ["mpc_smg.control.controllers", "mpc_smg.control.controllers.base",
-                                    "mpc_smg.control.nlp", "mpc_smg.cli", "tuning", "tuning.cli",
-                                    "distill.cli", "distill.plugin"])
+@pytest.mark.parametrize("module", ["mpc_smg.control.controllers",
+                                    "mpc_smg.control.controllers.base", "mpc_smg.control.nlp",
+                                    "mpc_smg.cli", "mpc_smg.sweep.cli", "mpc_smg.sensing",
+                                    "tuning", "tuning.cli", "distill.cli", "distill.plugin"])
 def test_light_modules_import_no_solver_torch_or_matplotlib(module):
     assert _fresh(f"import {module}") == []
 

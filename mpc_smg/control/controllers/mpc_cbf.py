@@ -32,7 +32,14 @@ from mpc_smg.control.ocp import (
     StageOcp,
     build_stage_ocp,
 )
-from mpc_smg.control.safety import BrakingInvariant, SafetySpec, filter_qp, first_safe, solve_exact
+from mpc_smg.control.safety import (
+    BrakingInvariant,
+    SafetySpec,
+    filter_qp,
+    first_safe,
+    solve_exact,
+    with_margin,
+)
 from mpc_smg.control.safety.shield import Attempt, Box, stage_box
 from mpc_smg.model.dynamics import braking_control, clip_control
 from mpc_smg.model.geometry import Capsules, merge_circle_chains, point_distances
@@ -155,10 +162,11 @@ class MpcCbfController:
             return results[-1].u[0, :2] if self._usable(results[-1]) else None
 
         nominal = self._nominal(state)
+        guarded = with_margin(obs.others, setup.sensing_margin)  # the checks' view of the others
 
         def safety_filter(box: Box) -> np.ndarray | None:
-            lb, ub = stage_box(box, *self.invariant.bounds(state, obs.others), np)
-            return solve_exact(filter_qp(state, setup.radius, self.caps, obs.others,
+            lb, ub = stage_box(box, *self.invariant.bounds(state, guarded), np)
+            return solve_exact(filter_qp(state, setup.radius, self.caps, guarded,
                                          nominal(), p.filter_p1, p.filter_p2, (lb, ub)))
 
         attempts: list[Attempt] = [
@@ -168,7 +176,7 @@ class MpcCbfController:
             (Fallback.TURN_HELD, "safety filter, turn held", lambda: safety_filter("turn_held")),
             (Fallback.SLOWEST, "safety filter, slowest", lambda: safety_filter("slowest"))]
         u, code, _, _ = first_safe(
-            attempts, lambda u: self.invariant.holds_after(state, u, obs.others, self._led()),
+            attempts, lambda u: self.invariant.holds_after(state, u, guarded, self._led()),
             braking_control(float(state[3]), dt, lim.a_max))
         last = results[-1]
         if code <= Fallback.RELAXED_NLP:

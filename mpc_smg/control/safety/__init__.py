@@ -8,7 +8,8 @@
 * :mod:`~mpc_smg.control.safety.qp`: the per-step QP, its exact solver and the qpsolvers back-ends;
 * :mod:`~mpc_smg.control.safety.shield`: the ordered stages, their fallback codes, ``SafetySpec``
   and the loop that accepts a stage's answer only if the invariant holds;
-* :mod:`~mpc_smg.control.safety.filter`: the experts' backup safety filter.
+* :mod:`~mpc_smg.control.safety.filter`: the experts' backup safety filter;
+* :mod:`~mpc_smg.control.safety.sensing`: the margin for noisy, delayed observations.
 
 See docs/safety.md.
 """
@@ -33,6 +34,7 @@ from mpc_smg.control.safety.qp import (
     step_qp,
 )
 from mpc_smg.control.safety.rows import hocbf_rows, liveness_rows, penalty, saturate_rows
+from mpc_smg.control.safety.sensing import SENSING_Z, sensing_margin, with_margin
 from mpc_smg.control.safety.shield import (
     DEFAULT_STAGES,
     STAGES,
@@ -54,6 +56,7 @@ __all__ = [
     "HARD_MARGIN",
     "QP_SOLVERS",
     "QP_SOLVER_OPTIONS",
+    "SENSING_Z",
     "STAGES",
     "BrakingInvariant",
     "Fallback",
@@ -72,10 +75,12 @@ __all__ = [
     "penalty",
     "row_violation",
     "saturate_rows",
+    "sensing_margin",
     "solve",
     "solve_exact",
     "stage_box",
     "stage_keep",
     "stage_rows",
     "step_qp",
+    "with_margin",
 ]
