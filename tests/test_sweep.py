@@ -13,7 +13,7 @@ from mpc_smg.control.controllers.base import Observation, RobotSetup, StepInfo
 from mpc_smg.control.safety import sensing_margin, with_margin
 from mpc_smg.errors import ScenarioError
 from mpc_smg.scenarios import doorway
-from mpc_smg.scenarios.families import FAMILIES, family_id, rotate, sample
+from mpc_smg.scenarios.families import FAMILIES, family_id, parking_room, rotate, sample
 from mpc_smg.sensing import Sensing, perceive
 from mpc_smg.sim import robot_setups, simulate
 from mpc_smg.sweep import EpisodeTask, SweepFolder, SweepRequest, run_sweep, wilson_interval
@@ -53,6 +53,17 @@ def test_every_family_is_reproducible_from_its_seed_and_varies_with_it():
         starts = a.initial_states()
         gaps = np.linalg.norm(starts[:, None, :2] - starts[None, :, :2], axis=2)
         assert gaps[~np.eye(a.n_agents, dtype=bool)].min() > 0.3, name  # no overlap at t = 0
+        assert parking_room(a), name
+
+
+def test_goals_without_room_to_park_are_redrawn():
+    tight = doorway().with_overrides(agents=[
+        {"start": {"x": -1.0, "y": 0.5}, "goal": [2.0, 0.0], "radius": 0.1},
+        {"start": {"x": -1.0, "y": -0.5}, "goal": [2.0, 0.29], "radius": 0.1}])
+    assert not parking_room(tight)
+    assert parking_room(tight.with_overrides(agents=[
+        {"start": {"x": -1.0, "y": 0.5}, "goal": [2.0, 0.0], "radius": 0.1},
+        {"start": {"x": -1.0, "y": -0.5}, "goal": [2.0, 0.31], "radius": 0.1}]))
 
 
 def test_family_ids_are_stable_numbers_so_seeds_mean_the_same_everywhere():

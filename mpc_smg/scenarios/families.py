@@ -57,6 +57,14 @@ the centre, so that goals can lie in the open beyond the corridors):
   other one turns into it; goals ``U(1.3, 1.9)`` m past
   the centre on the exit arm, lateral offset ``U(-0.3, 0.3)`` m, at least 0.3 m apart; 40 s.
 
+Parking room: :func:`sample` redraws (from the same generator) an episode in which two goals lie
+closer than ``r_i + r_j + 2 tol`` (0.3 m; ``tol`` the goal tolerance): two robots parked there
+would touch, or one could not come within the tolerance of its goal while the other sits on
+its own, so no controller and not the oracle can solve it. Of 200 unturned draws of seed 0,
+``doorway3`` had 34 such episodes, ``intersection4`` 15 and ``doorway`` 2 (the crowd families
+draw their goals 0.3 m apart already). :func:`draw` of ``distill.perturb`` (the training data)
+keeps them, so the shipped datasets regenerate unchanged.
+
 Orientation: :func:`sample` turns every episode of every family about the origin by an angle
 ``U(0, 2 pi)`` (map, starts, headings, goals and via points), drawn from its own stream, so a
 controller is never tested only along the axes. :func:`draw` (the training data) does not turn.
@@ -83,15 +91,19 @@ from mpc_smg.scenarios import doorway, doorway_3, intersection, intersection_4
 
 __all__ = [
     "FAMILIES",
+    "FAMILIES_VERSION",
     "TRAINING_FAMILIES",
     "Family",
     "build",
     "check_families",
     "family_id",
+    "parking_room",
     "rotate",
     "sample",
 ]
 
+FAMILIES_VERSION = 1
+"""Bump when a family's draws change: a sweep folder made with another version is refused."""
 _ORIENTATION_STREAM = 1
 """Extra seed word of the orientation stream: turning an episode never changes its robots."""
 _MIN_START_GAP = 0.35
@@ -322,10 +334,26 @@ def rotate(scenario: Scenario, angle: float) -> Scenario:
     return Scenario.model_validate(data)
 
 
+def parking_room(scenario: Scenario) -> bool:
+    """Whether every two goals lie at least ``r_i + r_j + 2 tol`` apart (see the module
+    docstring): room for both robots to park within the goal tolerance."""
+    goals, radii = scenario.goals(), scenario.radii()
+    need = radii[:, None] + radii[None, :] + 2 * scenario.goal_tolerance.position
+    gaps = np.linalg.norm(goals[:, None] - goals[None, :], axis=2)
+    return bool(np.all((gaps >= need) | np.eye(len(goals), dtype=bool)))
+
+
 def sample(family: str, seed: int, index: int, turn: bool = True) -> Scenario:
     """Episode ``index`` of ``family`` under ``seed``, turned by its own random angle (``turn``);
-    named ``<family>-s<seed>-<index>``. The same arguments give the same scenario everywhere."""
-    scen = build(family, np.random.default_rng([seed, family_id(family), index]))
+    named ``<family>-s<seed>-<index>``. The same arguments give the same scenario everywhere.
+    Draws without :func:`parking_room` are redrawn from the same generator."""
+    rng = np.random.default_rng([seed, family_id(family), index])
+    for _ in range(_MAX_TRIES):
+        scen = build(family, rng)
+        if parking_room(scen):
+            break
+    else:
+        raise RuntimeError(f"{family}: no draw with room to park in {_MAX_TRIES} tries")
     if turn:
         angle = np.random.default_rng([seed, family_id(family), index, _ORIENTATION_STREAM])
         scen = rotate(scen, float(angle.uniform(0.0, 2.0 * math.pi)))

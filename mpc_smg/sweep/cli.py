@@ -121,7 +121,15 @@ def _client(scheduler: str | None, workers: int) -> Any:
     return dask_client(scheduler, workers)
 
 
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
 def _run(request: Any, folder: Any, client: Any, run_sweep: Any) -> list[tuple[str, int]]:
+    """The sweep under a progress bar; Ctrl-C or SIGTERM (a batch system's stop) keeps every
+    finished episode and exits with status 130."""
+    import signal
+
     stats: dict[str, int] = {}
     with progress_bar(TimeElapsedColumn(), TimeRemainingColumn()) as bar:
         task = bar.add_task("episodes", total=len(request.families) * request.episodes)
@@ -133,6 +141,7 @@ def _run(request: Any, folder: Any, client: Any, run_sweep: Any) -> list[tuple[s
             bar.update(task, completed=done, total=total,
                        description=f"episodes ({shown})" if shown else "episodes")
 
+        previous = signal.signal(signal.SIGTERM, _interrupt)
         try:
             return run_sweep(request, folder, client, progress)  # type: ignore[no-any-return]
         except KeyboardInterrupt:
@@ -141,6 +150,8 @@ def _run(request: Any, folder: Any, client: Any, run_sweep: Any) -> list[tuple[s
                               f"{folder.root}; run the same command again to resume",
                               markup=False, highlight=False)
             raise typer.Exit(130) from None
+        finally:
+            signal.signal(signal.SIGTERM, previous)
 
 
 def _write_summary(folder: Any, keys: list[tuple[str, int]], header: dict[str, Any]) -> None:

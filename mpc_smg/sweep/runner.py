@@ -59,7 +59,10 @@ class SweepRequest:
     def config(self) -> dict[str, Any]:
         """What every episode of a folder shares (``sweep.json``): families and episode counts
         may grow on a rerun, nothing else may change."""
-        return {"seed": self.seed, "controller": self.controller, "params": self.params,
+        from mpc_smg.scenarios.families import FAMILIES_VERSION
+
+        return {"families_version": FAMILIES_VERSION, "seed": self.seed,
+                "controller": self.controller, "params": self.params,
                 "per_family_params": self.per_family, "options": self.options,
                 "backend": self.backend, "sensing": self.sensing}
 
