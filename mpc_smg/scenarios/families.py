@@ -55,7 +55,9 @@ the centre, so that goals can lie in the open beyond the corridors):
 * ``merge``: 1 or 2 robots queued (as in ``platoon``) on each of two perpendicular arms, all of
   them leaving by one exit: the continuation of one arm (drawn), so that queue drives on and the
   other one turns into it; goals ``U(1.3, 1.9)`` m past
-  the centre on the exit arm, lateral offset ``U(-0.3, 0.3)`` m, at least 0.3 m apart; 40 s.
+  the centre on the exit arm, lateral offset ``U(-0.3, 0.3)`` m, at least 0.3 m apart; every
+  preferred path passes the centre (a ``via`` point: round the outside of the walls, a robot
+  that turns would have a shorter way, backwards out of its arm); 40 s.
 
 Parking room: :func:`sample` redraws (from the same generator) an episode in which two goals lie
 closer than ``r_i + r_j + 2 tol`` (0.3 m; ``tol`` the goal tolerance): two robots parked there
@@ -270,6 +272,7 @@ def _merge(rng: np.random.Generator) -> Scenario:
     for robot, goal in zip(agents, _exit_goals(rng, len(agents), exit_axis, exit_dir),
                            strict=True):
         robot["goal"] = goal
+        robot["via"] = [[0.0, 0.0]]  # through the crossing: the way round the outside is shorter
     return intersection(duration=40.0).with_overrides(agents=agents)
 
 
