@@ -9,6 +9,7 @@ import pytest
 
 from mpc_smg.model.liveness import (
     PARALLEL_TOLERANCE,
+    ahead_of,
     decide_order,
     liveness_terms,
     liveness_value,
@@ -137,3 +138,18 @@ def test_a_queue_is_a_conflict_like_any_other_and_the_pair_agrees():
         assert (ca_ is None) == (cb is None) == (not ray_conflict(a, b))
         if ca_ is not None and cb is not None:
             assert ca_.ego_first != cb.ego_first
+
+
+def test_the_robot_in_front_goes_first_even_when_the_follower_would_arrive_first():
+    """Yielding is by speed: a slow robot ahead cannot yield to a fast one closing from behind,
+    so the one behind yields (issue 14's leader pushed past its goal)."""
+    leader = row(0.005, 1.2, np.pi / 2 + 0.01, 0.05)
+    follower = row(-0.005, 0.6, np.pi / 2 - 0.01, 0.28)
+    cf, cl = decide_order(follower, leader, V_FLOOR), decide_order(leader, follower, V_FLOOR)
+    assert cf is not None and cl is not None
+    assert cf.t_ego < cf.t_other  # by arrival times the follower would go first
+    assert cl.ego_first and not cf.ego_first
+    assert ahead_of(leader, follower) and not ahead_of(follower, leader)
+    # robots side by side (the doorway's start) are decided by their arrival times as before
+    upper, lower = row(-1.0, 0.5, -0.24, 0.3), row(-1.0, -0.5, 0.24, 0.3)
+    assert not ahead_of(upper, lower) and not ahead_of(lower, upper)

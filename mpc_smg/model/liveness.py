@@ -23,15 +23,21 @@ Order. Both robots must reach the same decision from what each observes, with no
 see the same two states, so :func:`decide_order` sorts the pair canonically and computes both
 arrival times with identical floating-point operations; the earlier arrival goes first and an
 exact tie (within ``TIE_TOLERANCE``) goes to the robot with the larger ``y``, then the larger
-``x``.
+``x``; a robot in front of the other goes first whatever the times (below).
 
 Queues. Two robots driving the same way, one behind the other, have nearly parallel headings;
 unless they are exactly parallel their rays still cross somewhere ahead, and the pair gets a
 conflict like any other: the paper's rule, and the one rule of the expert and of the distilled
-controllers. (A rule that skipped such queues cost the expert 12 % more speed change in the
-doorway, 0.0067 against 0.0060 m/s; the problem it solved for the student, a follower whose
-leader row kept it from braking behind a parked robot, is the shield's: the braking invariant's
-box stops it and the liveness rows are saturated to that box. docs/experts.md has the figures.)
+controllers. Who goes first in such a pair is not left to the arrival times: when one robot
+lies behind the other (behind its heading normal) and the other lies in front of it (ahead of
+its own heading normal), the robot in front goes first (:func:`ahead_of`). Yielding is by speed,
+and slowing down does nothing for a robot closing from behind, so only the one behind can
+yield; by arrival times, a slow or parked robot ahead was made to yield to a fast follower it
+could neither outrun nor reverse from, and was pushed past its goal (issue 14). (A rule that
+skipped such queues cost the expert 12 % more speed change in the doorway, 0.0067 against
+0.0060 m/s; the problem it solved for the student, a follower whose leader row kept it from
+braking behind a parked robot, is the shield's: the braking invariant's box stops it and the
+liveness rows are saturated to that box. docs/experts.md has the figures.)
 """
 
 from __future__ import annotations
@@ -49,6 +55,7 @@ __all__ = [
     "V_FLOOR",
     "Conflict",
     "LivenessTerms",
+    "ahead_of",
     "decide_order",
     "liveness_terms",
     "liveness_value",
@@ -120,6 +127,14 @@ def _geometry(a: Row, b: Row) -> tuple[tuple[float, float], float, float] | None
     return (crit_ax + s * hax, crit_ay + s * hay), s, u
 
 
+def ahead_of(a: Row, b: Row) -> bool:
+    """Whether robot ``a`` drives in front of ``b``: ``a`` lies ahead of ``b``'s heading normal
+    and ``b`` behind ``a``'s (the same numbers on both robots of the pair, so they agree)."""
+    dx, dy = a[0] - b[0], a[1] - b[1]
+    return (dx * math.cos(b[2]) + dy * math.sin(b[2]) > 0.0
+            and dx * math.cos(a[2]) + dy * math.sin(a[2]) > 0.0)
+
+
 def decide_order(ego: np.ndarray | Sequence[float], other: np.ndarray | Sequence[float],
                  v_floor: float) -> Conflict | None:
     """The ego's conflict with ``other`` (both rows ``x, y, theta, v, r``), or ``None`` when
@@ -133,8 +148,14 @@ def decide_order(ego: np.ndarray | Sequence[float], other: np.ndarray | Sequence
     point, d_a, d_b = geo
     t_a = d_a / max(a[3], v_floor)
     t_b = d_b / max(b[3], v_floor)
-    tie = abs(t_a - t_b) <= TIE_TOLERANCE
-    a_first = (a[1], a[0]) > (b[1], b[0]) if tie else t_a < t_b
+    if ahead_of(a, b):
+        a_first = True
+    elif ahead_of(b, a):
+        a_first = False
+    elif abs(t_a - t_b) <= TIE_TOLERANCE:
+        a_first = (a[1], a[0]) > (b[1], b[0])
+    else:
+        a_first = t_a < t_b
     if ego_is_a:
         return Conflict(np.array(point), d_a, d_b, t_a, t_b, a_first)
     return Conflict(np.array(point), d_b, d_a, t_b, t_a, not a_first)
