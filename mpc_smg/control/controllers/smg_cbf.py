@@ -42,7 +42,7 @@ from mpc_smg.control.controllers.base import Observation, RobotSetup
 from mpc_smg.control.controllers.mpc_cbf import MpcCbfController
 from mpc_smg.control.controllers.params import MpcCbfParams
 from mpc_smg.control.ocp import ExtraRows, StageLayout
-from mpc_smg.model.liveness import TIME_MARGIN, V_FLOOR, decide_order, liveness_value
+from mpc_smg.model.liveness import TIME_MARGIN, V_FLOOR, ahead_of, decide_order, liveness_value
 
 __all__ = ["SmgCbfController", "SmgCbfParams", "speed_rows"]
 
@@ -106,6 +106,8 @@ class SmgCbfController(MpcCbfController):
 
     def reset(self, setup: RobotSetup) -> None:
         self.roles: dict[int, bool] = {}
+        self.behind: frozenset[int] = frozenset()
+        """Observed robots behind this one (their row index), updated every step."""
         super().reset(setup)
 
     def _extra_layout(self) -> tuple[tuple[str, int], ...]:
@@ -120,10 +122,13 @@ class SmgCbfController(MpcCbfController):
         p = self.params
         ego = np.append(state, self.setup.radius)
         conflicts: dict[int, Any] = {}
+        behind = set()
         for row in others:
             index = int(row[5])
             if index < 0:
                 continue
+            if ahead_of(tuple(ego.tolist()), tuple(row[:5].tolist())):
+                behind.add(index)
             conflict = decide_order(ego, row[:5], p.v_floor)
             if conflict is None or (p.strategy == "threshold"
                                     and liveness_value(ego, row[:5]) >= p.liveness_threshold):
@@ -136,16 +141,25 @@ class SmgCbfController(MpcCbfController):
             conflicts[index] = conflict
         for index in [i for i in self.roles if i not in conflicts]:
             del self.roles[index]
+        self.behind = frozenset(behind)
         return conflicts
 
     def _led(self) -> frozenset[int]:
         return frozenset(i for i, first in self.roles.items() if first)
 
     def _robot_row_steps(self, others: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A leader checks its yielder over ``leader_check_steps`` only, and a robot behind this
+        one (:func:`~mpc_smg.model.liveness.ahead_of`) not at all: the one behind keeps this one
+        clear (its own robot rows, and the braking invariant's clauses for a robot ahead), as
+        the invariant leaves robots behind to them. A robot that kept rows for a follower at
+        constant velocity was pushed on past its goal, from where it cannot back up (issue 14)."""
         decay, hard = super()._robot_row_steps(others)
         lead = self.params.leader_check_steps
         for slot, row in enumerate(others):
-            if self.roles.get(int(row[5])):
+            index = int(row[5])
+            if index in self.behind:
+                decay[slot] = hard[slot] = 0
+            elif self.roles.get(index):
                 decay[slot] = min(decay[slot], lead)
                 hard[slot] = min(hard[slot], lead)
         return decay, hard
