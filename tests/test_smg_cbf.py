@@ -103,3 +103,33 @@ def test_threshold_baseline_never_collides_on_doorway_28():
     for _, scen in get_suite("doorway-28"):
         ctrls = [SmgCbfController(SmgCbfParams(strategy="threshold")) for _ in scen.agents]
         assert not compute_metrics(simulate(scen, ctrls), None).collision
+
+
+def test_a_robot_keeps_no_rows_for_one_behind_it_and_leads_it():
+    """The one behind keeps the one ahead clear: the robot in front neither yields to it nor
+    plans around its constant-velocity prediction (issue 14: pushed past its goal)."""
+    from mpc_smg.sim import robot_setups
+
+    scen = get_scenario("doorway-3")
+    ctrl = SmgCbfController()
+    ctrl.reset(robot_setups(scen)[0])
+    ego = np.array([0.5, 0.0, 0.0, 0.05])
+    others = np.array([[0.1, 0.05, -0.02, 0.3, 0.1, 0.0],   # behind, closing fast
+                       [0.5, 0.6, -np.pi / 2, 0.2, 0.1, 1.0]])  # crossing ahead
+    ctrl._update_roles(ego, others)
+    assert ctrl.behind == frozenset({0}) and ctrl.roles.get(0) is True
+    decay, hard = ctrl._robot_row_steps(others)
+    assert decay[0] == hard[0] == 0
+    assert decay[1] > 0 and hard[1] > 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("index", [2, 6, 13])
+def test_three_robot_doorways_that_deadlocked_now_succeed(index):
+    """doorway3 of seed 0: #2 crawled in a cyclic order, #6 and #13 pushed a robot past its
+    goal (docs/sweeps.md, why crowds failed)."""
+    from mpc_smg.scenarios.families import sample
+
+    scen = sample("doorway3", 0, index)
+    m = compute_metrics(simulate(scen, [SmgCbfController() for _ in scen.agents]), None)
+    assert m.success and not m.collision

@@ -118,7 +118,8 @@ class SmgCbfController(MpcCbfController):
 
     # Roles ---------------------------------------------------------------------------------
     def _update_roles(self, state: np.ndarray, others: np.ndarray) -> dict[int, Any]:
-        """Conflicts with each observed robot; roles fixed at first sight, kept while they last."""
+        """Conflicts with each observed robot; roles fixed at first sight, kept while they last;
+        and which robots are behind this one (:attr:`behind`)."""
         p = self.params
         ego = np.append(state, self.setup.radius)
         conflicts: dict[int, Any] = {}
