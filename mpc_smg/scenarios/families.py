@@ -83,6 +83,7 @@ import math
 import zlib
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -284,7 +285,7 @@ FAMILIES: dict[str, Family] = {f.name: f for f in (
     Family("intersection4", "two robots queued on each of two crossing arms", (4,),
            _intersection4),
     *(Family(f"doorway{n}", f"{n} robots from one side through the doorway", (n,),
-             lambda rng, n=n: _doorway_crowd(rng, n)) for n in (4, 5, 6)),
+             partial(_doorway_crowd, n=n)) for n in (4, 5, 6)),
     Family("platoon", "2 or 3 robots queued on each of two crossing arms, leaving in any "
            "order", (4, 6), _platoon),
     Family("merge", "1 or 2 robots on each of two arms, merging into one exit", (2, 3, 4),

@@ -143,7 +143,7 @@ def _run(request: Any, folder: Any, client: Any, run_sweep: Any) -> list[tuple[s
 
         previous = signal.signal(signal.SIGTERM, _interrupt)
         try:
-            return run_sweep(request, folder, client, progress)  # type: ignore[no-any-return]
+            return run_sweep(request, folder, client, progress)
         except KeyboardInterrupt:
             bar.stop()
             err_console.print(f"interrupted: {len(folder.done())} episodes are saved in "

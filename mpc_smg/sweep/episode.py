@@ -7,7 +7,7 @@ import json
 import math
 import time
 import traceback
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -51,9 +51,6 @@ class EpisodeTask:
         from mpc_smg.scenarios.families import sample
 
         return sample(self.family, self.seed, self.index)
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
 
 
 def solo_bound(scenario: Scenario, paths: list[np.ndarray]) -> float | None:

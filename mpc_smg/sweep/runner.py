@@ -68,8 +68,8 @@ class SweepRequest:
 
     def params_of(self, family: str) -> dict[str, Any] | None:
         if self.per_family:
-            return (self.params or {}).get(family)  # type: ignore[return-value]
-        return self.params  # type: ignore[return-value]
+            return (self.params or {}).get(family)
+        return self.params
 
 
 def tasks_for(request: SweepRequest) -> list[EpisodeTask]:
