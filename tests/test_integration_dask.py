@@ -160,3 +160,45 @@ def test_dataset_on_a_scheduler_survives_a_killed_worker_and_equals_a_local_run(
     failed = {p.name for p in remote.glob("*.failed.json")}
     assert failed == {p.name for p in local.glob("*.failed.json")}
     assert len(episodes) + len(failed) == N_EPISODES  # none missing
+
+
+SWEEP_EPISODES = 6
+_WALL_COLUMNS = ("wall_s", "cycle_ms_median", "cycle_ms_p95")
+
+
+def _sweep(out: Path, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "mpc_smg.cli", "sweep", "--family", "doorway", "--episodes",
+            str(SWEEP_EPISODES), "--seed", SEED, "--out", str(out), *extra]
+
+
+def _rows(folder: Path) -> list[dict[str, object]]:
+    import pyarrow.parquet as pq
+
+    rows = pq.read_table(folder / "episodes.parquet").to_pylist()
+    return [{k: v for k, v in row.items() if k not in _WALL_COLUMNS} for row in rows]
+
+
+def test_sweep_on_a_scheduler_survives_a_killed_worker_and_equals_a_local_run(
+        tmp_path: Path, cluster: tuple[str, dict[str, subprocess.Popen[bytes]]]) -> None:
+    address, workers = cluster
+    local, remote = tmp_path / "local", tmp_path / "remote"
+    res = subprocess.run(_sweep(local, "--workers", "2"), capture_output=True, text=True,
+                         timeout=600)
+    assert res.returncode == 0, res.stderr
+    run = subprocess.Popen(_sweep(remote, "--scheduler", address), stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 300
+    while True:  # the middle of the run: rows written, more to come, w1 busy with one
+        assert run.poll() is None, run.communicate()
+        assert time.monotonic() < deadline, "the run never reached its middle"
+        parts = remote / "episodes"
+        done = len(list(parts.glob("*.parquet"))) if parts.is_dir() else 0
+        if 1 <= done <= SWEEP_EPISODES - 2 and _processing(address).get("w1", 0) > 0:
+            break
+        time.sleep(0.2)
+    workers["w1"].send_signal(signal.SIGKILL)
+    workers["w1"].wait()
+    _, stderr = run.communicate(timeout=600)
+    assert run.returncode == 0, stderr
+    assert _rows(remote) == _rows(local)  # every episode once, the same results
+    assert json.loads((remote / "summary.json").read_text())["all"]["episodes"] == SWEEP_EPISODES
