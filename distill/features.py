@@ -113,6 +113,9 @@ class FeatureSpec:
     """m/s; the liveness guard of :mod:`mpc_smg.model.liveness` (the expert's default)."""
     time_cap: float = 10.0
     """s; arrival times beyond this are fed as this."""
+    front_first: bool = True
+    """The liveness order's front rule (:func:`mpc_smg.model.liveness.ahead_of`), as the
+    expert applies it; models saved before it read it as off and keep the order they learned."""
     version: int = FEATURE_SPEC_VERSION
 
     def __post_init__(self) -> None:
@@ -145,7 +148,8 @@ class FeatureSpec:
     def to_dict(self) -> dict[str, Any]:
         return {"n_capsules": self.n_capsules, "n_robots": self.n_robots,
                 "path_lookahead": list(self.path_lookahead), "v_floor": self.v_floor,
-                "time_cap": self.time_cap, "version": self.version}
+                "time_cap": self.time_cap, "front_first": self.front_first,
+                "version": self.version}
 
     @classmethod
     def from_dict(cls, data: Any) -> FeatureSpec:
@@ -153,6 +157,7 @@ class FeatureSpec:
             spec = cls(n_capsules=int(data["n_capsules"]), n_robots=int(data["n_robots"]),
                        path_lookahead=tuple(data["path_lookahead"]),
                        v_floor=float(data["v_floor"]), time_cap=float(data["time_cap"]),
+                       front_first=bool(data.get("front_first", False)),
                        version=int(data["version"]))
         except (KeyError, TypeError, ValueError) as exc:
             raise ModelFileError(f"feature spec: invalid ({exc})") from exc
@@ -328,7 +333,7 @@ class FeatureExtractor:
                 z[o:o + 7] = (own[slot][0], own[slot][1], math.cos(dth), math.sin(dth), row[3],
                               row[4], d_rob[index] - row[4] - radius)
                 z[o + 11] = 1.0
-                conflict = decide_order(ego, tuple(row), spec.v_floor)
+                conflict = decide_order(ego, tuple(row), spec.v_floor, spec.front_first)
                 if conflict is None:
                     continue
                 seen.add(index)

@@ -150,6 +150,17 @@ def test_the_robot_in_front_goes_first_even_when_the_follower_would_arrive_first
     assert cf.t_ego < cf.t_other  # by arrival times the follower would go first
     assert cl.ego_first and not cf.ego_first
     assert ahead_of(leader, follower) and not ahead_of(follower, leader)
+    # the rule off (distilled models trained before it): the arrival times decide
+    assert decide_order(follower, leader, V_FLOOR, front_first=False).ego_first
     # robots side by side (the doorway's start) are decided by their arrival times as before
     upper, lower = row(-1.0, 0.5, -0.24, 0.3), row(-1.0, -0.5, 0.24, 0.3)
     assert not ahead_of(upper, lower) and not ahead_of(lower, upper)
+
+
+def test_models_saved_before_the_front_rule_keep_the_order_they_learned():
+    from distill.features import FeatureSpec
+
+    assert FeatureSpec().front_first
+    saved = {k: v for k, v in FeatureSpec().to_dict().items() if k != "front_first"}
+    assert not FeatureSpec.from_dict(saved).front_first
+    assert FeatureSpec.from_dict(FeatureSpec().to_dict()) == FeatureSpec()

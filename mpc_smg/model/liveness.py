@@ -136,9 +136,11 @@ def ahead_of(a: Row, b: Row) -> bool:
 
 
 def decide_order(ego: np.ndarray | Sequence[float], other: np.ndarray | Sequence[float],
-                 v_floor: float) -> Conflict | None:
+                 v_floor: float, front_first: bool = True) -> Conflict | None:
     """The ego's conflict with ``other`` (both rows ``x, y, theta, v, r``), or ``None`` when
-    the heading rays do not cross ahead of both."""
+    the heading rays do not cross ahead of both. ``front_first``: a robot in front of the other
+    goes first (:func:`ahead_of`); off, the arrival times alone decide, as they did for the
+    distilled models trained before the rule (their feature spec says which)."""
     e, o = _row(ego), _row(other)
     ego_is_a = e <= o  # canonical order: lexicographic on (x, y, theta, v, r)
     a, b = (e, o) if ego_is_a else (o, e)
@@ -148,9 +150,9 @@ def decide_order(ego: np.ndarray | Sequence[float], other: np.ndarray | Sequence
     point, d_a, d_b = geo
     t_a = d_a / max(a[3], v_floor)
     t_b = d_b / max(b[3], v_floor)
-    if ahead_of(a, b):
+    if front_first and ahead_of(a, b):
         a_first = True
-    elif ahead_of(b, a):
+    elif front_first and ahead_of(b, a):
         a_first = False
     elif abs(t_a - t_b) <= TIE_TOLERANCE:
         a_first = (a[1], a[0]) > (b[1], b[0])
