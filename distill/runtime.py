@@ -249,7 +249,8 @@ class LiveNetController:
         z, terms = self.extractor(obs, self.u_prev)
         u_ref, p = self.policy.outputs(z)
         state = obs.state
-        others = with_margin(obs.others, self.setup.sensing_margin)  # the invariant's view
+        others = with_margin(obs.others, self.setup.sensing_margin, state,
+                             self.setup.radius)  # the invariant's view of the others
         # a leader may leave the pair to its yielder only if the yielder is bound to yield:
         # BarrierNet has no liveness rows, so its roles bind no one
         led = (frozenset(i for i, first in self.extractor.memory.roles.items() if first)

@@ -117,9 +117,11 @@ def test_sensing_margin_by_hand_and_only_on_robot_radii():
     assert sensing_margin(0, 0, 0, 0, 0.2, 0.3) == 0.0
     assert sensing_margin(0.01, 0.01, 0.01, 1, 0.2, 0.3) == pytest.approx(
         3 * (0.01 + 0.2 * (0.01 + 0.3 * 0.01)) + 0.2 * 0.3)
-    others = np.array([[1.0, 2.0, 0.0, 0.1, 0.1, 7.0]])
-    grown = with_margin(others, 0.05)
-    assert np.allclose(grown, [[1.0, 2.0, 0.0, 0.1, 0.15, 7.0]]) and others[0, 4] == 0.1
+    others = np.array([[1.0, 2.0, 0.0, 0.1, 0.1, 7.0], [0.0, 0.23, 0.0, 0.1, 0.1, 8.0]])
+    grown = with_margin(others, 0.05, np.array([0.0, 0.0, 0.0, 0.2]), 0.1)
+    # far: the full margin; 3 cm apart: what is left of the gap (less the hard margin)
+    assert np.allclose(grown, [[1.0, 2.0, 0.0, 0.1, 0.15, 7.0], [0.0, 0.23, 0.0, 0.1, 0.129, 8.0]])
+    assert others[0, 4] == 0.1  # the observation itself is left alone
     setups = robot_setups(doorway(), Sensing(position=0.01, delay=1))
     assert setups[0].sensing_margin == pytest.approx(sensing_margin(0.01, 0, 0, 1, 0.2, 0.3))
     assert robot_setups(doorway())[0].sensing_margin == 0.0

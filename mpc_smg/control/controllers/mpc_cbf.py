@@ -162,7 +162,7 @@ class MpcCbfController:
             return results[-1].u[0, :2] if self._usable(results[-1]) else None
 
         nominal = self._nominal(state)
-        guarded = with_margin(obs.others, setup.sensing_margin)  # the checks' view of the others
+        guarded = with_margin(obs.others, setup.sensing_margin, state, setup.radius)  # checks' view
 
         def safety_filter(box: Box) -> np.ndarray | None:
             lb, ub = stage_box(box, *self.invariant.bounds(state, guarded), np)

@@ -16,7 +16,12 @@ of ``d`` steps, the true disc may lie further in by up to about
 * ``d dt v_max``: how far the robot can have driven since the state that is observed.
 
 so the checks grow every other robot's radius by ``m`` (:func:`with_margin`), and the noiseless,
-undelayed case keeps ``m = 0``: nothing changes there. Static obstacles are known exactly and
+undelayed case keeps ``m = 0``: nothing changes there. A robot already closer than ``m`` (gap
+``g`` between the observed discs) is grown by ``max(g - HARD_MARGIN, 0)`` only: a grown disc that
+reached into the robot would make every control but braking fail the checks, even at rest, and
+two robots queued closer than ``m`` froze for good (``doorway3`` with 1 cm noise and a one-step
+delay: 8 of 10 deadlocked, braking on a third of their steps). Such a pair may still part, or
+keep its gap, but not close in. Static obstacles are known exactly and
 get no margin. The liveness decisions keep the observed radii: both robots of a pair must feed
 :func:`mpc_smg.model.liveness.decide_order` the same kind of numbers.
 """
@@ -24,6 +29,8 @@ get no margin. The liveness decisions keep the observed radii: both robots of a 
 from __future__ import annotations
 
 import numpy as np
+
+from mpc_smg.control.safety.tolerances import HARD_MARGIN
 
 __all__ = ["SENSING_Z", "sensing_margin", "with_margin"]
 
@@ -37,10 +44,13 @@ def sensing_margin(position: float, heading: float, speed: float, delay: int, dt
     return float(SENSING_Z * (position + dt * (speed + v_max * heading)) + delay * dt * v_max)
 
 
-def with_margin(others: np.ndarray, margin: float) -> np.ndarray:
-    """Observed robots ``(k, >= 5)`` with their radii (column 4) grown by ``margin``."""
-    if margin <= 0.0:
+def with_margin(others: np.ndarray, margin: float, state: np.ndarray, radius: float
+                ) -> np.ndarray:
+    """Observed robots ``(k, >= 5)`` with their radii (column 4) grown by ``margin``, or by
+    what is left of the gap to the robot at ``state`` (``radius``) where that is less."""
+    if margin <= 0.0 or len(others) == 0:
         return others
     grown = np.array(others, dtype=float, copy=True)
-    grown[:, 4] += margin
+    gap = np.hypot(grown[:, 0] - state[0], grown[:, 1] - state[1]) - grown[:, 4] - radius
+    grown[:, 4] += np.clip(gap - HARD_MARGIN, 0.0, margin)
     return grown
