@@ -57,6 +57,7 @@ from mpc_smg.control.safety import (
 )
 from mpc_smg.errors import ParamsError
 from mpc_smg.model.geometry import merge_circle_chains
+from mpc_smg.sensing import predict_forward
 
 __all__ = [
     "KINDS",
@@ -246,6 +247,9 @@ class LiveNetController:
     def act(self, obs: Observation) -> tuple[np.ndarray, StepInfo]:
         if self.extractor is None:
             raise RuntimeError(f"{self.name}: act() before reset()")
+        if self.setup.observation_delay:  # the others as they are now, by their velocity
+            obs = Observation(obs.state, predict_forward(obs.others, self.setup.observation_delay,
+                                                         self.setup.dt))
         z, terms = self.extractor(obs, self.u_prev)
         u_ref, p = self.policy.outputs(z)
         state = obs.state

@@ -26,7 +26,7 @@ import numpy as np
 
 from mpc_smg.errors import ScenarioError
 
-__all__ = ["Sensing", "perceive"]
+__all__ = ["Sensing", "perceive", "predict_forward"]
 
 
 @dataclass(frozen=True)
@@ -80,3 +80,15 @@ def perceive(states: np.ndarray, sensing: Sensing, rng: np.random.Generator) -> 
     view = view + rng.standard_normal(view.shape) * scale
     view[..., 3] = np.maximum(view[..., 3], 0.0)
     return view
+
+
+def predict_forward(others: np.ndarray, steps: int, dt: float) -> np.ndarray:
+    """Observed robots ``(k, >= 4)`` moved ``steps`` steps on at their observed speed and
+    heading: what a robot that knows its observations lag by ``steps`` takes them to be now."""
+    if steps <= 0 or len(others) == 0:
+        return others
+    ahead = np.array(others, dtype=float, copy=True)
+    reach = steps * dt * ahead[:, 3]
+    ahead[:, 0] += reach * np.cos(ahead[:, 2])
+    ahead[:, 1] += reach * np.sin(ahead[:, 2])
+    return ahead

@@ -60,7 +60,8 @@ def robot_setups(scenario: Scenario, sensing: Sensing | None = None) -> list[Rob
     margin for the ``sensing`` model's noise and delay."""
     lim = scenario.limits
     margin = 0.0 if sensing is None else sensing_margin(
-        sensing.position, sensing.heading, sensing.speed, sensing.delay, scenario.dt, lim.v_max)
+        sensing.position, sensing.heading, sensing.speed, sensing.delay, scenario.dt, lim.v_max,
+        lim.a_max, lim.omega_max)
     caps = scenario.capsules()
     starts = scenario.initial_states()
     setups = []
@@ -71,7 +72,8 @@ def robot_setups(scenario: Scenario, sensing: Sensing | None = None) -> list[Rob
                                  goal_tolerance=scenario.goal_tolerance,
                                  goal=np.array(agent.goal, dtype=float), radius=agent.radius,
                                  obstacles=caps, preferred_path=path,
-                                 n_robots=scenario.n_agents, sensing_margin=margin))
+                                 n_robots=scenario.n_agents, sensing_margin=margin,
+                                 observation_delay=0 if sensing is None else sensing.delay))
     return setups
 
 

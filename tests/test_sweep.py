@@ -14,7 +14,7 @@ from mpc_smg.control.safety import sensing_margin, with_margin
 from mpc_smg.errors import ScenarioError
 from mpc_smg.scenarios import doorway
 from mpc_smg.scenarios.families import FAMILIES, family_id, parking_room, rotate, sample
-from mpc_smg.sensing import Sensing, perceive
+from mpc_smg.sensing import Sensing, perceive, predict_forward
 from mpc_smg.sim import robot_setups, simulate
 from mpc_smg.sweep import EpisodeTask, SweepFolder, SweepRequest, run_sweep, wilson_interval
 from mpc_smg.sweep import runner as sweep_runner
@@ -114,17 +114,26 @@ def test_negative_or_non_finite_noise_is_refused(field):
 
 
 def test_sensing_margin_by_hand_and_only_on_robot_radii():
-    assert sensing_margin(0, 0, 0, 0, 0.2, 0.3) == 0.0
-    assert sensing_margin(0.01, 0.01, 0.01, 1, 0.2, 0.3) == pytest.approx(
-        3 * (0.01 + 0.2 * (0.01 + 0.3 * 0.01)) + 0.2 * 0.3)
+    assert sensing_margin(0, 0, 0, 0, 0.2, 0.3, 0.1, 0.5) == 0.0
+    assert sensing_margin(0.01, 0.01, 0.01, 1, 0.2, 0.3, 0.1, 0.5) == pytest.approx(
+        3 * (0.01 + 0.4 * (0.01 + 0.3 * 0.01)) + 0.5 * (0.1 + 0.3 * 0.5) * 0.2**2)  # 5.06 cm
     others = np.array([[1.0, 2.0, 0.0, 0.1, 0.1, 7.0], [0.0, 0.23, 0.0, 0.1, 0.1, 8.0]])
     grown = with_margin(others, 0.05, np.array([0.0, 0.0, 0.0, 0.2]), 0.1)
     # far: the full margin; 3 cm apart: what is left of the gap (less the hard margin)
     assert np.allclose(grown, [[1.0, 2.0, 0.0, 0.1, 0.15, 7.0], [0.0, 0.23, 0.0, 0.1, 0.129, 8.0]])
     assert others[0, 4] == 0.1  # the observation itself is left alone
     setups = robot_setups(doorway(), Sensing(position=0.01, delay=1))
-    assert setups[0].sensing_margin == pytest.approx(sensing_margin(0.01, 0, 0, 1, 0.2, 0.3))
+    assert setups[0].sensing_margin == pytest.approx(
+        sensing_margin(0.01, 0, 0, 1, 0.2, 0.3, 0.1, 0.5))
+    assert setups[0].observation_delay == 1
     assert robot_setups(doorway())[0].sensing_margin == 0.0
+
+
+def test_a_delayed_observation_is_moved_on_by_its_observed_velocity():
+    others = np.array([[1.0, 2.0, math.pi / 2, 0.3, 0.1], [0.0, 0.0, 0.0, 0.0, 0.1]])
+    now = predict_forward(others, 2, 0.2)
+    assert np.allclose(now, [[1.0, 2.12, math.pi / 2, 0.3, 0.1], [0.0, 0.0, 0.0, 0.0, 0.1]])
+    assert predict_forward(others, 0, 0.2) is others
 
 
 class _Recorder:

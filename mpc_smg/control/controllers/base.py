@@ -29,6 +29,9 @@ class RobotSetup:
     """(m, 2) polyline from the start to the goal around the static obstacles."""
     n_robots: int = 1
     """Robots in the scene (known from the start, like the map); sizes a controller's slots."""
+    observation_delay: int = 0
+    """Steps by which the observations of the others lag (the sensing's delay): a controller
+    moves them on by as much (:func:`mpc_smg.sensing.predict_forward`)."""
     sensing_margin: float = 0.0
     """m by which the safety checks grow every other robot's radius, for the noise and delay of
     the observations (:func:`mpc_smg.control.safety.sensing_margin`; 0 when they are exact)."""

@@ -44,6 +44,7 @@ from mpc_smg.control.safety.shield import Attempt, Box, stage_box
 from mpc_smg.model.dynamics import braking_control, clip_control
 from mpc_smg.model.geometry import Capsules, merge_circle_chains, point_distances
 from mpc_smg.model.paths import Polyline
+from mpc_smg.sensing import predict_forward
 
 __all__ = ["FAR_AWAY", "MpcCbfController", "PathReference"]
 
@@ -141,6 +142,9 @@ class MpcCbfController:
 
     def act(self, obs: Observation) -> tuple[np.ndarray, StepInfo]:
         p, setup = self.params, self.setup
+        if setup.observation_delay:  # the others as they are now, by their observed velocity
+            obs = Observation(obs.state, predict_forward(obs.others, setup.observation_delay,
+                                                         setup.dt))
         lim, dt = setup.limits, setup.dt
         state = np.asarray(obs.state, float)
         others = self._nearest_others(state, obs.others)

@@ -7,13 +7,18 @@ of ``d`` steps, the true disc may lie further in by up to about
 
 .. math::
 
-    m = z (\sigma_p + \Delta t (\sigma_v + v_{max} \sigma_\theta)) + d \Delta t v_{max},
+    m = z (\sigma_p + (d + 1) \Delta t (\sigma_v + v_{max} \sigma_\theta))
+        + \tfrac12 (a_{max} + v_{max} \omega_{max}) (d \Delta t)^2,
 
 * ``z sigma_p``: the position error along the line of centres (one coordinate's worth, ``z =
   3``: exceeded with probability 0.13 % per observation);
-* ``z dt (sigma_v + v_max sigma_theta)``: the error that a wrong speed or heading adds to the
-  constant-velocity prediction over the one step before the next observation;
-* ``d dt v_max``: how far the robot can have driven since the state that is observed.
+* ``z (d + 1) dt (sigma_v + v_max sigma_theta)``: the error that a wrong speed or heading adds
+  to the constant-velocity prediction over the delay and the one step before the next
+  observation;
+* ``(a_max + v_max omega_max) (d dt)^2 / 2``: how far the robot can have strayed from that
+  prediction by speeding up, braking or turning since the state that is observed. A controller
+  first moves every delayed observation on by the delay at its observed velocity
+  (:func:`mpc_smg.sensing.predict_forward`); the margin covers what that prediction misses.
 
 so the checks grow every other robot's radius by ``m`` (:func:`with_margin`), and the noiseless,
 undelayed case keeps ``m = 0``: nothing changes there. A robot already closer than ``m`` (gap
@@ -39,9 +44,11 @@ SENSING_Z = 3.0
 
 
 def sensing_margin(position: float, heading: float, speed: float, delay: int, dt: float,
-                   v_max: float) -> float:
+                   v_max: float, a_max: float, omega_max: float) -> float:
     """The margin ``m`` (m) of the module docstring for these noise levels and this delay."""
-    return float(SENSING_Z * (position + dt * (speed + v_max * heading)) + delay * dt * v_max)
+    lag = delay * dt
+    return float(SENSING_Z * (position + (lag + dt) * (speed + v_max * heading))
+                 + 0.5 * (a_max + v_max * omega_max) * lag * lag)
 
 
 def with_margin(others: np.ndarray, margin: float, state: np.ndarray, radius: float
