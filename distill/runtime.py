@@ -54,9 +54,11 @@ from mpc_smg.control.safety import (
     stage_keep,
     stage_rows,
     step_qp,
+    with_margin,
 )
 from mpc_smg.errors import ParamsError
 from mpc_smg.model.geometry import merge_circle_chains
+from mpc_smg.sensing import predict_forward
 
 __all__ = [
     "KINDS",
@@ -253,9 +255,14 @@ class LiveNetController:
     def act(self, obs: Observation) -> tuple[np.ndarray, StepInfo]:
         if self.extractor is None:
             raise RuntimeError(f"{self.name}: act() before reset()")
+        if self.setup.observation_delay:  # the others as they are now, by their velocity
+            obs = Observation(obs.state, predict_forward(obs.others, self.setup.observation_delay,
+                                                         self.setup.dt))
         z, terms = self.extractor(obs, self.u_prev)
         u_ref, p = self.policy.outputs(z)
-        state, others = obs.state, obs.others
+        state = obs.state
+        others = with_margin(obs.others, self.setup.sensing_margin, state,
+                             self.setup.radius)  # the invariant's view of the others
         # roles bind only a controller with liveness rows (not BarrierNet)
         roles = self.extractor.memory.roles if self.policy.qp.liveness else {}
         out = self.policy.shield(u_ref, p, terms,

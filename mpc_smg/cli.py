@@ -8,7 +8,6 @@ solver, torch or matplotlib.
 
 from __future__ import annotations
 
-from datetime import datetime
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -16,7 +15,14 @@ import typer
 from rich.progress import Progress, TimeElapsedColumn
 from rich.table import Table
 
-from mpc_smg.cli_support import console, progress_bar, subgroup, user_errors
+from mpc_smg.cli_support import (
+    SmgGroup,
+    console,
+    default_out,
+    progress_bar,
+    subgroup,
+    user_errors,
+)
 from mpc_smg.errors import SmgError
 from mpc_smg.plugins import plugin_entry_points
 
@@ -25,7 +31,7 @@ __all__ = ["COMMANDS_GROUP", "app", "main", "smg_app"]
 COMMANDS_GROUP = "mpc_smg.commands"
 """Entry-point group of sub-commands: each names a ``register(app: typer.Typer)``."""
 
-app = typer.Typer(add_completion=False, no_args_is_help=True,
+app = typer.Typer(cls=SmgGroup, add_completion=False, no_args_is_help=True,
                   help="Safe and live multi-robot navigation in constrained spaces.")
 bench_app = subgroup(app, "bench")
 
@@ -82,12 +88,14 @@ def run_cmd(
     # an expert checks its NLP back-end, a distilled controller its QP solver, before any step
     ctrls = [make_controller(controller, param_obj, backend=backend, **options)
              for _ in range(scen.n_agents)]
-    target = out or Path("runs") / f"{scen.name}-{controller}-{datetime.now():%Y%m%d-%H%M%S}"
+    target = out or default_out(scen.name, controller)
     with staged_folder(target) as folder:
         with _progress() as bar:
-            task = bar.add_task(f"{scen.name} / {controller}", total=scen.n_steps)
+            solo = bar.add_task("reference paths (each robot alone, cached)",
+                                total=scen.n_agents)
+            refs = desired_paths(scen, progress=lambda i, n: bar.update(solo, completed=i))
+            task = bar.add_task(f"{scen.name} / {controller}: episode steps", total=scen.n_steps)
             rollout = simulate(scen, ctrls, progress=lambda t, n: bar.update(task, completed=t))
-        refs = desired_paths(scen)
         metrics = compute_metrics(rollout, refs)
         write_rollout(folder, rollout, metrics)
         plot_trajectories(rollout, folder / "trajectories.png", desired_paths=refs)
@@ -122,13 +130,13 @@ def _metrics_table(m: dict[str, Any], title: str) -> Table:
     return table
 
 
-def _episode_figures(folder: Path, stem: str, episode: Any) -> None:
+def _episode_figures(folder: Path, stem: str, episode: Any, title: str) -> None:
     from mpc_smg.reports.plots import plot_barrier_values, plot_speed_profiles, plot_trajectories
 
     plot_trajectories(episode.rollout, folder / f"{stem}_trajectories.png",
-                      desired_paths=episode.desired)
-    plot_speed_profiles(episode.rollout, folder / f"{stem}_speed_profiles.png")
-    plot_barrier_values(episode.rollout, folder / f"{stem}_barrier_values.png")
+                      desired_paths=episode.desired, title=title)
+    plot_speed_profiles(episode.rollout, folder / f"{stem}_speed_profiles.png", title=title)
+    plot_barrier_values(episode.rollout, folder / f"{stem}_barrier_values.png", title=title)
 
 
 @app.command("table")
@@ -141,7 +149,8 @@ def table_cmd(
     seed: Annotated[int, typer.Option(help="Seed of the start perturbations.")] = 0,
     backend: Annotated[str | None, typer.Option(help="NLP back-end of the experts.")] = None,
     oracle: Annotated[bool, typer.Option(help="Add the centralised optimum row.")] = True,
-    out: Annotated[Path | None, typer.Option(help="Output folder.")] = None,
+    out: Annotated[Path | None, typer.Option(
+        help="Output folder (default runs/table-TIME).")] = None,
     model: Annotated[Path | None, typer.Option(
         help="Model file for the distilled controller of its kind (default: shipped).")] = None,
     runtime: Annotated[str | None, typer.Option(
@@ -165,7 +174,7 @@ def table_cmd(
     if runtime is not None and not any(runtime in runtimes(name) for name in ctrl_list):
         raise SmgError(f"--runtime: none of {', '.join(ctrl_list)} runs on {runtime!r}")
     models = model_for(model, ctrl_list)
-    target = out or Path("tables") / f"table-{datetime.now():%Y%m%d-%H%M%S}"
+    target = out or default_out("table")
     rows = []
     with staged_folder(target) as folder:
         with _progress() as bar:
@@ -174,12 +183,17 @@ def table_cmd(
                 def tick(ctrl: str, name: str = scen.name) -> None:
                     bar.update(task, advance=1, description=f"{name} / {ctrl}")
 
+                if oracle:  # the oracle row comes first and may take a minute
+                    bar.update(task, description=f"{scen.name} / oracle")
+
                 scen_rows, first = table_rows(scen, ctrl_list, runs, seed,
                                               backend or DEFAULT_BACKEND, oracle, progress=tick,
                                               models=models, runtime=runtime)
                 rows += scen_rows
                 for ctrl, episode in first.items():
-                    _episode_figures(folder, f"{scen.name}_{ctrl}", episode)
+                    _episode_figures(folder, f"{scen.name}_{ctrl}", episode,
+                                     f"{scen.name}: {ctrl}, run 0 of {runs} (unperturbed "
+                                     f"starts; seed {seed})")
         text = table_markdown(rows)
         (folder / "table.md").write_text(
             f"# Table 1 ({runs} runs per controller, seed {seed})\n{text}", encoding="utf-8")
@@ -198,7 +212,8 @@ def suite_cmd(
         help="One parameter file, or a folder of <configuration>.json files.")] = None,
     backend: Annotated[str | None, typer.Option(help="NLP back-end of the experts.")] = None,
     oracle: Annotated[bool, typer.Option(help="Add each configuration's T*.")] = False,
-    out: Annotated[Path | None, typer.Option(help="Output folder.")] = None,
+    out: Annotated[Path | None, typer.Option(
+        help="Output folder (default runs/SUITE-CONTROLLER-TIME).")] = None,
     model: Annotated[Path | None, typer.Option(
         help="Model file of a distilled controller (default: the shipped one).")] = None,
     runtime: Annotated[str | None, typer.Option(
@@ -207,7 +222,7 @@ def suite_cmd(
     """Run a controller on every configuration of a suite; one row each and a pass count."""
     from mpc_smg.control.controllers import CONTROLLERS, runtime_options
     from mpc_smg.control.nlp import DEFAULT_BACKEND
-    from mpc_smg.reports.episodes import model_for
+    from mpc_smg.reports.episodes import model_for, params_for
     from mpc_smg.reports.suite import suite_markdown, suite_rows
     from mpc_smg.runio import staged_folder, write_json
     from mpc_smg.scenarios import get_suite
@@ -216,11 +231,12 @@ def suite_cmd(
         raise SmgError(f"--controller: unknown controller {controller!r}")
     runtime_options(controller, runtime)  # a runtime the controller lacks stops here
     chosen_model = model_for(model, [controller]).get(controller)
-    n = len(get_suite(suite))
-    target = out or Path("tables") / f"{suite}-{controller}-{datetime.now():%Y%m%d-%H%M%S}"
+    labels = [label for label, _ in get_suite(suite)]
+    params_for(controller, params, labels)  # a bad file or folder fails before any output
+    target = out or default_out(suite, controller)
     with staged_folder(target) as folder:
         with _progress() as bar:
-            task = bar.add_task(suite, total=n)
+            task = bar.add_task(suite, total=len(labels))
             rows = suite_rows(suite, controller, params, backend or DEFAULT_BACKEND, oracle,
                               progress=lambda label: bar.update(task, advance=1,
                                                                 description=label),
@@ -253,12 +269,17 @@ def bench_expert_cmd(
     """
     from mpc_smg.bench import bench_expert
     from mpc_smg.control.controllers import EXPERTS, params_type
+    from mpc_smg.control.nlp import BACKENDS
     from mpc_smg.scenarios import get_scenario
 
     scens = [get_scenario(s) for s in scenarios.split(",")]
     for name in controllers.split(","):
         if name not in EXPERTS:
             raise SmgError(f"--controllers: unknown controller {name!r}")
+    for name in backends.split(","):
+        if name not in BACKENDS:
+            raise SmgError(f"--backends: unknown back-end {name!r}; choose from "
+                           f"{', '.join(BACKENDS)}")
     table = Table("scenario", "controller", "back-end", "median ms", "p95 ms", "x fastest",
                   "x per robot", "set-up s", "fallback share", "note",
                   title=f"per-step solve time, one robot, horizon {horizon}")

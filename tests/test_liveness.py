@@ -9,6 +9,7 @@ import pytest
 
 from mpc_smg.model.liveness import (
     PARALLEL_TOLERANCE,
+    ahead_of,
     decide_order,
     liveness_terms,
     liveness_value,
@@ -137,3 +138,13 @@ def test_a_queue_is_a_conflict_like_any_other_and_the_pair_agrees():
         assert (ca_ is None) == (cb is None) == (not ray_conflict(a, b))
         if ca_ is not None and cb is not None:
             assert ca_.ego_first != cb.ego_first
+
+
+def test_ahead_of_tells_a_robot_in_front_from_robots_side_by_side():
+    """:func:`ahead_of` (which robots an expert keeps no rows for): a robot in front of the
+    other's heading normal with the other behind its own; robots side by side are neither."""
+    leader = row(0.005, 1.2, np.pi / 2 + 0.01, 0.05)
+    follower = row(-0.005, 0.6, np.pi / 2 - 0.01, 0.28)
+    assert ahead_of(leader, follower) and not ahead_of(follower, leader)
+    upper, lower = row(-1.0, 0.5, -0.24, 0.3), row(-1.0, -0.5, 0.24, 0.3)
+    assert not ahead_of(upper, lower) and not ahead_of(lower, upper)

@@ -180,7 +180,8 @@ def braking_paths_clear(px: float, py: float, th: float, v: float, u0: float, u1
                         prm: np.ndarray) -> bool:
     """:func:`mpc_smg.control.safety.invariant.braking_paths_clear`: a row with a role is
     checked wherever it is, and against a row this robot goes first before only its braking is
-    sampled."""
+    sampled; a robot at rest that stays is clear, one that starts checks every row with all
+    nine samples."""
     dt, a_max, v_max = prm[L.DT], prm[L.A_MAX], prm[L.V_MAX]
     radius = prm[L.REACH]
     stopped = prm[L.STOPPED] + prm[L.SPEED_TOL]
@@ -188,9 +189,14 @@ def braking_paths_clear(px: float, py: float, th: float, v: float, u0: float, u1
     c_next, s_next = math.cos(th + u0 * dt), math.sin(th + u0 * dt)
     v_next = min(max(v + u1 * dt, 0.0), v_max)
     step, turn = a_max * dt, prm[L.OMEGA_MAX] * dt
+    at_rest = v <= stopped
+    starting = at_rest and v_next > stopped
+    if at_rest and not starting:
+        return True  # an obstacle that stays where it is: clause 2 of every other robot
     for j in range(n_others):
         x, y, th_j, v_j, r_j = others[j, 0], others[j, 1], others[j, 2], others[j, 3], others[j, 4]
-        if v_j <= stopped or (roles[j] < 0 and (x - px) * c + (y - py) * s <= 0.0):
+        if not starting and (v_j <= stopped or (roles[j] < 0
+                                                and (x - px) * c + (y - py) * s <= 0.0)):
             continue
         reach = radius + r_j
         v_j_top = min(v_j + step, v_max)
@@ -199,7 +205,7 @@ def braking_paths_clear(px: float, py: float, th: float, v: float, u0: float, u1
         if math.hypot(x - px, y - py) >= reach + travel:
             continue
         jc0, js0 = math.cos(th_j), math.sin(th_j)
-        leads = roles[j] == 1  # the yielder's own fallback only: braking along its heading
+        leads = roles[j] == 1 and not starting  # the yielder's fallback only: braking
         for which in range(1 if leads else 3):
             vj_next = max(v_j - step, 0.0) if which == 0 else (v_j if which == 1 else v_j_top)
             for k_turn in range(1 if leads else 3):

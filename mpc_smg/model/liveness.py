@@ -28,10 +28,11 @@ exact tie (within ``TIE_TOLERANCE``) goes to the robot with the larger ``y``, th
 Queues. Two robots driving the same way, one behind the other, have nearly parallel headings;
 unless they are exactly parallel their rays still cross somewhere ahead, and the pair gets a
 conflict like any other: the paper's rule, and the one rule of the expert and of the distilled
-controllers. (A rule that skipped such queues cost the expert 12 % more speed change in the
-doorway, 0.0067 against 0.0060 m/s; the problem it solved for the student, a follower whose
-leader row kept it from braking behind a parked robot, is the shield's: the braking invariant's
-box stops it and the liveness rows are saturated to that box. docs/experts.md has the figures.)
+controllers. (A rule that
+skipped such queues cost the expert 12 % more speed change in the doorway, 0.0067 against
+0.0060 m/s; the problem it solved for the student, a follower whose leader row kept it from
+braking behind a parked robot, is the shield's: the braking invariant's box stops it and the
+liveness rows are saturated to that box. docs/experts.md has the figures.)
 """
 
 from __future__ import annotations
@@ -49,6 +50,7 @@ __all__ = [
     "V_FLOOR",
     "Conflict",
     "LivenessTerms",
+    "ahead_of",
     "decide_order",
     "liveness_terms",
     "liveness_value",
@@ -118,6 +120,14 @@ def _geometry(a: Row, b: Row) -> tuple[tuple[float, float], float, float] | None
     if s <= 0.0 or u <= 0.0:
         return None
     return (crit_ax + s * hax, crit_ay + s * hay), s, u
+
+
+def ahead_of(a: Row, b: Row) -> bool:
+    """Whether robot ``a`` drives in front of ``b``: ``a`` lies ahead of ``b``'s heading normal
+    and ``b`` behind ``a``'s (the same numbers on both robots of the pair, so they agree)."""
+    dx, dy = a[0] - b[0], a[1] - b[1]
+    return (dx * math.cos(b[2]) + dy * math.sin(b[2]) > 0.0
+            and dx * math.cos(a[2]) + dy * math.sin(a[2]) > 0.0)
 
 
 def decide_order(ego: np.ndarray | Sequence[float], other: np.ndarray | Sequence[float],

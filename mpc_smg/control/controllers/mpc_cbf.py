@@ -32,11 +32,19 @@ from mpc_smg.control.ocp import (
     StageOcp,
     build_stage_ocp,
 )
-from mpc_smg.control.safety import BrakingInvariant, SafetySpec, filter_qp, first_safe, solve_exact
+from mpc_smg.control.safety import (
+    BrakingInvariant,
+    SafetySpec,
+    filter_qp,
+    first_safe,
+    solve_exact,
+    with_margin,
+)
 from mpc_smg.control.safety.shield import Attempt, Box, stage_box
 from mpc_smg.model.dynamics import braking_control, clip_control
 from mpc_smg.model.geometry import Capsules, merge_circle_chains, point_distances
 from mpc_smg.model.paths import Polyline
+from mpc_smg.sensing import predict_forward
 
 __all__ = ["FAR_AWAY", "MpcCbfController", "PathReference"]
 
@@ -135,6 +143,9 @@ class MpcCbfController:
 
     def act(self, obs: Observation) -> tuple[np.ndarray, StepInfo]:
         p, setup = self.params, self.setup
+        if setup.observation_delay:  # the others as they are now, by their observed velocity
+            obs = Observation(obs.state, predict_forward(obs.others, setup.observation_delay,
+                                                         setup.dt))
         lim, dt = setup.limits, setup.dt
         state = np.asarray(obs.state, float)
         others = self._nearest_others(state, obs.others)
@@ -156,10 +167,11 @@ class MpcCbfController:
             return results[-1].u[0, :2] if self._usable(results[-1]) else None
 
         nominal = self._nominal(state)
+        guarded = with_margin(obs.others, setup.sensing_margin, state, setup.radius)  # checks' view
 
         def safety_filter(box: Box) -> np.ndarray | None:
-            lb, ub = stage_box(box, *self.invariant.bounds(state, obs.others), np)
-            return solve_exact(filter_qp(state, setup.radius, self.caps, obs.others,
+            lb, ub = stage_box(box, *self.invariant.bounds(state, guarded), np)
+            return solve_exact(filter_qp(state, setup.radius, self.caps, guarded,
                                          nominal(), p.filter_p1, p.filter_p2, (lb, ub)))
 
         attempts: list[Attempt] = [
@@ -169,7 +181,7 @@ class MpcCbfController:
             (Fallback.TURN_HELD, "safety filter, turn held", lambda: safety_filter("turn_held")),
             (Fallback.SLOWEST, "safety filter, slowest", lambda: safety_filter("slowest"))]
         u, code, _, _ = first_safe(
-            attempts, lambda u: self.invariant.holds_after(state, u, obs.others, self._roles()),
+            attempts, lambda u: self.invariant.holds_after(state, u, guarded, self._roles()),
             braking_control(float(state[3]), dt, lim.a_max))
         last = results[-1]
         if code <= Fallback.RELAXED_NLP:
