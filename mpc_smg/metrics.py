@@ -26,6 +26,7 @@ __all__ = [
     "DEADLOCK_WINDOW",
     "AgentMetrics",
     "EpisodeMetrics",
+    "clearances",
     "compute_metrics",
     "polyline_distances",
 ]
@@ -150,21 +151,26 @@ def polyline_distances(points: np.ndarray, path: np.ndarray) -> np.ndarray:
     return point_distances(np.asarray(points, dtype=float), caps).min(axis=1)
 
 
-def _clearances(rollout: Rollout) -> np.ndarray:
-    """(T+1, n) smallest surface-to-surface distance of each robot at each state (inf if alone
-    in an empty map). Negative means overlap, so ``< 0`` is exactly DESIGN.md's collision."""
-    pos = rollout.states[:, :, :2]
+def clearances(positions: np.ndarray, radii: np.ndarray, caps: Capsules) -> np.ndarray:
+    """(k, n) smallest surface-to-surface distance of each robot in each of ``k`` snapshots
+    ``positions`` (k, n, 2) (inf if alone in an empty map). Negative means overlap, so ``< 0``
+    is exactly DESIGN.md's collision (the one contact test: metrics and :mod:`mpc_smg.env`)."""
+    pos = np.asarray(positions, dtype=float)
     n_states, n = pos.shape[:2]
-    radii = rollout.scenario.radii()
     centre = np.linalg.norm(pos[:, :, None, :] - pos[:, None, :, :], axis=-1)
     robot_gap = centre - (radii[:, None] + radii[None, :])
     robot_gap[:, np.arange(n), np.arange(n)] = np.inf
     clear = robot_gap.min(axis=2) if n > 1 else np.full((n_states, n), np.inf)
-    caps = rollout.scenario.capsules()
     if len(caps):
         wall_gap = point_distances(pos.reshape(-1, 2), caps).reshape(n_states, n, len(caps))
         clear = np.minimum(clear, wall_gap.min(axis=2) - radii[None, :])
     return clear
+
+
+def _clearances(rollout: Rollout) -> np.ndarray:
+    """(T+1, n) :func:`clearances` of every state of the rollout."""
+    return clearances(rollout.states[:, :, :2], rollout.scenario.radii(),
+                      rollout.scenario.capsules())
 
 
 def _reached_steps(rollout: Rollout) -> np.ndarray:

@@ -19,7 +19,7 @@ from mpc_smg.model.dynamics import clip_control, euler_step
 from mpc_smg.scenario import Scenario
 from mpc_smg.sensing import Sensing, perceive
 
-__all__ = ["Rollout", "robot_setups", "simulate"]
+__all__ = ["Rollout", "robot_setups", "simulate", "step_robots"]
 
 
 @dataclass
@@ -84,6 +84,20 @@ def _observations(states: np.ndarray, seen: np.ndarray, radii: np.ndarray
             for i in range(n)]
 
 
+def step_robots(scenario: Scenario, x: np.ndarray, u: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """One step of every robot: the controls (n, 2) clipped to the limits (non-finite ones
+    replaced by braking), then forward Euler with the speed kept in ``[0, v_max]``. Returns the
+    applied controls and the next states (n, 4); shared by :func:`simulate` and
+    :mod:`mpc_smg.env`."""
+    lim, dt = scenario.limits, scenario.dt
+    applied = np.array([clip_control(u_i, x_i[3], dt, lim.a_max, lim.omega_max, lim.v_max)
+                        for u_i, x_i in zip(u, x, strict=True)]).reshape(-1, 2)
+    x_next = euler_step(x, applied, dt)
+    x_next[:, 3] = np.clip(x_next[:, 3], 0.0, lim.v_max)
+    return applied, x_next
+
+
 def simulate(scenario: Scenario, controllers: Sequence[Controller],
              progress: Callable[[int, int], None] | None = None,
              stop_when_done: bool = True, sensing: Sensing | None = None,
@@ -108,7 +122,7 @@ def simulate(scenario: Scenario, controllers: Sequence[Controller],
         ctrl.reset(setup)
         setup_times[i] = time.perf_counter() - t0
 
-    lim, tol, dt = scenario.limits, scenario.goal_tolerance, scenario.dt
+    tol = scenario.goal_tolerance
     radii, goals = scenario.radii(), scenario.goals()
     T = scenario.n_steps
     states = [scenario.initial_states()]
@@ -127,10 +141,9 @@ def simulate(scenario: Scenario, controllers: Sequence[Controller],
             t0 = time.perf_counter()
             u, info = ctrl.act(obs[i])
             times_t[i] = time.perf_counter() - t0
-            u_t[i] = clip_control(u, x[i, 3], dt, lim.a_max, lim.omega_max, lim.v_max)
+            u_t[i] = u
             infos.append(info)
-        x_next = euler_step(x, u_t, dt)
-        x_next[:, 3] = np.clip(x_next[:, 3], 0.0, lim.v_max)
+        u_t, x_next = step_robots(scenario, x, u_t)
         states.append(x_next)
         controls.append(u_t)
         solve_times.append(times_t)
