@@ -15,7 +15,19 @@ from mpc_smg.oracle import OracleResult, oracle_row
 from mpc_smg.reports.episodes import Episode, perturb_starts, run_episode
 from mpc_smg.scenario import Scenario
 
-__all__ = ["TableRow", "oracle_table_row", "table_markdown", "table_rows"]
+__all__ = ["PAPER_ORDER", "TableRow", "in_paper_order", "oracle_table_row", "table_markdown",
+           "table_rows"]
+
+PAPER_ORDER = ("mpc-cbf", "macbf", "pic", "barriernet", "smg-cbf", "livenet", "orca", "oracle")
+"""The rows of the paper's Table 1 in its order, then ORCA (not in the paper) and the oracle."""
+
+
+def in_paper_order(rows: list[TableRow]) -> list[TableRow]:
+    """``rows`` sorted by :data:`PAPER_ORDER` (other controllers after ORCA, as given), so a
+    table reads like the paper's whatever order ``--controllers`` lists them in."""
+    rank = {name: k for k, name in enumerate(PAPER_ORDER)}
+    late = rank["oracle"] - 0.5
+    return sorted(rows, key=lambda r: rank.get(r.controller, late))
 
 
 def _mean_std(values: list[float]) -> dict[str, float | None]:
@@ -117,14 +129,14 @@ def _fmt(stat: dict[str, float | None], digits: int) -> str:
 
 
 def table_markdown(rows: list[TableRow]) -> str:
-    """Markdown in the paper's column order, plus the gap to the oracle."""
+    """Markdown in the paper's column and row order, plus the gap to the oracle."""
     head = ("| Method | # Collisions | # Deadlocks | Makespan (s) | ΔV (m/s) | ΔPath (m) | "
             "Cycle time (ms) | Gap: makespan (s) | Gap: ΔV ratio |\n"
             "|---|---|---|---|---|---|---|---|---|\n")
     out = []
     for scenario in dict.fromkeys(r.scenario for r in rows):
         out.append(f"\n**{scenario}**\n\n{head}")
-        for r in (r for r in rows if r.scenario == scenario):
+        for r in in_paper_order([r for r in rows if r.scenario == scenario]):
             g_ms, g_dv = r.gap.get("makespan_s"), r.gap.get("delta_v_ratio")
             out.append(
                 f"| {r.controller} | {r.collisions} | {r.deadlocks} | {_fmt(r.makespan, 1)} | "
