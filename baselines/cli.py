@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.progress import TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import TaskID, TimeElapsedColumn, TimeRemainingColumn
 
 from mpc_smg.cli_support import console, err_console, progress_bar, subgroup, user_errors
 
@@ -65,7 +65,7 @@ def register(app: typer.Typer) -> None:
             with progress_bar(TimeElapsedColumn(), TimeRemainingColumn()) as bar:
                 task = bar.add_task(kind, total=1)
 
-                def progress(desc: str, done: int, total: int, task: int = task) -> None:
+                def progress(desc: str, done: int, total: int, task: TaskID = task) -> None:
                     bar.update(task, description=desc, completed=done, total=total)
 
                 try:

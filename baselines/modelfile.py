@@ -68,7 +68,8 @@ def save_model(path: Path, kind: str, spec: ObservationSpec, settings: dict[str,
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.npz")
     try:
-        np.savez(tmp, header=np.array(json.dumps(header)), **arrays)
+        payload: dict[str, Any] = {"header": np.array(json.dumps(header)), **arrays}
+        np.savez(tmp, **payload)
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)

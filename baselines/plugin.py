@@ -25,17 +25,17 @@ class LearnedParams(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    kind: Literal["macbf", "pic"]
+    kind: Literal["macbf", "pic"] = "macbf"
     model: str | None = None
     """Model file (``.npz``); None: the one shipped with the package."""
 
 
 class MacbfParams(LearnedParams):
-    kind: Literal["macbf"] = "macbf"  # type: ignore[assignment]
+    kind: Literal["macbf"] = "macbf"
 
 
 class PicParams(LearnedParams):
-    kind: Literal["pic"] = "pic"  # type: ignore[assignment]
+    kind: Literal["pic"] = "pic"
 
 
 class LearnedPlugin:

@@ -123,3 +123,12 @@ def test_the_environment_imports_no_deep_learning_framework():
             names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
                      [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
             assert not any(n.split(".")[0] in ("torch", "baselines") for n in names), path
+
+
+def test_the_docs_example_runs():
+    """docs/baselines.md's Python example, as written there."""
+    text = (ROOT / "docs" / "baselines.md").read_text(encoding="utf-8")
+    code = text.split("```python\n", 1)[1].split("```", 1)[0]
+    scope: dict = {}
+    exec(compile(code, "docs/baselines.md", "exec"), scope)
+    assert scope["rollout"].n_steps > 0 and scope["env"].agents == []
