@@ -2,7 +2,7 @@ r"""ORCA (van den Berg et al. 2011, "Reciprocal n-Body Collision Avoidance") as 
 non-learned baseline: the reference RVO2 library through its ``pyrvo`` binding.
 
 Per robot and step (:meth:`OrcaController.act`), decentralised: an RVO2 simulator that holds the
-static map (each obstacle as a convex polygon that contains it, built once at reset) gets this
+static map (each obstacle as a convex polygon that contains it, computed once at reset) gets this
 robot and the robots it observes, each with its observed position, velocity and radius; this
 robot prefers the velocity along its preferred path
 (:func:`baselines.nominal.path_target_velocity`), the others are assumed to keep theirs.
@@ -17,7 +17,7 @@ is recorded by the simulator like any other.
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -90,13 +90,22 @@ class OrcaController:
         self.setup = setup
         self.observer = Observer(ObservationSpec(sensing_radius=p.neighbor_distance,
                                                  lookahead=p.lookahead), setup)
-        self.sim = self._pyrvo.RVOSimulator(setup.dt, p.neighbor_distance, p.max_neighbors,
-                                            p.time_horizon, p.time_horizon_obstacles,
-                                            setup.radius, setup.limits.v_max)
         walls: Capsules = merge_circle_chains(setup.obstacles)
-        for start, end, radius in zip(walls.start, walls.end, walls.radius, strict=True):
-            self.sim.add_obstacle(capsule_polygon(start, end, float(radius), p.polygon_sides))
-        self.sim.process_obstacles()
+        self.polygons = [capsule_polygon(start, end, float(radius), p.polygon_sides)
+                         for start, end, radius in zip(walls.start, walls.end, walls.radius,
+                                                       strict=True)]
+
+    def _simulator(self) -> Any:
+        """A fresh RVO2 simulator with the map. Made at every step: reusing one across steps
+        (``clear_agents``) made the answers depend on what the process had run before."""
+        p, setup = self.params, self.setup
+        sim = self._pyrvo.RVOSimulator(setup.dt, p.neighbor_distance, p.max_neighbors,
+                                       p.time_horizon, p.time_horizon_obstacles, setup.radius,
+                                       setup.limits.v_max)
+        for polygon in self.polygons:
+            sim.add_obstacle(polygon)
+        sim.process_obstacles()
+        return sim
 
     def act(self, obs: Observation) -> tuple[np.ndarray, StepInfo]:
         if self.observer is None:
@@ -105,8 +114,7 @@ class OrcaController:
         lim, dt = self.setup.limits, self.setup.dt
         self.observer.progress(state[:2])
         preferred = path_target_velocity(state, self.observer)
-        sim = self.sim
-        sim.clear_agents()
+        sim = self._simulator()
         me = sim.add_agent([float(state[0]), float(state[1])])
         sim.set_agent_velocity(me, [float(state[3] * math.cos(state[2])),
                                     float(state[3] * math.sin(state[2]))])
