@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import asdict
 from pathlib import Path
 from typing import Annotated
 
@@ -57,9 +58,14 @@ def register(app: typer.Typer) -> None:
         from baselines.macbf_train import MacbfRecipe, train_macbf
         from baselines.modelfile import default_model_path
         from baselines.pic_train import PicRecipe, train_pic
+        from baselines.training import resumable
 
         torch.set_num_threads(threads)
         target = out if out is not None else default_model_path("macbf").parent
+        recipes = {"macbf": MacbfRecipe(episodes=macbf_episodes, seed=seed),
+                   "pic": PicRecipe(episodes=pic_episodes, seed=seed)}
+        for kind in kinds:  # refuse a mismatched checkpoint before any training starts
+            resumable(work / f"{kind}.ckpt.pt", asdict(recipes[kind]))
         for kind in kinds:
             work.mkdir(parents=True, exist_ok=True)
             with progress_bar(TimeElapsedColumn(), TimeRemainingColumn()) as bar:
@@ -70,12 +76,10 @@ def register(app: typer.Typer) -> None:
 
                 try:
                     if kind == "macbf":
-                        result = train_macbf(work, target / "macbf.npz",
-                                             MacbfRecipe(episodes=macbf_episodes, seed=seed),
+                        result = train_macbf(work, target / "macbf.npz", recipes["macbf"],
                                              progress=progress)
                     else:
-                        result = train_pic(work, target / "pic.npz",
-                                           PicRecipe(episodes=pic_episodes, seed=seed),
+                        result = train_pic(work, target / "pic.npz", recipes["pic"],
                                            progress=progress)
                 except KeyboardInterrupt:
                     err_console.print(f"interrupted; the last checkpoint is kept in {work}: "

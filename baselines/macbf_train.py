@@ -32,7 +32,7 @@ from baselines.nets import export_mlp, mlp
 from baselines.nominal import path_target_velocity, track_velocity
 from baselines.training import (
     Progress,
-    load_checkpoint,
+    resumable,
     save_checkpoint,
     seed_everything,
     training_env,
@@ -195,13 +195,8 @@ def train_macbf(work: Path, out: Path, recipe: MacbfRecipe,
     history: list[dict[str, Any]] = []
     memory: list[dict[str, torch.Tensor]] = []
     seconds = 0.0
-    state = load_checkpoint(ckpt_path)
+    state = resumable(ckpt_path, asdict(recipe))
     if state is not None:
-        if state["recipe"] != asdict(recipe):
-            from baselines.errors import BaselineError
-
-            raise BaselineError(f"--work: {ckpt_path} was made with another recipe "
-                                f"({state['recipe']}); use a fresh --work folder")
         nets.load_state_dict(state["nets"])
         opt_cbf.load_state_dict(state["opt_cbf"])
         opt_act.load_state_dict(state["opt_act"])

@@ -32,7 +32,7 @@ from baselines.modelfile import mlp_arrays, save_model
 from baselines.nets import export_mlp, mlp
 from baselines.training import (
     Progress,
-    load_checkpoint,
+    resumable,
     save_checkpoint,
     seed_everything,
     training_env,
@@ -142,11 +142,8 @@ def train_pic(work: Path, out: Path, recipe: PicRecipe, spec: ObservationSpec | 
     rng = np.random.default_rng(recipe.seed)
     history: list[dict[str, Any]] = []
     steps, seconds = 0, 0.0
-    state = load_checkpoint(ckpt_path)
+    state = resumable(ckpt_path, asdict(recipe))
     if state is not None:
-        if state["recipe"] != asdict(recipe):
-            raise BaselineError(f"--work: {ckpt_path} was made with another recipe "
-                                f"({state['recipe']}); use a fresh --work folder")
         for module, key in ((actor, "actor"), (critic, "critic"), (actor_t, "actor_t"),
                             (critic_t, "critic_t"), (opt_a, "opt_a"), (opt_c, "opt_c")):
             module.load_state_dict(state[key])

@@ -13,8 +13,8 @@ import torch
 
 from mpc_smg.env import NavigationEnv, ObservationSpec, StartNoise, parallel_env
 
-__all__ = ["TRAIN_SCENES", "Progress", "load_checkpoint", "save_checkpoint", "seed_everything",
-           "training_env"]
+__all__ = ["TRAIN_SCENES", "Progress", "load_checkpoint", "resumable", "save_checkpoint",
+           "seed_everything", "training_env"]
 
 TRAIN_SCENES = ("doorway", "intersection")
 """The scenes of Table 1, one drawn per episode."""
@@ -49,3 +49,15 @@ def load_checkpoint(path: Path) -> dict[str, Any] | None:
     if not path.is_file():
         return None
     return torch.load(path, weights_only=False)
+
+
+def resumable(path: Path, recipe: dict[str, Any]) -> dict[str, Any] | None:
+    """The checkpoint at ``path`` (None if there is none), refused if another recipe made it:
+    resuming continues the same training, it never mixes two."""
+    from baselines.errors import BaselineError
+
+    state = load_checkpoint(path)
+    if state is not None and state["recipe"] != recipe:
+        raise BaselineError(f"--work: {path} was made with another recipe ({state['recipe']}); "
+                            f"rerun with the same options or use a fresh --work folder")
+    return state

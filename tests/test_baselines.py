@@ -319,8 +319,10 @@ def test_train_command_trains_resumes_and_draws_curves(tmp_path):
         assert (tmp_path / "w" / f"{kind}_curves.png").stat().st_size > 0
     again = smg(*args)
     assert again.exit_code == 0 and "macbf: 2 episodes" in again.stdout
-    changed = smg(*args[:-1], "3")
+    before = (tmp_path / "m" / "macbf.npz").stat().st_mtime_ns
+    changed = smg(*args[:-1], "3")  # PIC's recipe changed: refused before MACBF resumes
     assert changed.exit_code == 2 and "another recipe" in _one_error_line(changed.stderr)
+    assert (tmp_path / "m" / "macbf.npz").stat().st_mtime_ns == before
 
 
 def test_table_rows_follow_the_paper_then_orca_then_the_oracle():
