@@ -8,7 +8,7 @@ from __future__ import annotations
 import json
 from dataclasses import asdict
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.progress import TaskID, TimeElapsedColumn, TimeRemainingColumn
@@ -62,7 +62,7 @@ def register(app: typer.Typer) -> None:
 
         torch.set_num_threads(threads)
         target = out if out is not None else default_model_path("macbf").parent
-        recipes = {"macbf": MacbfRecipe(episodes=macbf_episodes, seed=seed),
+        recipes: dict[str, Any] = {"macbf": MacbfRecipe(episodes=macbf_episodes, seed=seed),
                    "pic": PicRecipe(episodes=pic_episodes, seed=seed)}
         for kind in kinds:  # refuse a mismatched checkpoint before any training starts
             resumable(work / f"{kind}.ckpt.pt", asdict(recipes[kind]))
