@@ -25,6 +25,7 @@ from mpc_smg.cli_support import (
 )
 from mpc_smg.errors import SmgError
 from mpc_smg.plugins import plugin_entry_points
+from mpc_smg.reports import PAPER_ORDER
 
 __all__ = ["COMMANDS_GROUP", "app", "main", "smg_app"]
 
@@ -143,8 +144,8 @@ def _episode_figures(folder: Path, stem: str, episode: Any, title: str) -> None:
 @user_errors
 def table_cmd(
     scenario: Annotated[str, typer.Option(help="doorway, intersection or all.")] = "all",
-    controllers: Annotated[str, typer.Option(help="Comma-separated controllers.")] = (
-        "mpc-cbf,smg-cbf"),
+    controllers: Annotated[str, typer.Option(help="Comma-separated controllers.")] = ",".join(
+        name for name in PAPER_ORDER if name != "oracle"),
     runs: Annotated[int, typer.Option(min=1, help="Perturbed runs per controller.")] = 50,
     seed: Annotated[int, typer.Option(help="Seed of the start perturbations.")] = 0,
     backend: Annotated[str | None, typer.Option(help="NLP back-end of the experts.")] = None,

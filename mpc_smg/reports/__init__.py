@@ -9,4 +9,8 @@ its heavy dependencies itself, so that importing this package costs nothing.
   back-ends to use, measured on a scenario.
 """
 
-__all__: list[str] = []
+__all__ = ["PAPER_ORDER"]
+
+PAPER_ORDER = ("mpc-cbf", "macbf", "pic", "barriernet", "smg-cbf", "livenet", "orca", "oracle")
+"""The rows of the paper's Table 1 in its order, then ORCA (not in the paper) and the oracle:
+the order of ``smg table``'s rows and of its default controllers."""

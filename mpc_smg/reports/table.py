@@ -12,14 +12,13 @@ from typing import Any
 import numpy as np
 
 from mpc_smg.oracle import OracleResult, oracle_row
+from mpc_smg.reports import PAPER_ORDER
 from mpc_smg.reports.episodes import Episode, perturb_starts, run_episode
 from mpc_smg.scenario import Scenario
 
 __all__ = ["PAPER_ORDER", "TableRow", "in_paper_order", "oracle_table_row", "table_markdown",
            "table_rows"]
 
-PAPER_ORDER = ("mpc-cbf", "macbf", "pic", "barriernet", "smg-cbf", "livenet", "orca", "oracle")
-"""The rows of the paper's Table 1 in its order, then ORCA (not in the paper) and the oracle."""
 
 
 def in_paper_order(rows: list[TableRow]) -> list[TableRow]:
