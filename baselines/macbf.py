@@ -32,8 +32,9 @@ import numpy as np
 from baselines.mlp import MLP
 from baselines.modelfile import BaselineModel, mlp_layers
 from baselines.nominal import path_target_velocity, track_velocity
-from mpc_smg.control.controllers.base import Observation, RobotSetup, StepInfo
-from mpc_smg.env.observation import Neighbours, ObservationSpec, Observer, pair_features
+from baselines.observing import ObservingController
+from mpc_smg.control.controllers.base import Observation, StepInfo
+from mpc_smg.env.observation import Neighbours, Observer, pair_features
 from mpc_smg.model.dynamics import clip_control
 
 __all__ = ["MacbfController", "MacbfPolicy", "MacbfSettings", "dangerous_pairs",
@@ -104,25 +105,17 @@ class MacbfPolicy:
         return self.settings.residual_scale * np.tanh(out)
 
 
-class MacbfController:
+class MacbfController(ObservingController):
     """MACBF for one robot (the Controller protocol of :mod:`mpc_smg.control.controllers`)."""
 
     name = "macbf"
 
     def __init__(self, model: BaselineModel) -> None:
+        super().__init__(model.spec)
         self.policy = MacbfPolicy(model)
-        self.spec: ObservationSpec = model.spec
-        self.observer: Observer | None = None
-
-    def reset(self, setup: RobotSetup) -> None:
-        self.setup = setup
-        self.observer = Observer(self.spec, setup)
-        self.u_max = np.array([setup.limits.omega_max, setup.limits.a_max])
 
     def act(self, obs: Observation) -> tuple[np.ndarray, StepInfo]:
-        if self.observer is None:
-            raise RuntimeError(f"{self.name}: act() before reset()")
-        ob, state = self.observer, np.asarray(obs.state, dtype=float)
+        ob, state = self._observer(), np.asarray(obs.state, dtype=float)
         others = np.asarray(obs.others, dtype=float).reshape(-1, 5)
         lim, dt = self.setup.limits, self.setup.dt
         ob.progress(state[:2])

@@ -11,32 +11,24 @@ import numpy as np
 
 from baselines.mlp import MLP
 from baselines.modelfile import BaselineModel, mlp_layers
-from mpc_smg.control.controllers.base import Observation, RobotSetup, StepInfo
-from mpc_smg.env.observation import Observer
+from baselines.observing import ObservingController
+from mpc_smg.control.controllers.base import Observation, StepInfo
 from mpc_smg.model.dynamics import clip_control
 
 __all__ = ["PicController"]
 
 
-class PicController:
+class PicController(ObservingController):
     """PIC's actor for one robot (the Controller protocol of :mod:`mpc_smg.control`)."""
 
     name = "pic"
 
     def __init__(self, model: BaselineModel) -> None:
+        super().__init__(model.spec)
         self.actor = MLP(mlp_layers(model, "actor"))
-        self.spec = model.spec
-        self.observer: Observer | None = None
-
-    def reset(self, setup: RobotSetup) -> None:
-        self.setup = setup
-        self.observer = Observer(self.spec, setup)
-        self.u_max = np.array([setup.limits.omega_max, setup.limits.a_max])
 
     def act(self, obs: Observation) -> tuple[np.ndarray, StepInfo]:
-        if self.observer is None:
-            raise RuntimeError(f"{self.name}: act() before reset()")
-        o = self.observer(obs.state, obs.others)
+        o = self._observer()(obs.state, obs.others)
         u = np.tanh(self.actor(o)) * self.u_max
         lim = self.setup.limits
         return clip_control(u, obs.state[3], self.setup.dt, lim.a_max, lim.omega_max,
