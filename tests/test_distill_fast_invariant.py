@@ -40,11 +40,12 @@ def _world(name: str, stopped_speed: float, seed: int):
 
 def _draw(rng: np.random.Generator, box: tuple[np.ndarray, np.ndarray], v_max: float,
           n_others: int) -> tuple[np.ndarray, np.ndarray]:
-    """A state and others: near each other (so that the clauses bite), some at rest exactly,
-    some a few 1e-17 m/s above it (braking's end), headings anywhere."""
+    """A state (at rest a quarter of the time: the rules for starting) and others: near each
+    other (so that the clauses bite), some at rest exactly, some a few 1e-17 m/s above it
+    (braking's end), headings anywhere."""
     lo, hi = box
     state = np.array([*rng.uniform(lo, hi), rng.uniform(-math.pi, math.pi),
-                      rng.uniform(0.0, v_max)])
+                      rng.choice([0.0, rng.uniform(0.0, v_max)], p=[0.25, 0.75])])
     rows = []
     for _ in range(n_others):
         pos = state[:2] + rng.uniform(-0.8, 0.8, 2)

@@ -10,10 +10,17 @@ import numpy as np
 import pytest
 
 from mpc_smg.control.controllers.base import Observation, RobotSetup, StepInfo
-from mpc_smg.control.safety import sensing_margin, with_margin
+from mpc_smg.control.safety import brake_safe_start, sensing_margin, with_margin
 from mpc_smg.errors import ScenarioError
 from mpc_smg.scenarios import doorway
-from mpc_smg.scenarios.families import FAMILIES, family_id, parking_room, rotate, sample
+from mpc_smg.scenarios.families import (
+    FAMILIES,
+    build,
+    family_id,
+    parking_room,
+    rotate,
+    sample,
+)
 from mpc_smg.sensing import Sensing, perceive, predict_forward
 from mpc_smg.sim import robot_setups, simulate
 from mpc_smg.sweep import EpisodeTask, SweepFolder, SweepRequest, run_sweep, wilson_interval
@@ -54,6 +61,15 @@ def test_every_family_is_reproducible_from_its_seed_and_varies_with_it():
         gaps = np.linalg.norm(starts[:, None, :2] - starts[None, :, :2], axis=2)
         assert gaps[~np.eye(a.n_agents, dtype=bool)].min() > 0.3, name  # no overlap at t = 0
         assert parking_room(a), name
+
+
+def test_starts_that_are_not_brake_safe_are_redrawn():
+    """The braking invariant's premise: a queued robot drawn too fast behind a stopped one is
+    redrawn (intersection4 draws such starts about one time in six)."""
+    raw = [build("intersection4", np.random.default_rng([0, family_id("intersection4"), i]))
+           for i in range(40)]
+    assert sum(not brake_safe_start(s) for s in raw) >= 3
+    assert all(brake_safe_start(sample("intersection4", 0, i)) for i in range(40))
 
 
 def test_goals_without_room_to_park_are_redrawn():

@@ -67,6 +67,15 @@ its own, so no controller and not the oracle can solve it. Of 200 unturned draws
 draw their goals 0.3 m apart already). :func:`draw` of ``distill.perturb`` (the training data)
 keeps them, so the shipped datasets regenerate unchanged.
 
+Brake-safe starts: :func:`sample` also redraws an episode whose start is not brake-safe
+(:func:`mpc_smg.control.safety.brake_safe_start`: some robot cannot brake to a stop clear of
+the walls, the stopped robots and its leaders' stopping points, as when a queued robot at full
+speed is drawn 0.45 m behind a stopped one). That is the premise of the braking invariant, so no
+controller's safety is tested from such a start, and both contacts of SMG-CBF in 120 episodes
+of the four paper families came from one. Of 200 unturned draws of seed 0 (with room to park),
+``intersection4`` had 30 such episodes, ``platoon`` 46, ``merge`` 15, ``intersection`` and
+``doorway3`` 1 each, the doorway crowds none. :func:`draw` keeps them too.
+
 Orientation: :func:`sample` turns every episode of every family about the origin by an angle
 ``U(0, 2 pi)`` (map, starts, headings, goals and via points), drawn from its own stream, so a
 controller is never tested only along the axes. :func:`draw` (the training data) does not turn.
@@ -350,14 +359,18 @@ def parking_room(scenario: Scenario) -> bool:
 def sample(family: str, seed: int, index: int, turn: bool = True) -> Scenario:
     """Episode ``index`` of ``family`` under ``seed``, turned by its own random angle (``turn``);
     named ``<family>-s<seed>-<index>``. The same arguments give the same scenario everywhere.
-    Draws without :func:`parking_room` are redrawn from the same generator."""
+    Draws without :func:`parking_room` or a brake-safe start are redrawn from the same
+    generator."""
+    from mpc_smg.control.safety import brake_safe_start
+
     rng = np.random.default_rng([seed, family_id(family), index])
     for _ in range(_MAX_TRIES):
         scen = build(family, rng)
-        if parking_room(scen):
+        if parking_room(scen) and brake_safe_start(scen):
             break
     else:
-        raise RuntimeError(f"{family}: no draw with room to park in {_MAX_TRIES} tries")
+        raise RuntimeError(f"{family}: no brake-safe draw with room to park in {_MAX_TRIES} "
+                           "tries")
     if turn:
         angle = np.random.default_rng([seed, family_id(family), index, _ORIENTATION_STREAM])
         scen = rotate(scen, float(angle.uniform(0.0, 2.0 * math.pi)))
