@@ -18,7 +18,6 @@ from mpc_smg.control.safety import (
     control_bounds,
 )
 from mpc_smg.control.safety import free_distance_ahead as _free_distance_ahead
-from mpc_smg.control.safety.tolerances import HARD_MARGIN
 from mpc_smg.model.dynamics import braking_control, braking_speed_cap, euler_step
 from mpc_smg.model.geometry import Capsules, point_distances, ray_free_distance
 from mpc_smg.scenario import Limits
@@ -201,23 +200,6 @@ def test_braking_paths_clear_cases() -> None:
     assert braking_paths_clear(ego, coast, r, parked, dt, lim, STOPPED)
 
 
-def _both_brake_clear(x: np.ndarray, reach: float, dt: float) -> bool:
-    """Whether two robots braking fully from now stay ``reach`` apart (checked at ten points a
-    step): the premise of the induction, written here from the dynamics alone."""
-    for _ in range(100):
-        u = np.array([braking_control(float(v), dt, LIMITS.a_max) for v in x[:, 3]])
-        nxt = euler_step(x, u, dt)
-        for f in np.linspace(0.0, 1.0, 11):
-            p = x[:, :2] + f * (nxt[:, :2] - x[:, :2])
-            if np.linalg.norm(p[0] - p[1]) < reach:
-                return False
-        x = nxt
-        x[:, 3] = np.clip(x[:, 3], 0.0, LIMITS.v_max)
-        if not x[:, 3].any():
-            return True
-    raise AssertionError("braking never stopped")
-
-
 def test_robots_that_keep_their_braking_paths_clear_never_collide() -> None:
     """Two robots crossing at right angles, each at full throttle whenever its braking paths
     stay clear and braking otherwise, from random starts that are safe to brake from: no
@@ -231,9 +213,8 @@ def test_robots_that_keep_their_braking_paths_clear_never_collide() -> None:
                       [rng.normal(0.0, 0.05), -rng.uniform(0.3, 1.5), math.pi / 2,
                        rng.uniform(0.0, LIMITS.v_max)]])
         rows = [np.array([[*x[1 - i], r]]) for i in range(2)]
-        if not (_both_brake_clear(x, 2 * r, dt) and all(
-                braking_paths_clear(x[i], brake, r, rows[i], dt, LIMITS, -1.0)
-                for i in range(2))):
+        if not all(braking_paths_clear(x[i], brake, r, rows[i], dt, LIMITS, -1.0)
+                   for i in range(2)):
             continue  # already too late to brake
         tried += 1
         for _ in range(40):
@@ -337,9 +318,8 @@ def test_a_pair_that_keeps_its_roles_never_collides_whatever_the_leader_does() -
                       [rng.normal(0.0, 0.2), -rng.uniform(0.2, 1.2),
                        math.pi / 2 + rng.normal(0.0, 0.5), rng.uniform(0.0, LIMITS.v_max)]])
         others = [np.array([[*x[1 - i], r]]) for i in range(2)]
-        if not _both_brake_clear(x, 2 * r + HARD_MARGIN, dt) or not all(
-                inv.holds_after(x[i], braking_control(float(x[i, 3]), dt, LIMITS.a_max),
-                                others[i], roles[i]) for i in range(2)):
+        if not all(inv.holds_after(x[i], braking_control(float(x[i, 3]), dt, LIMITS.a_max),
+                                   others[i], roles[i]) for i in range(2)):
             continue  # already too late to brake
         tried += 1
         h1 = np.array([math.cos(x[1, 2]), math.sin(x[1, 2])])
@@ -363,36 +343,12 @@ def test_a_robot_at_rest_is_clear_to_stay_and_checks_everyone_to_start() -> None
     lim, dt, r = LIMITS, 0.2, 0.1
     resting = np.array([0.0, 0.0, 0.0, 0.0])
     stay, start = np.array([0.3, 0.0]), np.array([0.0, lim.a_max])
-    crossing_behind = np.array([_robot(-0.3, -0.3, math.pi / 2, 0.1)])  # would pass behind
-    assert braking_paths_clear(resting, stay, r, crossing_behind, dt, lim, 0.0)
-    assert braking_paths_clear(resting, start, r, crossing_behind, dt, lim, 0.0)
-    turned_behind = np.array([_robot(-0.3, -0.3, 0.35 * math.pi, 0.2)])  # stops short of ego
-    assert braking_paths_clear(resting, stay, r, turned_behind, dt, lim, 0.0)
+    closing_from_behind = np.array([_robot(-0.25, -0.02, 0.0, 0.3)])
+    assert braking_paths_clear(resting, stay, r, closing_from_behind, dt, lim, 0.0)
+    assert not braking_paths_clear(resting, start, r, closing_from_behind, dt, lim, 0.0)
+    assert not braking_paths_clear(resting, start, r, closing_from_behind, dt, lim, 0.0,
+                                   {0: True})  # no role relief for a start
     parked_close = np.array([_robot(0.203, 0.0, math.pi, 0.0)])  # may start towards this one
     assert not braking_paths_clear(resting, start, r, parked_close, dt, lim, 0.0)
     assert braking_paths_clear(resting, start, r, np.array([_robot(1.0, 0.0, math.pi, 0.0)]),
                                dt, lim, 0.0)
-
-
-def test_a_pair_that_touches_even_braking_asks_only_for_no_sooner_contact() -> None:
-    """Against a follower that can no longer stop (a start that was not brake-safe: both
-    braking touch), the robot ahead may drive on or away, moving or at rest; the follower
-    itself must still brake (coasting hits sooner); and against the other robots, whom braking
-    keeps clear of, the rule is the usual one."""
-    lim, dt, r = LIMITS, 0.2, 0.1
-    start = np.array([0.0, lim.a_max])
-    cannot_stop = _robot(-0.45, -0.02, 0.0, 0.3)
-    for v in (0.0, 0.05):
-        state = np.array([0.0, 0.0, 0.0, v])
-        assert braking_paths_clear(state, start, r, np.array([cannot_stop]), dt, lim, 0.0)
-        assert braking_paths_clear(state, start, r, np.array([cannot_stop]), dt, lim, 0.0,
-                                   {0: True})
-    resting = np.array([0.0, 0.0, 0.0, 0.0])
-    stops_short = np.array([_robot(-0.45, -0.02, 0.0, 0.1)])
-    assert braking_paths_clear(resting, start, r, stops_short, dt, lim, 0.0)
-    both = np.array([cannot_stop, _robot(0.203, 0.0, math.pi, 0.0)])
-    assert not braking_paths_clear(resting, start, r, both, dt, lim, 0.0)
-    follower = np.array([-0.45, -0.02, 0.0, 0.3])
-    ahead = np.array([_robot(0.0, 0.0, 0.0, 0.05)])
-    assert not braking_paths_clear(follower, np.array([0.0, 0.0]), r, ahead, dt, lim, 0.0)
-    assert braking_paths_clear(follower, np.array([0.0, -lim.a_max]), r, ahead, dt, lim, 0.0)

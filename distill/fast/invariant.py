@@ -175,43 +175,13 @@ def bounds(state: np.ndarray, others: np.ndarray, n_others: int, free: float,
 
 
 @jit
-def _first_contact(ex: float, ey: float, ec: float, es: float, ev: float, ec_next: float,
-                   es_next: float, ev_next: float, jx: float, jy: float, jc: float, js: float,
-                   jv: float, jc_next: float, js_next: float, jv_next: float, dt: float,
-                   step: float, reach: float) -> float:
-    """:func:`mpc_smg.control.safety.invariant._first_contact` (the two robots' tuples spelled
-    out)."""
-    k = 0
-    while True:
-        dx, dy = jx - ex, jy - ey
-        wx, wy = jv * jc - ev * ec, jv * js - ev * es
-        gap2, w2, dw = dx * dx + dy * dy - reach * reach, wx * wx + wy * wy, dx * wx + dy * wy
-        if gap2 < 0.0:
-            return k * dt
-        if w2 > 0.0 and dw < 0.0 and dw * dw > w2 * gap2:
-            t = (-dw - math.sqrt(dw * dw - w2 * gap2)) / w2
-            if t < dt:
-                return k * dt + t
-        if k > 0 and ev <= 0.0 and jv <= 0.0:
-            return math.inf
-        ex, ey = ex + ev * ec * dt, ey + ev * es * dt
-        jx, jy = jx + jv * jc * dt, jy + jv * js * dt
-        if k == 0:
-            ec, es, ev, jc, js, jv = ec_next, es_next, ev_next, jc_next, js_next, jv_next
-        else:
-            ev, jv = max(ev - step, 0.0), max(jv - step, 0.0)
-        k += 1
-
-
-@jit
 def braking_paths_clear(px: float, py: float, th: float, v: float, u0: float, u1: float,
                         others: np.ndarray, n_others: int, roles: np.ndarray,
                         prm: np.ndarray) -> bool:
     """:func:`mpc_smg.control.safety.invariant.braking_paths_clear`: a row with a role is
     checked wherever it is, and against a row this robot goes first before only its braking is
     sampled; a robot at rest that stays is clear, one that starts checks every row with all
-    nine samples; against a robot that it touches even when both brake, a control fails
-    only if it touches a sample sooner than braking does."""
+    nine samples."""
     dt, a_max, v_max = prm[L.DT], prm[L.A_MAX], prm[L.V_MAX]
     radius = prm[L.REACH]
     stopped = prm[L.STOPPED] + prm[L.SPEED_TOL]
@@ -223,40 +193,44 @@ def braking_paths_clear(px: float, py: float, th: float, v: float, u0: float, u1
     starting = at_rest and v_next > stopped
     if at_rest and not starting:
         return True  # an obstacle that stays where it is: clause 2 of every other robot
-    v0, v_brake = max(v, 0.0), max(v - step, 0.0)
     for j in range(n_others):
         x, y, th_j, v_j, r_j = others[j, 0], others[j, 1], others[j, 2], others[j, 3], others[j, 4]
         if not starting and (v_j <= stopped or (roles[j] < 0
                                                 and (x - px) * c + (y - py) * s <= 0.0)):
             continue
         reach = radius + r_j
-        v_j0, v_j_top = max(v_j, 0.0), min(v_j + step, v_max)
+        v_j_top = min(v_j + step, v_max)
         travel = (max(v, 0.0) * dt + braking_distance(v_next, dt, a_max)
                   + max(v_j, 0.0) * dt + braking_distance(v_j_top, dt, a_max))
         if math.hypot(x - px, y - py) >= reach + travel:
             continue
         jc0, js0 = math.cos(th_j), math.sin(th_j)
         leads = roles[j] == 1 and not starting  # the yielder's fallback only: braking
-        v_j_brake = max(v_j - step, 0.0)
-        lost = -1  # whether both braking already touch: -1 not computed yet
         for which in range(1 if leads else 3):
-            vj_next = v_j_brake if which == 0 else (v_j if which == 1 else v_j_top)
+            vj_next = max(v_j - step, 0.0) if which == 0 else (v_j if which == 1 else v_j_top)
             for k_turn in range(1 if leads else 3):
                 w = 0.0 if leads else k_turn - 1.0
                 jc_next, js_next = ((jc0, js0) if leads else
                                     (math.cos(th_j + w * turn), math.sin(th_j + w * turn)))
-                contact = _first_contact(px, py, c, s, v0, c_next, s_next, v_next, x, y, jc0,
-                                         js0, v_j0, jc_next, js_next, vj_next, dt, step, reach)
-                if contact == math.inf:
-                    continue
-                if lost < 0:
-                    lost = 1 if _first_contact(px, py, c, s, v0, c, s, v_brake, x, y, jc0, js0,
-                                               v_j0, jc0, js0, v_j_brake, dt, step,
-                                               reach) < math.inf else 0
-                if lost == 0 or contact < _first_contact(
-                        px, py, c, s, v0, c, s, v_brake, x, y, jc0, js0, v_j0, jc_next, js_next,
-                        vj_next, dt, step, reach):
-                    return False
+                ex, ey, ec, es, ev = px, py, c, s, max(v, 0.0)
+                jx, jy, jc, js, jv = x, y, jc0, js0, max(v_j, 0.0)
+                k = 0
+                while True:
+                    dx, dy = jx - ex, jy - ey
+                    wx, wy = jv * jc - ev * ec, jv * js - ev * es
+                    w2 = wx * wx + wy * wy
+                    t = min(max(-(dx * wx + dy * wy) / w2, 0.0), dt) if w2 > 0.0 else 0.0
+                    if (dx + wx * t) ** 2 + (dy + wy * t) ** 2 < reach * reach:
+                        return False
+                    if k > 0 and ev <= 0.0 and jv <= 0.0:
+                        break
+                    ex, ey = ex + ev * ec * dt, ey + ev * es * dt
+                    jx, jy = jx + jv * jc * dt, jy + jv * js * dt
+                    if k == 0:
+                        ec, es, ev, jc, js, jv = c_next, s_next, v_next, jc_next, js_next, vj_next
+                    else:
+                        ev, jv = max(ev - step, 0.0), max(jv - step, 0.0)
+                    k += 1
     return True
 
 

@@ -22,15 +22,6 @@ touches that robot doing the same after its own control this step (clause 4,
   ``theta_j +- omega_max dt`` (nine samples), in general;
 * braking along its heading only, when that robot yields to this one.
 
-A pair that touches even when both brake (:func:`mpc_smg.model.dynamics.braking_control`) is
-already outside the invariant (a follower that can no longer stop, after a start that was not
-brake-safe): there no control is safe, and clause 4 asks only that a control make no sampled
-contact sooner than braking would, which lets the robot ahead drive on or away instead of
-braking into the contact (refusing it cost two contacts in 120 episodes of ``smg sweep`` over
-the four paper families), while the follower still brakes (any other control hits sooner).
-Among brake-safe pairs the rule is unchanged: a relief for every sample that braking touches
-let robots collide in the randomized tests (the other robot's control falls between samples).
-
 A robot at rest that stays at rest meets clause 4 (it is an obstacle the others' clause 2 keeps
 away from); one that starts from rest meets it against every other robot, stopped or moving,
 ahead or not, with the nine samples and no role relief.
@@ -162,8 +153,9 @@ def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others:
     that stays at rest is clear (the others' clause 2 keeps away from it); one that starts
     checks every other robot, stopped ones included (they may start too), with all nine
     samples: the others took it for an obstacle that stays, so none of them covered its start.
-    Against a robot that it touches even when both brake, a control fails only if it touches
-    a sample sooner than braking does.
+
+    Within a step every robot moves along a straight line at a constant speed (forward Euler),
+    so a pair's closest approach in each step is exact.
     """
     px, py, th, v = (float(x) for x in state)
     c, s = math.cos(th), math.sin(th)
@@ -174,8 +166,6 @@ def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others:
     starting = at_rest and v_next > stopped_speed + SPEED_TOL
     if at_rest and not starting:
         return True  # an obstacle that stays where it is: clause 2 of every other robot
-    ego = (px, py, c, s, max(v, 0.0), c_next, s_next, v_next)
-    brake = (px, py, c, s, max(v, 0.0), c, s, max(v - step, 0.0))
     rows = np.asarray(others, dtype=float).reshape(-1, 5).tolist()
     for row, (x, y, th_j, v_j, r_j) in enumerate(rows):
         if not starting and (v_j <= stopped_speed + SPEED_TOL or (
@@ -194,50 +184,25 @@ def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others:
             turns = [(math.cos(th_j + w * turn), math.sin(th_j + w * turn))
                      for w in (-1.0, 0.0, 1.0)]
             samples = list(itertools.product({max(v_j - step, 0.0), v_j, v_j_top}, turns))
-        both_brake = (x, y, jc0, js0, max(v_j, 0.0), jc0, js0, max(v_j - step, 0.0))
-        lost: bool | None = None  # whether both braking already touch (computed when needed)
         for vj_next, (jc_next, js_next) in samples:
-            other = (x, y, jc0, js0, max(v_j, 0.0), jc_next, js_next, vj_next)
-            contact = _first_contact(ego, other, dt, step, reach)
-            if contact == math.inf:
-                continue
-            if lost is None:
-                lost = _first_contact(brake, both_brake, dt, step, reach) < math.inf
-            if not lost or contact < _first_contact(brake, other, dt, step, reach):
-                return False
+            ex, ey, ec, es, ev = px, py, c, s, max(v, 0.0)
+            jx, jy, jc, js, jv = x, y, jc0, js0, max(v_j, 0.0)
+            for k in itertools.count():  # ends: both speeds fall by a_max dt a step
+                dx, dy = jx - ex, jy - ey
+                wx, wy = jv * jc - ev * ec, jv * js - ev * es
+                w2 = wx * wx + wy * wy
+                t = min(max(-(dx * wx + dy * wy) / w2, 0.0), dt) if w2 > 0.0 else 0.0
+                if (dx + wx * t) ** 2 + (dy + wy * t) ** 2 < reach * reach:
+                    return False
+                if k > 0 and ev <= 0.0 and jv <= 0.0:
+                    break
+                ex, ey = ex + ev * ec * dt, ey + ev * es * dt
+                jx, jy = jx + jv * jc * dt, jy + jv * js * dt
+                if k == 0:
+                    ec, es, ev, jc, js, jv = c_next, s_next, v_next, jc_next, js_next, vj_next
+                else:
+                    ev, jv = max(ev - step, 0.0), max(jv - step, 0.0)
     return True
-
-
-def _first_contact(ego: tuple[float, ...], other: tuple[float, ...], dt: float, step: float,
-                   reach: float) -> float:
-    """s from now until two robots' centres first come closer than ``reach``, each applying
-    its control this step and braking fully from the next (both speeds fall by ``step`` a step
-    until both stop); ``inf`` if they never do. Each robot: ``(x, y, cos, sin, v)`` now and
-    ``(cos, sin, v)`` after this step's control.
-
-    Within a step every robot moves along a straight line at a constant speed (forward Euler),
-    so the time is exact: the first root of ``|d + w t| = reach`` in the step."""
-    ex, ey, ec, es, ev, ec_next, es_next, ev_next = ego
-    jx, jy, jc, js, jv, jc_next, js_next, jv_next = other
-    for k in itertools.count():
-        dx, dy = jx - ex, jy - ey
-        wx, wy = jv * jc - ev * ec, jv * js - ev * es
-        gap2, w2, dw = dx * dx + dy * dy - reach * reach, wx * wx + wy * wy, dx * wx + dy * wy
-        if gap2 < 0.0:
-            return k * dt
-        if w2 > 0.0 and dw < 0.0 and dw * dw > w2 * gap2:
-            t = (-dw - math.sqrt(dw * dw - w2 * gap2)) / w2
-            if t < dt:
-                return k * dt + t
-        if k > 0 and ev <= 0.0 and jv <= 0.0:
-            return math.inf
-        ex, ey = ex + ev * ec * dt, ey + ev * es * dt
-        jx, jy = jx + jv * jc * dt, jy + jv * js * dt
-        if k == 0:
-            ec, es, ev, jc, js, jv = ec_next, es_next, ev_next, jc_next, js_next, jv_next
-        else:
-            ev, jv = max(ev - step, 0.0), max(jv - step, 0.0)
-    raise AssertionError("unreachable")  # itertools.count() never ends
 
 
 @dataclass(frozen=True)
