@@ -2,7 +2,8 @@
 
 Per step, over every robot of every unfinished episode at once: one compiled call for the
 features, QP terms and boxes (:func:`distill.fast.kernels.batch_features`), one matrix product
-per layer (:meth:`distill.runtime.Policy.outputs` on the stacked ``z``), one compiled call for
+per layer (:meth:`distill.runtime.Policy.outputs` on the stacked ``z``, with the weights the
+per-robot kernel uses: :func:`distill.fast.network.rounded_policy`), one compiled call for
 the shields and the simulator's clip (:func:`distill.fast.kernels.batch_shield`), and one
 vectorised Euler step (:func:`mpc_smg.model.dynamics.euler_step`). An episode stops where
 :func:`mpc_smg.sim.simulate` stops it (every robot at its goal, or its duration), and its
@@ -28,6 +29,7 @@ import numpy as np
 from distill.export import ModelFile
 from distill.fast import layout
 from distill.fast.kernels import batch_features, batch_shield
+from distill.fast.network import rounded_policy
 from distill.fast.runtime import BRAKE_STATUS, RobotBuffers, one_blas_thread, stage_table
 from distill.runtime import Policy, default_model_path, get_model
 from mpc_smg.control.controllers.base import RobotSetup
@@ -118,7 +120,8 @@ def simulate_batch(scenarios: Sequence[Scenario], model: ModelFile | str | Path 
     horizon = np.array([s.n_steps for s in scenarios])
     x = np.array([s.initial_states() for s in scenarios])
     active = horizon > 0
-    layers = policy.buffers((E * n,))
+    net = rounded_policy(policy)  # the per-robot kernel's network, one product per layer
+    layers = net.buffers((E * n,))
     record: dict[str, list[np.ndarray]] = {k: [] for k in (
         "states", "controls", "stage", "solves", "penalty", "live", "time")}
     steps = np.zeros(E, dtype=np.int64)
@@ -127,7 +130,7 @@ def simulate_batch(scenarios: Sequence[Scenario], model: ModelFile | str | Path 
         batch_features(x, radii, active, buf.u, goal, path, seg, seg_len, cum, n_path, length,
                        look, cap, prm, buf.mem, buf.roles, buf.z, buf.ob, buf.lv, buf.box,
                        buf.counts, others)
-        u_ref, p = policy.outputs(buf.z.reshape(E * n, -1), layers)
+        u_ref, p = net.outputs(buf.z.reshape(E * n, -1), layers)
         batch_shield(x, radii, active, u_ref.reshape(E, n, 2), p.reshape(E, n, -1), buf.ob,
                      buf.lv, buf.box, buf.counts, buf.roles, stages, cap, prm, others, buf.u,
                      applied, stage, solves)

@@ -18,6 +18,9 @@ here                             mirrors
 :func:`solve_exact`              :func:`mpc_smg.control.safety.solve_exact`
 :func:`robot_shield`             :meth:`distill.runtime.Policy.shield` with the exact solver
                                  (:func:`mpc_smg.control.safety.first_safe`)
+:func:`robot_step`               :meth:`distill.runtime.LiveNetController.act`: the three
+                                 above in one call, with the forward pass of
+                                 :func:`distill.fast.network.forward`
 :func:`clip_control`             :func:`mpc_smg.model.dynamics.clip_control`
 ===============================  ===============================================================
 
@@ -39,12 +42,13 @@ import numba
 import numpy as np
 
 from distill import features as reference_features
-from distill.fast import cache, invariant
+from distill.fast import cache, invariant, network
 from distill.fast import layout as L
 from mpc_smg.model import dynamics
 
 __all__ = ["BOX_MODES", "LIVENESS_MODES", "batch_features", "batch_shield", "clip_control",
-           "decide_order", "robot_features", "robot_shield", "solve_exact", "stage_qp"]
+           "decide_order", "robot_features", "robot_shield", "robot_step", "solve_exact",
+           "stage_qp"]
 
 jit = numba.njit(cache=True, nogil=True)
 
@@ -420,6 +424,33 @@ def robot_shield(state: np.ndarray, others: np.ndarray, n_others: int, roles: np
 
 
 @jit
+def robot_step(state: np.ndarray, others: np.ndarray, u_prev: np.ndarray, goal: np.ndarray,
+               path: np.ndarray, seg: np.ndarray, seg_len: np.ndarray, cum: np.ndarray,
+               look: np.ndarray, cap: np.ndarray, prm: np.ndarray, mem: np.ndarray,
+               roles: np.ndarray, w: np.ndarray, b: np.ndarray, dims: np.ndarray,
+               stages: np.ndarray, out: np.ndarray) -> tuple[int, int, int]:
+    """One robot-step of :meth:`distill.runtime.LiveNetController.act` in one call:
+    :func:`robot_features`, the forward pass (:func:`distill.fast.network.forward`) and
+    :func:`robot_shield`. ``out``: the control (2), then the penalties; returns (the stage,
+    -1 for braking; the QPs solved; the liveness rows). One call instead of three: each array
+    argument costs numba's dispatcher about 0.13 µs, and the buffers are allocated here."""
+    n_others = others.shape[0]
+    n_ob, n_lv = int(prm[L.N_CAPSULES] + prm[L.N_ROBOTS]), int(prm[L.N_ROBOTS])
+    z, ob = np.empty(dims[0]), np.empty((n_ob, 5))
+    lv, box = np.empty((n_lv, 3)), np.empty(4)
+    n_caps, n_rob, n_live = robot_features(
+        state, others, n_others, u_prev, goal, path, seg, seg_len, cum, cum[-1], look, cap,
+        prm, mem, roles, z, ob, lv, box)
+    h0, h1, y = np.empty(dims[1]), np.empty(dims[2]), np.empty(dims[3])
+    nonzero = np.empty(max(dims[0], dims[1], dims[2]), dtype=np.int64)
+    u_ref, p = np.empty(2), out[2:]
+    network.forward(z, w, b, dims, h0, h1, y, nonzero, u_ref, p)
+    stage, solves = robot_shield(state, others, n_others, roles, u_ref, p, ob, n_caps + n_rob,
+                                 lv, n_live, box, stages, cap, prm, out)
+    return stage, solves, n_live
+
+
+@jit
 def clip_control(u0: float, u1: float, v: float, prm: np.ndarray, out: np.ndarray) -> None:
     """:func:`mpc_smg.model.dynamics.clip_control` into ``out`` (the simulator's clip)."""
     dt, a_max = prm[L.DT], prm[L.A_MAX]
@@ -492,8 +523,8 @@ def batch_shield(states: np.ndarray, radii: np.ndarray, active: np.ndarray,
 
 
 cache.refresh([*(v for v in globals().values() if isinstance(v, numba.core.dispatcher.Dispatcher)),
-               *(v for v in vars(invariant).values()
+               *(v for module in (invariant, network) for v in vars(module).values()
                  if isinstance(v, numba.core.dispatcher.Dispatcher))],
-              [invariant, L, reference_features, dynamics, cache])
+              [invariant, network, L, reference_features, dynamics, cache])
 """A kernel's cache written with other sources than these is flushed (:mod:`distill.fast.cache`;
 this module's own changes numba sees by itself)."""

@@ -1,12 +1,11 @@
-"""The fast runtime of LiveNet and BarrierNet: the reference controller's model and forward pass,
-with the features and the shield in compiled kernels (:mod:`distill.fast.kernels`).
+"""The fast runtime of LiveNet and BarrierNet: the reference controller's model, with the
+features, the forward pass and the shield compiled (:mod:`distill.fast.kernels`).
 
-Per step and robot: one compiled call for ``z``, the QP terms and the box
-(:func:`~distill.fast.kernels.robot_features`); the reference forward pass
-(:meth:`distill.runtime.Policy.outputs`, numpy, one BLAS thread); one compiled call for the
-shield's stages, their exact QPs and the invariant's check face
-(:func:`~distill.fast.kernels.robot_shield`). The QPs are solved exactly (the reference path's
-``exact`` solver); PIQP and Clarabel agree with it to 1e-6 (docs/safety.md).
+Per step and robot, one compiled call (:func:`~distill.fast.kernels.robot_step`): ``z``, the QP
+terms and the box; the forward pass (:func:`distill.fast.network.forward`: the reference's
+:meth:`distill.runtime.Policy.outputs` with float32 weights and float64 sums); the shield's
+stages, their exact QPs and the invariant's check face. The QPs are solved exactly (the
+reference path's ``exact`` solver); PIQP and Clarabel agree with it to 1e-6 (docs/safety.md).
 """
 
 from __future__ import annotations
@@ -15,14 +14,16 @@ from typing import Any
 
 import numpy as np
 
+from distill.export import ModelFile
 from distill.fast import layout
-from distill.fast.kernels import BOX_MODES, LIVENESS_MODES, robot_features, robot_shield
+from distill.fast.kernels import BOX_MODES, LIVENESS_MODES, robot_step
+from distill.fast.network import NetArrays
 from distill.features import FeatureSpec
 from distill.runtime import BarrierNetController, LiveNetController, Policy
 from mpc_smg.control.controllers.base import Fallback, Observation, RobotSetup, StepInfo
 
-__all__ = ["FastBarrierNetController", "FastLiveNetController", "RobotBuffers", "one_blas_thread",
-           "stage_table"]
+__all__ = ["FastBarrierNetController", "FastLiveNetController", "RobotBuffers", "net_arrays",
+           "one_blas_thread", "stage_table"]
 
 BRAKE_STATUS = "no stage kept the braking invariant"
 """The status of a step that brakes (:func:`mpc_smg.control.safety.first_safe`'s)."""
@@ -47,10 +48,24 @@ def stage_table(policy: Policy) -> np.ndarray:
                     dtype=np.int64).reshape(-1, 2)
 
 
-class RobotBuffers:
-    """The preallocated arrays of one robot's kernels (``lead``: a batch's leading shape)."""
+_NETS: dict[int, tuple[ModelFile, NetArrays]] = {}
 
-    def __init__(self, spec: FeatureSpec, n_others: int, lead: tuple[int, ...] = ()) -> None:
+
+def net_arrays(policy: Policy) -> NetArrays:
+    """The compiled forward pass's arrays of ``policy``'s model, made once per model and process:
+    every robot's controller reads the same weights (one copy in the cache, not one per robot)."""
+    key = id(policy.model)
+    if key not in _NETS:
+        _NETS[key] = (policy.model, NetArrays(policy))  # the model kept: its id stays its own
+    return _NETS[key][1]
+
+
+class RobotBuffers:
+    """The preallocated arrays of one robot's kernels (``lead``: a batch's leading shape;
+    ``out``: the control, then the network's ``n_penalties`` penalties)."""
+
+    def __init__(self, spec: FeatureSpec, n_others: int, lead: tuple[int, ...] = (),
+                 n_penalties: int = 4) -> None:
         self.z = np.zeros((*lead, spec.size))
         self.ob = np.zeros((*lead, spec.n_obstacle_rows, 5))
         self.lv = np.zeros((*lead, spec.n_robots, 3))
@@ -59,6 +74,7 @@ class RobotBuffers:
         self.mem = np.zeros((*lead, 1))
         self.roles = np.full((*lead, max(n_others, 0)), -1, dtype=np.int8)
         self.u = np.zeros((*lead, 2))
+        self.out = np.zeros((*lead, 2 + n_penalties))
 
 
 class FastLiveNetController(LiveNetController):
@@ -69,6 +85,10 @@ class FastLiveNetController(LiveNetController):
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
+        self.net = net_arrays(self.policy)
+        self._outcomes = [*((st.code, st.name) for st in self.policy.stages),
+                          (Fallback.BRAKE, BRAKE_STATUS)]
+        """Per stage the kernel returns, its code and status; the last (index -1): braking."""
         self._ready = False
 
     def reset(self, setup: RobotSetup) -> None:
@@ -81,7 +101,8 @@ class FastLiveNetController(LiveNetController):
         self.goal = np.asarray(setup.goal, float).copy()
         self.look = np.array(model.features.path_lookahead, float)
         self.stage_rows = stage_table(self.policy)
-        self.buf = RobotBuffers(model.features, setup.n_robots - 1)
+        self.buf = RobotBuffers(model.features, setup.n_robots - 1,
+                                n_penalties=self.net.n_penalties)
         self.u_prev = np.zeros(2)
         self.extractor = None
         self._ready = True
@@ -89,28 +110,19 @@ class FastLiveNetController(LiveNetController):
     def act(self, obs: Observation) -> tuple[np.ndarray, StepInfo]:
         if not self._ready:
             raise RuntimeError(f"{self.name}: act() before reset()")
-        b, path = self.buf, self.path
-        state = np.ascontiguousarray(obs.state, dtype=float)
+        b, path, net = self.buf, self.path, self.net
         others = np.ascontiguousarray(obs.others, dtype=float).reshape(-1, 5)
-        n_others = others.shape[0]
-        if n_others > b.roles.shape[0]:
-            raise ValueError(f"{self.name}: {n_others} other robots, set up for "
+        if others.shape[0] > b.roles.shape[0]:
+            raise ValueError(f"{self.name}: {others.shape[0]} other robots, set up for "
                              f"{b.roles.shape[0]}")
-        n_caps, n_rob, n_live = robot_features(
-            state, others, n_others, self.u_prev, self.goal, path.points, path.seg,
-            path.seg_len, path.cum, path.length, self.look, self.cap, self.prm, b.mem, b.roles,
-            b.z, b.ob, b.lv, b.box)
-        u_ref, p = self.policy.outputs(b.z)
-        stage, solves = robot_shield(
-            state, others, n_others, b.roles, u_ref, p, b.ob, n_caps + n_rob, b.lv, n_live,
-            b.box, self.stage_rows, self.cap, self.prm, b.u)
-        u = b.u.copy()
-        self.u_prev = u
-        if stage < 0:
-            code, status = Fallback.BRAKE, BRAKE_STATUS
-        else:
-            code, status = self.policy.stages[stage].code, self.policy.stages[stage].name
-        extras = {"p1": float(p[0]), "p2": float(p[1]), "liveness_rows": float(n_live),
+        stage, solves, n_live = robot_step(
+            np.ascontiguousarray(obs.state, dtype=float), others, self.u_prev, self.goal,
+            path.points, path.seg, path.seg_len, path.cum, self.look, self.cap, self.prm, b.mem,
+            b.roles, net.w, net.b, net.dims, self.stage_rows, b.out)
+        u0, u1, p1, p2 = b.out[:4].tolist()
+        u = self.u_prev = np.array([u0, u1])
+        code, status = self._outcomes[stage]
+        extras = {"p1": p1, "p2": p2, "liveness_rows": float(n_live),
                   "qp_solves": float(solves), "qp_solver_failures": 0.0}
         return u, StepInfo(code, status, 0, extras)
 
