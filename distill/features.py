@@ -245,6 +245,7 @@ class FeatureExtractor:
         self._subsets: dict[tuple[int, ...], Capsules] = {}
         self.path = Polyline(setup.preferred_path)
         self.goal = np.asarray(setup.goal, float)
+        self._goal_xy = self.goal.tolist()
         self.memory = _Memory()
         self._o_path = len(OWN) + len(GOAL)
         self._o_caps = self._o_path + 2 * len(spec.path_lookahead)
@@ -255,15 +256,15 @@ class FeatureExtractor:
     def reset(self) -> None:
         self.memory = _Memory()
 
-    def _progress(self, p: np.ndarray) -> float:
+    def _progress(self, px: float, py: float) -> float:
         """The projection on the preferred path with the expert's monotone progress (its
         :class:`mpc_smg.control.controllers.mpc_cbf.PathReference`)."""
         mem = self.memory
-        s_now, _ = self.path.project(p, max(0.0, mem.progress - 0.05))
+        s_now, _ = self.path.project((px, py), max(0.0, mem.progress - 0.05))
         mem.progress = max(mem.progress, s_now)
         return s_now
 
-    def _capsules(self, z: list[float], px: float, py: float, rot: np.ndarray) -> Capsules:
+    def _capsules(self, z: list[float], px: float, py: float, c: float, s: float) -> Capsules:
         """The ``K`` nearest capsules by surface distance (ties in map order) into ``z``;
         returns them, in slot order, for the QP rows (one :class:`Capsules` per order seen)."""
         segs = self.caps.segments
@@ -271,11 +272,10 @@ class FeatureExtractor:
         rel = [(cx - px, cy - py) for _, cx, cy in contacts]
         dist = [math.hypot(rx, ry) - seg.radius for (rx, ry), seg in zip(rel, segs, strict=True)]
         order = sorted(range(len(dist)), key=dist.__getitem__)[: self._K]
-        if order:
-            own = (np.array([rel[i] for i in order]) @ rot.T).tolist()
-            for k, ((x, y), i) in enumerate(zip(own, order, strict=True)):
-                o = self._o_caps + len(CAPSULE) * k
-                z[o:o + 4] = x, y, dist[i] - self.setup.radius, 1.0
+        for k, i in enumerate(order):
+            rx, ry = rel[i]
+            o = self._o_caps + len(CAPSULE) * k
+            z[o:o + 4] = rx * c + ry * s, ry * c - rx * s, dist[i] - self.setup.radius, 1.0
         key = tuple(order)
         caps = self._subsets.get(key)
         if caps is None:
@@ -286,25 +286,28 @@ class FeatureExtractor:
         spec, setup = self.spec, self.setup
         z = [0.0] * spec.size
         state = np.asarray(obs.state, float)
-        p = state[:2]
         px, py, theta, v = state.tolist()
-        c, s = math.cos(theta), math.sin(theta)
-        rot = np.array([[c, s], [-s, c]])  # world -> own frame
+        c, s = math.cos(theta), math.sin(theta)  # world -> own frame: (x c + y s, y c - x s)
+        gx, gy = self._goal_xy[0] - px, self._goal_xy[1] - py
         z[0], z[1], z[2] = v, float(u_prev[0]), float(u_prev[1])
-        z[3:5] = (rot @ (self.goal - p)).tolist()
-        s_now = self._progress(p)
+        z[3], z[4] = gx * c + gy * s, gy * c - gx * s
+        s_now = self._progress(px, py)
         z[5] = max(self.path.length - s_now, 0.0)
-        ahead = self.path.points(s_now + np.array(spec.path_lookahead)) - p
-        z[self._o_path:self._o_caps] = (ahead @ rot.T).ravel().tolist()
-        caps = self._capsules(z, px, py, rot)
+        o = self._o_path
+        for ahead in spec.path_lookahead:
+            qx, qy = self.path.point(s_now + ahead)
+            dx, dy = qx - px, qy - py
+            z[o], z[o + 1] = dx * c + dy * s, dy * c - dx * s
+            o += 2
+        caps = self._capsules(z, px, py, c, s)
         others = np.asarray(obs.others, float).reshape(-1, 5)
-        chosen, live, slots = self._robots(z, state, rot, others)
+        chosen, live, slots = self._robots(z, state, c, s, others)
         terms = obstacle_barrier_terms(state, setup.radius, caps, chosen)
         bounds = self.invariant.bounds(
-            state, others, free_distance_to_goal(state, self.goal, self._goal_reach))
+            state, others, free_distance_to_goal(state, self._goal_xy, self._goal_reach))
         return np.array(z), StepTerms(terms, self._K, live, slots, bounds)
 
-    def _robots(self, z: list[float], state: np.ndarray, rot: np.ndarray, others: np.ndarray
+    def _robots(self, z: list[float], state: np.ndarray, c: float, s: float, others: np.ndarray
                 ) -> tuple[np.ndarray, list[LivenessTerms], list[int]]:
         """The ``M`` nearest other robots (by centre distance, ties in observation order, as the
         expert's slots) into ``z``, their liveness terms and slots; returns their rows too."""
@@ -313,37 +316,35 @@ class FeatureExtractor:
         rows = others.tolist()
         d_rob = [math.sqrt((x - px) * (x - px) + (y - py) * (y - py)) for x, y, *_ in rows]
         order = sorted(range(len(rows)), key=d_rob.__getitem__)[: spec.n_robots]
-        chosen = others[order]
         live: list[LivenessTerms] = []
         slots: list[int] = []
         mem = self.memory
         seen: set[int] = set()
-        if order:
-            own = ((chosen[:, :2] - state[:2]) @ rot.T).tolist()
-            ego = (px, py, theta, v, radius)
-            for slot, index in enumerate(order):
-                row = rows[index]
-                o = self._o_rob + len(ROBOT) * slot
-                dth = row[2] - theta
-                z[o:o + 7] = (own[slot][0], own[slot][1], math.cos(dth), math.sin(dth), row[3],
-                              row[4], d_rob[index] - row[4] - radius)
-                z[o + 11] = 1.0
-                conflict = decide_order(ego, tuple(row), spec.v_floor)
-                if conflict is None:
-                    continue
-                seen.add(index)
-                first = mem.roles.setdefault(index, conflict.ego_first)
-                if first != conflict.ego_first:
-                    conflict = dataclasses.replace(conflict, ego_first=first)
-                lt = liveness_terms(conflict, v, spec.v_floor)
-                live.append(lt)
-                slots.append(slot)
-                z[o + 7:o + 11] = (1.0, lt.delta, min(conflict.t_ego, spec.time_cap),
-                                   min(conflict.t_other, spec.time_cap))
+        ego = (px, py, theta, v, radius)
+        for slot, index in enumerate(order):
+            row = rows[index]
+            dx, dy = row[0] - px, row[1] - py
+            o = self._o_rob + len(ROBOT) * slot
+            dth = row[2] - theta
+            z[o:o + 7] = (dx * c + dy * s, dy * c - dx * s, math.cos(dth), math.sin(dth), row[3],
+                          row[4], d_rob[index] - row[4] - radius)
+            z[o + 11] = 1.0
+            conflict = decide_order(ego, tuple(row), spec.v_floor)
+            if conflict is None:
+                continue
+            seen.add(index)
+            first = mem.roles.setdefault(index, conflict.ego_first)
+            if first != conflict.ego_first:
+                conflict = dataclasses.replace(conflict, ego_first=first)
+            lt = liveness_terms(conflict, v, spec.v_floor)
+            live.append(lt)
+            slots.append(slot)
+            z[o + 7:o + 11] = (1.0, lt.delta, min(conflict.t_ego, spec.time_cap),
+                               min(conflict.t_other, spec.time_cap))
         if len(mem.roles) != len(seen):
             for index in [i for i in mem.roles if i not in seen]:
                 del mem.roles[index]
-        return chosen, live, slots
+        return others[order], live, slots
 
 
 def unpad_terms(row: dict[str, np.ndarray], spec: FeatureSpec) -> StepTerms:

@@ -9,14 +9,16 @@ line-of-sight pruning so that it becomes a polyline with few vertices.
 
 from __future__ import annotations
 
+import bisect
 import itertools
+import math
 
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from mpc_smg.errors import ScenarioError
-from mpc_smg.model.geometry import NUMPY_OPS, Capsules, point_distances, segment_parameter
+from mpc_smg.model.geometry import FLOAT_OPS, Capsules, point_distances, segment_parameter
 
 __all__ = ["Polyline", "preferred_path"]
 
@@ -120,7 +122,13 @@ def _prune(path: np.ndarray, caps: Capsules, clear: float) -> np.ndarray:
 
 class Polyline:
     """A preferred path with its arc-length table, made once per episode: the one projection
-    and resampling of the experts' reference and of LiveNet's features."""
+    and resampling of the experts' reference and of LiveNet's features.
+
+    :meth:`points` resamples many arc lengths at once (numpy); :meth:`point` and
+    :meth:`project` handle one arc length or one position per call in plain floats, with the
+    same operations as numpy's (``tests/test_paths.py`` checks them to the bit): a path has a
+    handful of vertices, on which numpy's per-call overhead costs more than the arithmetic.
+    """
 
     def __init__(self, path: np.ndarray) -> None:
         self.path = np.asarray(path, dtype=float)
@@ -129,6 +137,10 @@ class Polyline:
         self._seg_len = np.linalg.norm(self._seg, axis=1)
         self.cum = np.concatenate([[0.0], np.cumsum(self._seg_len)])
         self.length = float(self.cum[-1])
+        self._vertices: list[tuple[float, float]] = [(x, y) for x, y in self.path.tolist()]
+        self._cum: list[float] = self.cum.tolist()
+        self._segments = list(zip(self._start.tolist(), self._seg.tolist(),
+                                  self._seg_len.tolist(), self._cum[:-1], strict=True))
 
     def points(self, s: np.ndarray) -> np.ndarray:
         """Points at arc lengths ``s`` (clipped to the path): (len(s), 2)."""
@@ -136,14 +148,30 @@ class Polyline:
         return np.stack([np.interp(s, self.cum, self.path[:, 0]),
                          np.interp(s, self.cum, self.path[:, 1])], axis=1)
 
-    def project(self, p: np.ndarray, s_min: float = 0.0) -> tuple[float, float]:
+    def point(self, s: float) -> tuple[float, float]:
+        """:meth:`points` at one arc length: numpy's ``interp`` on the clipped ``s``, step for
+        step (the last vertex at or before ``s``, that vertex itself where ``s`` falls on it)."""
+        s = min(max(s, 0.0), self.length)
+        cum, vertices = self._cum, self._vertices
+        j = bisect.bisect_right(cum, s) - 1
+        if j >= len(cum) - 1 or cum[j] == s:
+            return vertices[j]
+        (x0, y0), (x1, y1), c0, c1 = vertices[j], vertices[j + 1], cum[j], cum[j + 1]
+        return ((x1 - x0) / (c1 - c0) * (s - c0) + x0, (y1 - y0) / (c1 - c0) * (s - c0) + y0)
+
+    def project(self, p: np.ndarray | tuple[float, float], s_min: float = 0.0
+                ) -> tuple[float, float]:
         """Arc length of the closest point of the path to ``p`` at or beyond ``s_min``, and the
         distance to it. ``s_min`` keeps progress monotone where a path passes near itself."""
-        p = np.asarray(p, dtype=float)
-        a, g = self._start, self._seg
-        t = segment_parameter(p[0], p[1], a[:, 0], a[:, 1], g[:, 0], g[:, 1],
-                              self._seg_len**2, NUMPY_OPS)
-        s = np.maximum(self.cum[:-1] + t * self._seg_len, s_min)
-        dist = np.linalg.norm(self.points(s) - p, axis=1)
-        k = int(np.argmin(dist))
-        return float(s[k]), float(dist[k])
+        px, py = float(p[0]), float(p[1])
+        best: tuple[float, float] | None = None
+        for (sx, sy), (gx, gy), seg_len, cum in self._segments:
+            t = segment_parameter(px, py, sx, sy, gx, gy, seg_len * seg_len, FLOAT_OPS)
+            s = max(cum + t * seg_len, s_min)
+            qx, qy = self.point(s)
+            dist = math.sqrt((qx - px) * (qx - px) + (qy - py) * (qy - py))
+            if best is None or dist < best[1]:  # the first of equal distances, as argmin
+                best = (s, dist)
+        if best is None:
+            raise ValueError("Polyline.project: a path of one vertex has no segment")
+        return best
