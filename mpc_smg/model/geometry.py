@@ -95,6 +95,11 @@ class Capsules:
         return Capsules(self.start[index], self.end[index], self.radius[index])
 
     @cached_property
+    def end_points(self) -> list[tuple[float, float]]:
+        """The end points in plain floats (:attr:`segments` holds the starts)."""
+        return [(x, y) for x, y in self.end.tolist()]
+
+    @cached_property
     def segments(self) -> list[Segment]:
         """Per capsule, computed once (a map is fixed for an episode)."""
         out = []
@@ -137,19 +142,15 @@ def point_distances(p: np.ndarray, caps: Capsules) -> np.ndarray:
     return np.linalg.norm(p[..., None, :] - c, axis=-1) - caps.radius
 
 
-def _ray_discs(origin: np.ndarray, heading: np.ndarray, centers: np.ndarray,
-               radius: list[float]) -> float:
-    """First ``t >= 0`` at which the point ``origin + t heading`` enters one of the discs (inf:
-    never). ``along`` stays one matrix-vector product: BLAS rounds it differently from plain
-    arithmetic, and the control bounds built from this distance are recorded data."""
-    w = centers - origin
-    best = math.inf
-    for (wx, wy), along, r in zip(w.tolist(), (w @ heading).tolist(), radius, strict=True):
-        gap = r * r - (wx * wx + wy * wy - along * along)
-        t = along - math.sqrt(max(gap, 0.0))
-        if gap >= 0.0 and t >= 0.0:
-            best = min(best, t)
-    return best
+def _ray_disc(ox: float, oy: float, hx: float, hy: float, cx: float, cy: float, r: float
+              ) -> float:
+    """First ``t >= 0`` at which the point ``o + t h`` enters the disc of radius ``r`` at ``c``
+    (inf: never)."""
+    wx, wy = cx - ox, cy - oy
+    along = wx * hx + wy * hy
+    gap = r * r - (wx * wx + wy * wy - along * along)
+    t = along - math.sqrt(max(gap, 0.0))
+    return t if gap >= 0.0 and t >= 0.0 else math.inf
 
 
 def ray_free_distance(origin: np.ndarray, heading: np.ndarray, radius: float,
@@ -161,28 +162,29 @@ def ray_free_distance(origin: np.ndarray, heading: np.ndarray, radius: float,
 
     Exact: the disc touches capsule ``k`` when its centre enters the capsule grown by
     ``radius``, whose boundary is two discs (the end points) and two segments (the core
-    segment shifted by ``+-(r_k + radius)`` along its normal).
+    segment shifted by ``+-(r_k + radius)`` along its normal). In plain floats: one point and a
+    handful of capsules per call.
     """
-    segs, starts, ends = caps.segments, caps.start, caps.end
+    segs, ends = caps.segments, caps.end_points
     if discs is not None and len(discs):
-        d = np.asarray(discs, dtype=float).reshape(-1, 3)
-        segs = segs + [Segment(x, y, 0.0, 0.0, 0.0, 0.0, r) for x, y, r in d.tolist()]
-        starts, ends = np.concatenate([starts, d[:, :2]]), np.concatenate([ends, d[:, :2]])
+        rows = np.asarray(discs, dtype=float).reshape(-1, 3).tolist()
+        segs = segs + [Segment(x, y, 0.0, 0.0, 0.0, 0.0, r) for x, y, r in rows]
+        ends = ends + [(x, y) for x, y, _ in rows]
     if not segs:
         return float("inf")
-    origin = np.asarray(origin, dtype=float)
-    heading = np.asarray(heading, dtype=float)
-    (ox, oy), (hx, hy) = origin.tolist(), heading.tolist()
+    ox, oy = float(origin[0]), float(origin[1])
+    hx, hy = float(heading[0]), float(heading[1])
     for (_, cx, cy), seg in zip(segment_contacts(ox, oy, segs), segs, strict=True):
         if math.sqrt((ox - cx) * (ox - cx) + (oy - cy) * (oy - cy)) - seg.radius <= radius:
             return 0.0
-    grown = [seg.radius + radius for seg in segs]
-    best = min(_ray_discs(origin, heading, starts, grown),
-               _ray_discs(origin, heading, ends, grown))
-    for (sx, sy, gx, gy, _, length, _), g in zip(segs, grown, strict=True):
+    best = math.inf
+    for (sx, sy, gx, gy, _, length, r), (ex, ey) in zip(segs, ends, strict=True):
+        grown = r + radius
+        best = min(best, _ray_disc(ox, oy, hx, hy, sx, sy, grown),
+                   _ray_disc(ox, oy, hx, hy, ex, ey, grown))
         if length > 0.0:
             best = min(best, _ray_sides(ox, oy, hx, hy, sx, sy, gx / length, gy / length,
-                                        length, g))
+                                        length, grown))
     return best
 
 
