@@ -153,8 +153,10 @@ def _ray_disc(ox: float, oy: float, hx: float, hy: float, cx: float, cy: float, 
     return t if gap >= 0.0 and t >= 0.0 else math.inf
 
 
-def ray_free_distance(origin: np.ndarray, heading: np.ndarray, radius: float,
-                      caps: Capsules, discs: np.ndarray | None = None) -> float:
+def ray_free_distance(origin: Sequence[float], heading: Sequence[float], radius: float,
+                      caps: Capsules,
+                      discs: np.ndarray | Sequence[tuple[float, float, float]] | None = None
+                      ) -> float:
     """How far a disc of ``radius`` at ``origin`` can move along the unit ``heading`` before it
     touches a capsule: 0 if it touches one already, ``inf`` if it never does. ``discs``: more
     obstacles, rows ``(x, y, r)``, counted as capsules appended to ``caps`` (the map's table
@@ -167,7 +169,8 @@ def ray_free_distance(origin: np.ndarray, heading: np.ndarray, radius: float,
     """
     segs, ends = caps.segments, caps.end_points
     if discs is not None and len(discs):
-        rows = np.asarray(discs, dtype=float).reshape(-1, 3).tolist()
+        rows = (discs if isinstance(discs, list)
+                else np.asarray(discs, dtype=float).reshape(-1, 3).tolist())
         segs = segs + [Segment(x, y, 0.0, 0.0, 0.0, 0.0, r) for x, y, r in rows]
         ends = ends + [(x, y) for x, y, _ in rows]
     if not segs:

@@ -83,7 +83,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
 
@@ -122,9 +122,9 @@ def control_bounds(v: float, dt: float, limits: Limits, free_distance: float = m
     return np.array([-limits.omega_max, a_lo]), np.array([limits.omega_max, a_hi])
 
 
-def free_distance_ahead(state: np.ndarray, radius: float, caps: Capsules, others: np.ndarray,
-                        stopped_speed: float, follow_cos: float, dt: float, a_max: float
-                        ) -> float:
+def free_distance_ahead(state: np.ndarray | Sequence[float], radius: float, caps: Capsules,
+                        others: np.ndarray, stopped_speed: float, follow_cos: float, dt: float,
+                        a_max: float) -> float:
     """How far the robot can drive along its heading before it touches a static capsule, a
     stopped robot or the nearest stopping point of a leader (clauses 1-3 of the module
     docstring). ``others``: rows ``(x, y, theta, v, r)``.
@@ -143,8 +143,7 @@ def free_distance_ahead(state: np.ndarray, radius: float, caps: Capsules, others
               and c * math.cos(th) + s * math.sin(th) >= follow_cos):
             ahead = braking_distance_min(v, dt, a_max)
             discs.append((x + ahead * math.cos(th), y + ahead * math.sin(th), r))
-    return ray_free_distance(state[:2], np.array([c, s]), radius, caps,
-                             np.array(discs) if discs else None)
+    return ray_free_distance((px, py), (c, s), radius, caps, discs)
 
 
 def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others: np.ndarray,
@@ -219,12 +218,14 @@ def _first_contact(ego: tuple[float, ...], other: tuple[float, ...], dt: float, 
     so the time is exact: the first root of ``|d + w t| = reach`` in the step."""
     ex, ey, ec, es, ev, ec_next, es_next, ev_next = ego
     jx, jy, jc, js, jv, jc_next, js_next, jv_next = other
+    reach2 = reach * reach
     for k in itertools.count():
         dx, dy = jx - ex, jy - ey
-        wx, wy = jv * jc - ev * ec, jv * js - ev * es
-        gap2, w2, dw = dx * dx + dy * dy - reach * reach, wx * wx + wy * wy, dx * wx + dy * wy
+        gap2 = dx * dx + dy * dy - reach2
         if gap2 < 0.0:
             return k * dt
+        wx, wy = jv * jc - ev * ec, jv * js - ev * es
+        w2, dw = wx * wx + wy * wy, dx * wx + dy * wy
         if w2 > 0.0 and dw < 0.0 and dw * dw > w2 * gap2:
             t = (-dw - math.sqrt(dw * dw - w2 * gap2)) / w2
             if t < dt:
@@ -235,8 +236,9 @@ def _first_contact(ego: tuple[float, ...], other: tuple[float, ...], dt: float, 
         jx, jy = jx + jv * jc * dt, jy + jv * js * dt
         if k == 0:
             ec, es, ev, jc, js, jv = ec_next, es_next, ev_next, jc_next, js_next, jv_next
-        else:
-            ev, jv = max(ev - step, 0.0), max(jv - step, 0.0)
+        else:  # max(v - step, 0.0), spelt out: this loop is the invariant's innermost
+            ev = 0.0 if ev < step else ev - step
+            jv = 0.0 if jv < step else jv - step
     raise AssertionError("unreachable")  # itertools.count() never ends
 
 
@@ -264,7 +266,7 @@ class BrakingInvariant:
     def reach(self) -> float:
         return self.radius + HARD_MARGIN
 
-    def free_distance(self, state: np.ndarray, others: np.ndarray) -> float:
+    def free_distance(self, state: np.ndarray | Sequence[float], others: np.ndarray) -> float:
         """:func:`free_distance_ahead` for this robot."""
         return free_distance_ahead(state, self.reach, self.caps, others, self.stopped_speed,
                                    self.follow_cos, self.dt, self.limits.a_max)
@@ -284,8 +286,8 @@ class BrakingInvariant:
         dt, a_max = self.dt, self.limits.a_max
         px, py, theta, v = (float(x) for x in state)
         v_next = min(max(v + float(u[1]) * dt, 0.0), self.limits.v_max)
-        after = np.array([px + v * math.cos(theta) * dt, py + v * math.sin(theta) * dt,
-                          theta + float(u[0]) * dt, v_next])
+        after = (px + v * math.cos(theta) * dt, py + v * math.sin(theta) * dt,
+                 theta + float(u[0]) * dt, v_next)
         return (braking_distance(v_next, dt, a_max) <= self.free_distance(after, others)
                 + LENGTH_TOL
                 and braking_paths_clear(state, u, self.reach, others, dt, self.limits,
