@@ -221,6 +221,12 @@ def pad_terms(terms: StepTerms, spec: FeatureSpec) -> PaddedTerms:
                        np.array(terms.bounds[0], float), np.array(terms.bounds[1], float))
 
 
+def _own(dx: float, dy: float, c: float, s: float) -> tuple[float, float]:
+    """A world-frame offset in the robot's own frame (``c, s``: cosine and sine of its
+    heading)."""
+    return dx * c + dy * s, dy * c - dx * s
+
+
 @dataclass
 class _Memory:
     progress: float = 0.0
@@ -275,7 +281,7 @@ class FeatureExtractor:
         for k, i in enumerate(order):
             rx, ry = rel[i]
             o = self._o_caps + len(CAPSULE) * k
-            z[o:o + 4] = rx * c + ry * s, ry * c - rx * s, dist[i] - self.setup.radius, 1.0
+            z[o:o + 4] = *_own(rx, ry, c, s), dist[i] - self.setup.radius, 1.0
         key = tuple(order)
         caps = self._subsets.get(key)
         if caps is None:
@@ -287,17 +293,17 @@ class FeatureExtractor:
         z = [0.0] * spec.size
         state = np.asarray(obs.state, float)
         px, py, theta, v = state.tolist()
-        c, s = math.cos(theta), math.sin(theta)  # world -> own frame: (x c + y s, y c - x s)
+        c, s = math.cos(theta), math.sin(theta)
         gx, gy = self._goal_xy[0] - px, self._goal_xy[1] - py
         z[0], z[1], z[2] = v, float(u_prev[0]), float(u_prev[1])
-        z[3], z[4] = gx * c + gy * s, gy * c - gx * s
+        z[3], z[4] = _own(gx, gy, c, s)
         s_now = self._progress(px, py)
         z[5] = max(self.path.length - s_now, 0.0)
         o = self._o_path
         for ahead in spec.path_lookahead:
             qx, qy = self.path.point(s_now + ahead)
             dx, dy = qx - px, qy - py
-            z[o], z[o + 1] = dx * c + dy * s, dy * c - dx * s
+            z[o], z[o + 1] = _own(dx, dy, c, s)
             o += 2
         caps = self._capsules(z, px, py, c, s)
         others = np.asarray(obs.others, float).reshape(-1, 5)
@@ -326,7 +332,7 @@ class FeatureExtractor:
             dx, dy = row[0] - px, row[1] - py
             o = self._o_rob + len(ROBOT) * slot
             dth = row[2] - theta
-            z[o:o + 7] = (dx * c + dy * s, dy * c - dx * s, math.cos(dth), math.sin(dth), row[3],
+            z[o:o + 7] = (*_own(dx, dy, c, s), math.cos(dth), math.sin(dth), row[3],
                           row[4], d_rob[index] - row[4] - radius)
             z[o + 11] = 1.0
             conflict = decide_order(ego, tuple(row), spec.v_floor)

@@ -432,8 +432,8 @@ def robot_step(state: np.ndarray, others: np.ndarray, u_prev: np.ndarray, goal: 
     """One robot-step of :meth:`distill.runtime.LiveNetController.act` in one call:
     :func:`robot_features`, the forward pass (:func:`distill.fast.network.forward`) and
     :func:`robot_shield`. ``out``: the control (2), then the penalties; returns (the stage,
-    -1 for braking; the QPs solved; the liveness rows). One call instead of three: each array
-    argument costs numba's dispatcher about 0.13 µs, and the buffers are allocated here."""
+    -1 for braking; the QPs solved; the liveness rows). One call instead of three, and its
+    buffers allocated here: numba's dispatcher checks every array argument of every call."""
     n_others = others.shape[0]
     n_ob, n_lv = int(prm[L.N_CAPSULES] + prm[L.N_ROBOTS]), int(prm[L.N_ROBOTS])
     z, ob = np.empty(dims[0]), np.empty((n_ob, 5))
