@@ -95,7 +95,8 @@ class SmgGroup(TyperGroup):
     """The ``smg`` command group: Typer's, with three things every command gets once.
 
     * SIGINT and SIGTERM stop the command at once (:mod:`mpc_smg.interrupts`): one line on
-      stderr and exit status 130 (SIGINT) or 143 (SIGTERM).
+      stderr and exit status 130 (SIGINT) or 143 (SIGTERM), also when a library turned the
+      interruption into an error of its own.
     * Click's own usage errors (``--runs -1``, ``--runs abc``, an extra argument) are the
       project's one line and exit status 2, not a boxed panel.
     * ``smg`` alone prints the help.
@@ -124,6 +125,12 @@ class SmgGroup(TyperGroup):
                 status = exc.exit_code
             except typer.Abort:
                 status = 130
+            except Exception:
+                if interrupts.received() is None:
+                    raise
+                # a library turned the interruption into its own error (CasADi: a RuntimeError
+                # that says KeyboardInterrupt, when the signal lands inside a solver's call)
+                status = 1
             signum = interrupts.received()
             if signum is not None:
                 err_console.print(f"interrupted ({interrupts.signal_name(signum)}); nothing "

@@ -65,3 +65,37 @@ def test_a_staging_folder_of_a_killed_process_is_swept(tmp_path: Path,
     assert res.exit_code == 0, res.stderr
     assert not stale.exists() and alive.exists() and other_host.exists()
     assert (out / "metrics.json").is_file()
+
+
+def test_an_interruption_a_library_turned_into_its_own_error_still_stops_with_the_signal(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """CasADi turns a signal that lands inside a solver's call into a ``RuntimeError`` saying
+    KeyboardInterrupt: the command still ends as interrupted, not with a traceback."""
+    import os
+
+    import typer
+
+    from mpc_smg import interrupts
+    from mpc_smg.cli_support import SmgGroup
+
+    monkeypatch.setattr(interrupts, "_received", None)  # and back after: the signal stays here
+
+    app = typer.Typer(cls=SmgGroup, add_completion=False)
+
+    @app.command()
+    def solve() -> None:
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(5.0)  # the handler raises here
+        except KeyboardInterrupt as exc:
+            raise RuntimeError("Error in Function::call: KeyboardInterrupt") from exc
+
+    @app.command()
+    def fail() -> None:
+        raise RuntimeError("a plain error")
+
+    with pytest.raises(SystemExit) as stopped:
+        typer.main.get_command(app).main(["solve"], prog_name="smg")
+    assert stopped.value.code == 143
+    with pytest.raises(RuntimeError, match="a plain error"):  # no signal: the error as it is
+        typer.main.get_command(app).main(["fail"], prog_name="smg")
