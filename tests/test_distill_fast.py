@@ -136,8 +136,7 @@ def test_fast_agrees_with_reference_on_a_few_episodes() -> None:
 @pytest.mark.parametrize("kind", ["livenet", "barriernet"])
 def test_fast_agrees_with_reference_everywhere(kind: str, solver: str) -> None:
     """Against ``exact`` the difference is the fast path's own (its forward pass's float32
-    weights, :mod:`distill.fast.network`): the figure
-    docs/distillation.md quotes."""
+    weights, :mod:`distill.fast.network`): the figure docs/distillation.md quotes."""
     _check(kind, _episodes(["doorway-28", "intersection-9", "doorway-3", "intersection-4"],
                            per_suite=None), solver)
 
