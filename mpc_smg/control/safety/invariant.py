@@ -74,7 +74,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
 
@@ -113,9 +113,9 @@ def control_bounds(v: float, dt: float, limits: Limits, free_distance: float = m
     return np.array([-limits.omega_max, a_lo]), np.array([limits.omega_max, a_hi])
 
 
-def free_distance_ahead(state: np.ndarray, radius: float, caps: Capsules, others: np.ndarray,
-                        stopped_speed: float, follow_cos: float, dt: float, a_max: float
-                        ) -> float:
+def free_distance_ahead(state: np.ndarray | Sequence[float], radius: float, caps: Capsules,
+                        others: np.ndarray, stopped_speed: float, follow_cos: float, dt: float,
+                        a_max: float) -> float:
     """How far the robot can drive along its heading before it touches a static capsule, a
     stopped robot or the nearest stopping point of a leader (clauses 1-3 of the module
     docstring). ``others``: rows ``(x, y, theta, v, r)``.
@@ -134,8 +134,7 @@ def free_distance_ahead(state: np.ndarray, radius: float, caps: Capsules, others
               and c * math.cos(th) + s * math.sin(th) >= follow_cos):
             ahead = braking_distance_min(v, dt, a_max)
             discs.append((x + ahead * math.cos(th), y + ahead * math.sin(th), r))
-    return ray_free_distance(state[:2], np.array([c, s]), radius, caps,
-                             np.array(discs) if discs else None)
+    return ray_free_distance((px, py), (c, s), radius, caps, discs)
 
 
 def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others: np.ndarray,
@@ -229,7 +228,7 @@ class BrakingInvariant:
     def reach(self) -> float:
         return self.radius + HARD_MARGIN
 
-    def free_distance(self, state: np.ndarray, others: np.ndarray) -> float:
+    def free_distance(self, state: np.ndarray | Sequence[float], others: np.ndarray) -> float:
         """:func:`free_distance_ahead` for this robot."""
         return free_distance_ahead(state, self.reach, self.caps, others, self.stopped_speed,
                                    self.follow_cos, self.dt, self.limits.a_max)
@@ -249,8 +248,8 @@ class BrakingInvariant:
         dt, a_max = self.dt, self.limits.a_max
         px, py, theta, v = (float(x) for x in state)
         v_next = min(max(v + float(u[1]) * dt, 0.0), self.limits.v_max)
-        after = np.array([px + v * math.cos(theta) * dt, py + v * math.sin(theta) * dt,
-                          theta + float(u[0]) * dt, v_next])
+        after = (px + v * math.cos(theta) * dt, py + v * math.sin(theta) * dt,
+                 theta + float(u[0]) * dt, v_next)
         return (braking_distance(v_next, dt, a_max) <= self.free_distance(after, others)
                 + LENGTH_TOL
                 and braking_paths_clear(state, u, self.reach, others, dt, self.limits,
