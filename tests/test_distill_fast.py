@@ -204,14 +204,18 @@ def test_python_m_distill_fast_readies_the_kernels() -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", ["livenet", "barriernet"])
 def test_validation_outcomes_agree(kind: str) -> None:
-    """The closed-loop validation (batched, fast path) counts what the reference path counts,
-    episode by episode, on the shipped models."""
+    """The closed-loop validation (batched, fast path) counts what the reference path counts
+    with the same (exact) QP solver, episode by episode, on the shipped models. Against PIQP's
+    1e-6 tolerance a borderline episode can go either way (BarrierNet's doorway3-s99-00034
+    succeeds with PIQP and Clarabel and deadlocks with the exact solver on both paths), which
+    is the back-end's difference, not the fast path's."""
     from distill.fast.batch import simulate_many
     from distill.figures import validation_perturbations
 
     perts = validation_perturbations(40)
     fast = [_outcome(r)[0] for r in simulate_many([p.scenario for p in perts], kind=kind)]
-    ref = [_outcome(simulate(p.scenario, [make_controller(kind) for _ in p.scenario.agents]))[0]
+    ref = [_outcome(simulate(p.scenario, [make_controller(kind, backend="exact")
+                                          for _ in p.scenario.agents]))[0]
            for p in perts]
     print(f"\n{kind} validation: fast {fast.count('success')}/40 solved, reference "
           f"{ref.count('success')}/40")
