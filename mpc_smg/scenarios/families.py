@@ -69,8 +69,9 @@ keeps them, so the shipped datasets regenerate unchanged.
 
 Brake-safe starts: :func:`sample` also redraws an episode whose start is not brake-safe
 (:func:`mpc_smg.control.safety.brake_safe_start`: some robot cannot brake to a stop clear of
-the walls, the stopped robots and its leaders' stopping points, as when a queued robot at full
-speed is drawn 0.45 m behind a stopped one). That is the premise of the braking invariant, so no
+the walls, the stopped robots and its leaders' stopping points, as in ``intersection4`` #10 of
+seed 0: a queued robot at 0.30 m/s drawn 0.53 m, centre to centre, behind a stopped one, where
+it needs about 0.5 m to stop). That is the premise of the braking invariant, so no
 controller's safety is tested from such a start, and both contacts of SMG-CBF in 120 episodes
 of the four paper families came from one. Of 200 unturned draws of seed 0 (with room to park),
 ``intersection4`` had 30 such episodes, ``platoon`` 46, ``merge`` 15, ``intersection`` and
