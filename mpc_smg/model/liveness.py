@@ -45,13 +45,16 @@ import numpy as np
 
 __all__ = [
     "PARALLEL_TOLERANCE",
+    "QUEUE_COS",
     "TIE_TOLERANCE",
     "TIME_MARGIN",
     "V_FLOOR",
     "Conflict",
     "LivenessTerms",
     "ahead_of",
+    "arrival_floor",
     "decide_order",
+    "queue_leader",
     "liveness_terms",
     "liveness_value",
     "ray_conflict",
@@ -130,10 +133,50 @@ def ahead_of(a: Row, b: Row) -> bool:
             and dx * math.cos(a[2]) + dy * math.sin(a[2]) > 0.0)
 
 
+QUEUE_COS = 0.5
+"""Cosine of the largest heading difference between a robot and the one it is queued behind."""
+
+
+def queue_leader(robot: Row, rows: Sequence[Row]) -> Row | None:
+    """The nearest of ``rows`` that ``robot`` is queued behind: driving in front of it
+    (:func:`ahead_of`) with a heading within ``arccos(QUEUE_COS)`` of its own; ties go to the
+    canonically smaller row, so every robot finds the same one."""
+    best: tuple[float, Row] | None = None
+    for k in rows:
+        if k == robot or not ahead_of(k, robot):
+            continue
+        if math.cos(k[2] - robot[2]) < QUEUE_COS:
+            continue
+        key = (math.hypot(k[0] - robot[0], k[1] - robot[1]), k)
+        if best is None or key < best:
+            best = key
+    return None if best is None else best[1]
+
+
+def arrival_floor(robot: Row, point: tuple[float, float], rows: Sequence[Row],
+                  v_floor: float) -> float:
+    """s before which ``robot`` cannot reach ``point``: the time the robots queued ahead of it
+    need to get there (each at its speed, floored at ``v_floor``, along its heading), 0 when it
+    leads its queue or they are past the point. A robot cannot pass the one it follows, so
+    without this floor a fast follower "arrives" before its own stopped leader, and robots of
+    other queues yield to a robot that is waiting for one that yields to them."""
+    floor, seen = 0.0, {robot}
+    k = queue_leader(robot, rows)
+    while k is not None and k not in seen:
+        along = (point[0] - k[0]) * math.cos(k[2]) + (point[1] - k[1]) * math.sin(k[2])
+        if along <= 0.0:
+            break
+        floor = max(floor, along / max(k[3], v_floor))
+        seen.add(k)
+        k = queue_leader(k, rows)
+    return floor
+
+
 def decide_order(ego: np.ndarray | Sequence[float], other: np.ndarray | Sequence[float],
-                 v_floor: float) -> Conflict | None:
+                 v_floor: float, rows: Sequence[Row] = ()) -> Conflict | None:
     """The ego's conflict with ``other`` (both rows ``x, y, theta, v, r``), or ``None`` when
-    the heading rays do not cross ahead of both."""
+    the heading rays do not cross ahead of both. ``rows``: every robot the pair sees (both
+    included), for the queue floor of the arrival times (:func:`arrival_floor`)."""
     e, o = _row(ego), _row(other)
     ego_is_a = e <= o  # canonical order: lexicographic on (x, y, theta, v, r)
     a, b = (e, o) if ego_is_a else (o, e)
@@ -143,6 +186,10 @@ def decide_order(ego: np.ndarray | Sequence[float], other: np.ndarray | Sequence
     point, d_a, d_b = geo
     t_a = d_a / max(a[3], v_floor)
     t_b = d_b / max(b[3], v_floor)
+    if rows:
+        ordered = sorted(_row(r) for r in rows)
+        t_a = max(t_a, arrival_floor(a, point, ordered, v_floor))
+        t_b = max(t_b, arrival_floor(b, point, ordered, v_floor))
     tie = abs(t_a - t_b) <= TIE_TOLERANCE
     a_first = (a[1], a[0]) > (b[1], b[0]) if tie else t_a < t_b
     if ego_is_a:

@@ -124,13 +124,14 @@ class SmgCbfController(MpcCbfController):
         ego = np.append(state, self.setup.radius)
         conflicts: dict[int, Any] = {}
         behind = set()
+        seen = [tuple(ego.tolist())] + [tuple(r[:5].tolist()) for r in others if r[5] >= 0]
         for row in others:
             index = int(row[5])
             if index < 0:
                 continue
             if ahead_of(tuple(ego.tolist()), tuple(row[:5].tolist())):
                 behind.add(index)
-            conflict = decide_order(ego, row[:5], p.v_floor)
+            conflict = decide_order(ego, row[:5], p.v_floor, seen)
             if conflict is None or (p.strategy == "threshold"
                                     and liveness_value(ego, row[:5]) >= p.liveness_threshold):
                 self.roles.pop(index, None)
