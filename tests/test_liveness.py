@@ -3,6 +3,8 @@ derivatives checked against CasADi."""
 
 from __future__ import annotations
 
+import math
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -10,9 +12,11 @@ import pytest
 from mpc_smg.model.liveness import (
     PARALLEL_TOLERANCE,
     ahead_of,
+    arrival_floor,
     decide_order,
     liveness_terms,
     liveness_value,
+    queue_leader,
     ray_conflict,
 )
 
@@ -148,3 +152,24 @@ def test_ahead_of_tells_a_robot_in_front_from_robots_side_by_side():
     assert ahead_of(leader, follower) and not ahead_of(follower, leader)
     upper, lower = row(-1.0, 0.5, -0.24, 0.3), row(-1.0, -0.5, 0.24, 0.3)
     assert not ahead_of(upper, lower) and not ahead_of(lower, upper)
+
+
+def test_a_queued_robot_arrives_no_sooner_than_the_robot_it_follows():
+    """intersection4's deadlock (sweep seed 0 #19, by hand): robot 3 drives at 0.2 m/s behind the
+    stopped robot 2, so by its own speed it is due at the crossing before robot 0 (stopped on the
+    other arm), and robot 0 yields to it while robot 2 yields to robot 0: a cycle. With every
+    robot's queue floor the pair (0, 3) goes the other way, and both robots decide it alike."""
+    r0 = (0.9, 0.0, math.pi, 0.0, 0.1)
+    r2 = (0.0, 1.0, -math.pi / 2, 0.0, 0.1)
+    r3 = (0.0, 1.55, -math.pi / 2, 0.2, 0.1)
+    rows = [r0, r2, r3]
+    assert queue_leader(r3, rows) == r2 and queue_leader(r2, rows) is None
+    assert queue_leader(r0, rows) is None
+    plain = decide_order(r0, r3, V_FLOOR)
+    assert plain is not None and not plain.ego_first  # robot 0 yields to the queued robot 3
+    assert not decide_order(r2, r0, V_FLOOR).ego_first  # robot 2 yields to robot 0: a cycle
+    queued = decide_order(r0, r3, V_FLOOR, rows)
+    seen_by_3 = decide_order(r3, r0, V_FLOOR, rows[::-1])
+    assert queued.ego_first and not seen_by_3.ego_first
+    assert queued.t_other >= arrival_floor(r3, tuple(queued.point), sorted(rows), V_FLOOR) > 0.0
+    assert arrival_floor(r2, tuple(queued.point), sorted(rows), V_FLOOR) == 0.0

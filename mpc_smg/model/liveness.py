@@ -54,9 +54,9 @@ __all__ = [
     "ahead_of",
     "arrival_floor",
     "decide_order",
-    "queue_leader",
     "liveness_terms",
     "liveness_value",
+    "queue_leader",
     "ray_conflict",
 ]
 
