@@ -327,6 +327,7 @@ class FeatureExtractor:
         mem = self.memory
         seen: set[int] = set()
         ego = (px, py, theta, v, radius)
+        seen_rows = [ego, *(tuple(r) for r in rows)]
         for slot, index in enumerate(order):
             row = rows[index]
             dx, dy = row[0] - px, row[1] - py
@@ -335,7 +336,7 @@ class FeatureExtractor:
             z[o:o + 7] = (*_own(dx, dy, c, s), math.cos(dth), math.sin(dth), row[3],
                           row[4], d_rob[index] - row[4] - radius)
             z[o + 11] = 1.0
-            conflict = decide_order(ego, tuple(row), spec.v_floor)
+            conflict = decide_order(ego, tuple(row), spec.v_floor, seen_rows)
             if conflict is None:
                 continue
             seen.add(index)

@@ -18,15 +18,17 @@ from distill.runtime import LiveNetController, LiveNetParams
 from mpc_smg.control.controllers.base import Observation
 from mpc_smg.control.safety import FEASIBILITY_TOL, StepQp
 from mpc_smg.control.safety import solve_exact as reference_solve_exact
-from mpc_smg.model.liveness import PARALLEL_TOLERANCE, TIE_TOLERANCE, V_FLOOR
+from mpc_smg.model.liveness import PARALLEL_TOLERANCE, QUEUE_COS, TIE_TOLERANCE, V_FLOOR
 from mpc_smg.model.liveness import decide_order as reference_decide_order
 from mpc_smg.scenarios import get_scenario
 from mpc_smg.sim import robot_setups
 
 
 def test_decide_order_agrees() -> None:
+    """The pair's order and times, with the queue floors of up to three more robots, some of
+    them queued ahead of one of the pair (near its heading, in front of it)."""
     rng = np.random.default_rng(0)
-    found = 0
+    found = floored = 0
     for case in range(3000):
         ego = np.array([*rng.uniform(-1, 1, 2), rng.uniform(-math.pi, math.pi),
                         rng.choice([0.0, rng.uniform(0, 0.3)]), 0.1])
@@ -34,13 +36,27 @@ def test_decide_order_agrees() -> None:
                           rng.choice([0.0, ego[3], rng.uniform(0, 0.3)]), 0.1])
         if case % 7 == 0:
             other[0] = ego[0]  # ties in x: the order falls to y, theta, ...
-        want = reference_decide_order(ego, other, V_FLOOR)
-        got = decide_order(ego, other, V_FLOOR, PARALLEL_TOLERANCE, TIE_TOLERANCE)
+        extra = []
+        for _ in range(int(rng.integers(0, 4))):
+            base = ego if rng.random() < 0.5 else other
+            ahead = rng.uniform(0.25, 0.8)
+            th = base[2] + rng.normal(0.0, 0.4)
+            extra.append([base[0] + ahead * math.cos(base[2]), base[1] + ahead * math.sin(base[2]),
+                          th, rng.choice([0.0, rng.uniform(0, 0.3)]), 0.1])
+        rows = np.array([ego, other, *extra]).reshape(-1, 5)
+        seen = [tuple(r) for r in rows.tolist()]
+        want = reference_decide_order(ego, other, V_FLOOR, seen)
+        got = decide_order(rows, len(rows), 0, 1, V_FLOOR, PARALLEL_TOLERANCE, TIE_TOLERANCE,
+                           QUEUE_COS)
         assert got[0] == (want is not None), f"case {case}"
         if want is not None:
             found += 1
-            assert got[1:] == (want.d_ego, want.t_ego, want.t_other, want.ego_first), case
-    assert found > 300
+            plain = reference_decide_order(ego, other, V_FLOOR)
+            floored += plain.t_other != want.t_other
+            assert got[4] == want.ego_first, case  # floats to rounding (LLVM may fuse a*b+c)
+            times = (want.d_ego, want.t_ego, want.t_other)
+            assert got[1:4] == pytest.approx(times, rel=1e-12), case
+    assert found > 300 and floored > 30, (found, floored)
 
 
 def _random_qp(rng: np.random.Generator) -> StepQp:

@@ -96,24 +96,73 @@ def _geometry(a: np.ndarray, b: np.ndarray, parallel_tol: float
 
 
 @jit
-def decide_order(ego: np.ndarray, other: np.ndarray, v_floor: float, parallel_tol: float,
-                 tie_tol: float) -> tuple[bool, float, float, float, bool]:
-    """:func:`mpc_smg.model.liveness.decide_order`: (conflict, d_ego, t_ego, t_other,
-    ego_first)."""
-    ego_is_a = _lex_le(ego, other)
-    a, b = (ego, other) if ego_is_a else (other, ego)
+def _queue_leader(i: int, rows: np.ndarray, n: int, queue_cos: float) -> int:
+    """:func:`mpc_smg.model.liveness.queue_leader` of ``rows[i]`` among ``rows[:n]`` (its
+    index, -1 for none)."""
+    best, best_d = -1, math.inf
+    rx, ry, rth = rows[i, 0], rows[i, 1], rows[i, 2]
+    for k in range(n):
+        if k == i:
+            continue
+        kth = rows[k, 2]
+        dx, dy = rows[k, 0] - rx, rows[k, 1] - ry
+        if not (dx * math.cos(rth) + dy * math.sin(rth) > 0.0
+                and dx * math.cos(kth) + dy * math.sin(kth) > 0.0):
+            continue  # not ahead_of(k, i)
+        if math.cos(kth - rth) < queue_cos:
+            continue
+        d = math.hypot(dx, dy)
+        if best < 0 or d < best_d or (d == best_d and _lex_le(rows[k], rows[best])):
+            best, best_d = k, d
+    return best
+
+
+@jit
+def _arrival_floor(i: int, cx: float, cy: float, rows: np.ndarray, n: int, v_floor: float,
+                   queue_cos: float) -> float:
+    """:func:`mpc_smg.model.liveness.arrival_floor` of ``rows[i]`` at ``(cx, cy)``."""
+    floor = 0.0
+    visited = np.zeros(n, dtype=np.bool_)
+    visited[i] = True
+    k = _queue_leader(i, rows, n, queue_cos)
+    while k >= 0 and not visited[k]:
+        along = (cx - rows[k, 0]) * math.cos(rows[k, 2]) + (cy - rows[k, 1]) * math.sin(rows[k, 2])
+        if along <= 0.0:
+            break
+        floor = max(floor, along / max(rows[k, 3], v_floor))
+        visited[k] = True
+        k = _queue_leader(k, rows, n, queue_cos)
+    return floor
+
+
+@jit
+def decide_order(rows: np.ndarray, n: int, ie: int, io: int, v_floor: float,
+                 parallel_tol: float, tie_tol: float, queue_cos: float
+                 ) -> tuple[bool, float, float, float, bool]:
+    """:func:`mpc_smg.model.liveness.decide_order` of ``rows[ie]`` (the ego) and ``rows[io]``,
+    with the queue floors of ``rows[:n]`` (every robot the ego sees, itself included):
+    (conflict, d_ego, t_ego, t_other, ego_first)."""
+    ego_is_a = _lex_le(rows[ie], rows[io])
+    ia, ib = (ie, io) if ego_is_a else (io, ie)
+    a, b = rows[ia], rows[ib]
     found, d_a, d_b = _geometry(a, b, parallel_tol)
     if not found:
         return False, 0.0, 0.0, 0.0, False
+    dist = math.hypot(b[0] - a[0], b[1] - a[1])
+    ex, ey = (b[0] - a[0]) / dist, (b[1] - a[1]) / dist
+    cx = (a[0] + a[4] * ex) + d_a * math.cos(a[2])  # the conflict point, as _geometry has it
+    cy = (a[1] + a[4] * ey) + d_a * math.sin(a[2])
     t_a = d_a / max(a[3], v_floor)
     t_b = d_b / max(b[3], v_floor)
-    if abs(t_a - t_b) <= tie_tol:
+    f_a = max(t_a, _arrival_floor(ia, cx, cy, rows, n, v_floor, queue_cos))
+    f_b = max(t_b, _arrival_floor(ib, cx, cy, rows, n, v_floor, queue_cos))
+    if abs(f_a - f_b) <= tie_tol:
         a_first = a[1] > b[1] or (a[1] == b[1] and a[0] > b[0])
     else:
-        a_first = t_a < t_b
+        a_first = f_a < f_b
     if ego_is_a:
-        return True, d_a, t_a, t_b, a_first
-    return True, d_b, t_b, t_a, not a_first
+        return True, d_a, t_a, f_b, a_first
+    return True, d_b, t_b, f_a, not a_first
 
 
 @jit
@@ -216,7 +265,9 @@ def robot_features(state: np.ndarray, others: np.ndarray, n_others: int, u_prev:
         d_rob[j] = math.sqrt(dx * dx + dy * dy)
     n_rob = min(int(prm[L.N_ROBOTS]), n_others)
     rank = np.argsort(d_rob, kind="mergesort")
-    ego = np.array([px, py, theta, v, radius])
+    seen_rows = np.empty((n_others + 1, 5))
+    seen_rows[0] = (px, py, theta, v, radius)
+    seen_rows[1:] = others[:n_others]
     seen = np.zeros(n_others, dtype=np.bool_)
     n_live = 0
     for slot in range(n_rob):
@@ -233,7 +284,8 @@ def robot_features(state: np.ndarray, others: np.ndarray, n_others: int, u_prev:
         barrier_row(state, x, y, vj * math.cos(th), vj * math.sin(th), radius + rj, 0.0, 0.0,
                     ob[n_caps + slot])
         found, d_ego, t_ego, t_other, first = decide_order(
-            ego, row, prm[L.V_FLOOR], prm[L.PARALLEL_TOL], prm[L.TIE_TOL])
+            seen_rows, n_others + 1, 0, j + 1, prm[L.V_FLOOR], prm[L.PARALLEL_TOL],
+            prm[L.TIE_TOL], prm[L.QUEUE])
         if not found:
             continue
         seen[j] = True

@@ -33,6 +33,16 @@ skipped such queues cost the expert 12 % more speed change in the doorway, 0.006
 0.0060 m/s; the problem it solved for the student, a follower whose leader row kept it from
 braking behind a parked robot, is the shield's: the braking invariant's box stops it and the
 liveness rows are saturated to that box. docs/experts.md has the figures.)
+
+Queue floors. A robot cannot pass the robot it follows, so its arrival time at a conflict is
+floored at the time the robots queued ahead of it need to reach that point
+(:func:`arrival_floor`), when :func:`decide_order` is given every robot the pair sees (the
+expert and the distilled features give it all the robots they observe, so the pair still
+decides on the same numbers). Without it a fast follower "arrived" before its own stopped
+leader, robots of a crossing queue yielded to it, and its leader yielded to them: a cycle in
+which every yielder stays slower than the robot it waits for, and all four robots of
+``intersection4`` crept to a stop (4 of 30 sweep episodes, each with such a cycle in its first
+roles, and none of the 26 successes; with the floors, 30 of 30).
 """
 
 from __future__ import annotations
@@ -84,6 +94,8 @@ class Conflict:
     t_ego: float
     """s to the conflict point at the current speed (floored at ``v_floor``)."""
     t_other: float
+    """The same for the other robot, and no sooner than the robots queued ahead of it get
+    there (:func:`arrival_floor`, when :func:`decide_order` is given the robots it sees)."""
     ego_first: bool
     """The ego arrives first (or wins the tie) and does not yield."""
 
@@ -176,7 +188,9 @@ def decide_order(ego: np.ndarray | Sequence[float], other: np.ndarray | Sequence
                  v_floor: float, rows: Sequence[Row] = ()) -> Conflict | None:
     """The ego's conflict with ``other`` (both rows ``x, y, theta, v, r``), or ``None`` when
     the heading rays do not cross ahead of both. ``rows``: every robot the pair sees (both
-    included), for the queue floor of the arrival times (:func:`arrival_floor`)."""
+    included), for the queue floors of the arrival times (:func:`arrival_floor`): the order
+    compares the floored times, and the conflict carries the other's floored time (what the
+    ego must wait for) and its own plain ``d / v`` (the barrier's variable)."""
     e, o = _row(ego), _row(other)
     ego_is_a = e <= o  # canonical order: lexicographic on (x, y, theta, v, r)
     a, b = (e, o) if ego_is_a else (o, e)
@@ -186,15 +200,16 @@ def decide_order(ego: np.ndarray | Sequence[float], other: np.ndarray | Sequence
     point, d_a, d_b = geo
     t_a = d_a / max(a[3], v_floor)
     t_b = d_b / max(b[3], v_floor)
+    f_a, f_b = t_a, t_b
     if rows:
         ordered = sorted(_row(r) for r in rows)
-        t_a = max(t_a, arrival_floor(a, point, ordered, v_floor))
-        t_b = max(t_b, arrival_floor(b, point, ordered, v_floor))
-    tie = abs(t_a - t_b) <= TIE_TOLERANCE
-    a_first = (a[1], a[0]) > (b[1], b[0]) if tie else t_a < t_b
+        f_a = max(t_a, arrival_floor(a, point, ordered, v_floor))
+        f_b = max(t_b, arrival_floor(b, point, ordered, v_floor))
+    tie = abs(f_a - f_b) <= TIE_TOLERANCE
+    a_first = (a[1], a[0]) > (b[1], b[0]) if tie else f_a < f_b
     if ego_is_a:
-        return Conflict(np.array(point), d_a, d_b, t_a, t_b, a_first)
-    return Conflict(np.array(point), d_b, d_a, t_b, t_a, not a_first)
+        return Conflict(np.array(point), d_a, d_b, t_a, f_b, a_first)
+    return Conflict(np.array(point), d_b, d_a, t_b, f_a, not a_first)
 
 
 def ray_conflict(ego: np.ndarray, other: np.ndarray) -> bool:
