@@ -79,6 +79,7 @@ class _Reference:
         order_r = np.argsort(d_rob, kind="stable")[: spec.n_robots]
         chosen = others[order_r]
         ego = np.append(state, setup.radius)
+        observed = [ego, *others]  # the queue floors of the order see every observed robot
         live: list[LivenessTerms] = []
         slots: list[int] = []
         for slot, index in enumerate(order_r.tolist()):
@@ -86,7 +87,7 @@ class _Reference:
             entry = [*(rot @ (row[:2] - p)), math.cos(row[2] - theta), math.sin(row[2] - theta),
                      row[3], row[4], d_rob[index] - row[4] - setup.radius, 0.0, 0.0, 0.0, 0.0,
                      1.0]
-            conflict = decide_order(ego, row, spec.v_floor)
+            conflict = decide_order(ego, row, spec.v_floor, observed)
             if conflict is not None:
                 first = self.roles.setdefault(index, conflict.ego_first)
                 conflict = dataclasses.replace(conflict, ego_first=first)
