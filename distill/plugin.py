@@ -7,6 +7,8 @@ its parameter model is asked for, or a model file is identified.
 
 from __future__ import annotations
 
+import time
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -16,6 +18,7 @@ from mpc_smg.errors import ParamsError
 
 if TYPE_CHECKING:
     from mpc_smg.control.controllers.base import Controller
+    from mpc_smg.sweep.episode import EpisodeTask
 
 __all__ = ["BARRIERNET", "LIVENET", "RUNTIMES", "DistilledPlugin"]
 
@@ -50,6 +53,46 @@ class DistilledPlugin:
         if options:
             raise ParamsError(f"{self.name}: no such option {', '.join(sorted(options))}")
         return make_distilled(self.name, params, backend, model=model, runtime=runtime)
+
+    def rollout_batch(self, tasks: Sequence[EpisodeTask]) -> Iterator[dict[str, Any]]:
+        """Sweep episodes (:class:`mpc_smg.sweep.runner.BatchedRollouts`) on the fast path, in
+        lockstep per map and model (:func:`distill.fast.batch.simulate_many`; a sweep turns
+        every episode's map, so its batches are mostly of one). Episodes with sensing noise or
+        delay run one by one on the reference path, which has the sensing model (delay
+        prediction, margin) that the fast path lacks. ``wall_s``: the batch's time shared
+        equally by its episodes. An episode that raises is recorded, never raised."""
+        from mpc_smg.sensing import Sensing
+        from mpc_smg.sweep.episode import run_episode_task
+
+        groups: dict[str | None, list[EpisodeTask]] = {}
+        for task in tasks:
+            if not Sensing(**task.sensing).exact:
+                yield run_episode_task(task)
+                continue
+            model = task.options.get("model") or (task.params or {}).get("model")
+            groups.setdefault(model, []).append(task)
+        for model, group in groups.items():
+            yield from self._fast_records(group, model)
+
+    def _fast_records(self, tasks: list[EpisodeTask], model: str | None
+                      ) -> Iterator[dict[str, Any]]:
+        from distill.fast.batch import simulate_many
+        from mpc_smg.sweep.episode import error_record, record_from_rollout
+
+        t0 = time.perf_counter()
+        try:
+            scenarios = [task.scenario() for task in tasks]
+            rollouts = simulate_many(scenarios, model, self.name)
+        except Exception as exc:
+            if len(tasks) == 1:  # the episode that raised: its record
+                yield error_record(tasks[0], None, exc, time.perf_counter() - t0)
+                return
+            for task in tasks:  # one by one, so that only the episode that raises is lost
+                yield from self._fast_records([task], model)
+            return
+        share = (time.perf_counter() - t0) / len(tasks)
+        for task, rollout in zip(tasks, rollouts, strict=True):
+            yield record_from_rollout(task, rollout, share)
 
     def controller_for_model(self, path: Path) -> str | None:
         """The kind written in the model file (an unreadable file raises ``ModelFileError``)."""

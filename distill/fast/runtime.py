@@ -21,6 +21,7 @@ from distill.fast.network import NetArrays
 from distill.features import FeatureSpec
 from distill.runtime import BarrierNetController, LiveNetController, Policy
 from mpc_smg.control.controllers.base import Fallback, Observation, RobotSetup, StepInfo
+from mpc_smg.errors import ParamsError
 
 __all__ = ["FastBarrierNetController", "FastLiveNetController", "RobotBuffers", "net_arrays",
            "one_blas_thread", "stage_table"]
@@ -92,6 +93,11 @@ class FastLiveNetController(LiveNetController):
         self._ready = False
 
     def reset(self, setup: RobotSetup) -> None:
+        if setup.observation_delay or setup.sensing_margin:
+            raise ParamsError(
+                f"{self.name}: runtime fast has no sensing model (observation delay "
+                f"{setup.observation_delay}, margin {setup.sensing_margin:g} m); use the "
+                f"reference runtime with noisy or delayed observations")
         one_blas_thread()
         model = self.policy.model
         self.setup = setup

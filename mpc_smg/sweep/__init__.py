@@ -11,7 +11,13 @@ from importlib import import_module
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from mpc_smg.sweep.episode import EpisodeTask, record_from_rollout, run_episode_task, solo_bound
+    from mpc_smg.sweep.episode import (
+        EpisodeTask,
+        error_record,
+        record_from_rollout,
+        run_episode_task,
+        solo_bound,
+    )
     from mpc_smg.sweep.runner import BatchedRollouts, SweepRequest, run_sweep, tasks_for
     from mpc_smg.sweep.stats import wilson_interval
     from mpc_smg.sweep.store import SweepError, SweepFolder
@@ -23,6 +29,7 @@ __all__ = [
     "SweepError",
     "SweepFolder",
     "SweepRequest",
+    "error_record",
     "record_from_rollout",
     "run_episode_task",
     "run_sweep",
@@ -32,7 +39,7 @@ __all__ = [
     "wilson_interval",
 ]
 
-_HOME = {"EpisodeTask": "episode", "record_from_rollout": "episode",
+_HOME = {"EpisodeTask": "episode", "error_record": "episode", "record_from_rollout": "episode",
          "run_episode_task": "episode", "solo_bound": "episode", "BatchedRollouts": "runner",
          "SweepRequest": "runner", "run_sweep": "runner", "tasks_for": "runner",
          "wilson_interval": "stats", "SweepError": "store", "SweepFolder": "store",

@@ -14,7 +14,8 @@ import numpy as np
 
 from mpc_smg.scenario import Scenario
 
-__all__ = ["OUTCOMES", "EpisodeTask", "record_from_rollout", "run_episode_task", "solo_bound"]
+__all__ = ["OUTCOMES", "EpisodeTask", "error_record", "record_from_rollout", "run_episode_task",
+           "solo_bound"]
 
 OUTCOMES = ("success", "collision", "deadlock", "timeout", "error")
 """Exactly one per episode; ``error``: the episode raised (a counted failure, never a crash)."""
@@ -126,10 +127,16 @@ def run_episode_task(task: EpisodeTask) -> dict[str, Any]:
                            sensing_seed=task.sensing_seed)
         return record_from_rollout(task, rollout, time.perf_counter() - t0)
     except Exception as exc:  # a broken episode is a counted failure, never a crash
-        last = traceback.extract_tb(exc.__traceback__)[-1]
-        return {**_key_fields(task, scenario), "outcome": "error", "makespan": None,
-                "solo_bound": None, "makespan_ratio": None, "min_clearance": None,
-                "delta_v": None, "fallback_steps": 0, "fallback_counts": "{}",
-                "cycle_ms_median": None, "cycle_ms_p95": None, "steps": 0,
-                "wall_s": time.perf_counter() - t0,
-                "error": f"{type(exc).__name__}: {exc} ({last.filename}:{last.lineno})"}
+        return error_record(task, scenario, exc, time.perf_counter() - t0)
+
+
+def error_record(task: EpisodeTask, scenario: Scenario | None, exc: Exception, wall_s: float
+                 ) -> dict[str, Any]:
+    """The record of an episode that raised ``exc`` (outcome ``error``, where it was raised)."""
+    last = traceback.extract_tb(exc.__traceback__)[-1] if exc.__traceback__ else None
+    where = f" ({last.filename}:{last.lineno})" if last is not None else ""
+    return {**_key_fields(task, scenario), "outcome": "error", "makespan": None,
+            "solo_bound": None, "makespan_ratio": None, "min_clearance": None,
+            "delta_v": None, "fallback_steps": 0, "fallback_counts": "{}",
+            "cycle_ms_median": None, "cycle_ms_p95": None, "steps": 0, "wall_s": float(wall_s),
+            "error": f"{type(exc).__name__}: {exc}{where}"}
