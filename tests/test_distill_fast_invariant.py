@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 
 from distill.fast import invariant as fast
-from distill.fast.layout import merged_map, robot_params
+from distill.fast.layout import CAP_COLUMNS, cap_array, merged_map, robot_params
 from distill.features import FeatureSpec
 from distill.qp_spec import QpSpec
 from mpc_smg.control.safety import BrakingInvariant, SafetySpec, braking_paths_clear
-from mpc_smg.model.geometry import ray_free_distance
+from mpc_smg.model.geometry import Capsules, ray_free_distance
 from mpc_smg.scenarios import get_scenario
 from mpc_smg.sim import robot_setups
 
@@ -42,50 +42,76 @@ def _draw(rng: np.random.Generator, box: tuple[np.ndarray, np.ndarray], v_max: f
           n_others: int) -> tuple[np.ndarray, np.ndarray]:
     """A state (at rest a quarter of the time: the rules for starting) and others: near each
     other (so that the clauses bite), some at rest exactly, some a few 1e-17 m/s above it
-    (braking's end), headings anywhere."""
+    (braking's end), headings anywhere, or half the time leaders (clause 3): ahead, heading
+    within 50 degrees of the state's, converging on its line or not."""
     lo, hi = box
     state = np.array([*rng.uniform(lo, hi), rng.uniform(-math.pi, math.pi),
                       rng.choice([0.0, rng.uniform(0.0, v_max)], p=[0.25, 0.75])])
+    c, s = math.cos(state[2]), math.sin(state[2])
     rows = []
     for _ in range(n_others):
-        pos = state[:2] + rng.uniform(-0.8, 0.8, 2)
         v = rng.choice([0.0, 3e-17, rng.uniform(0.0, v_max)])
-        rows.append([*pos, rng.uniform(-math.pi, math.pi), v, rng.uniform(0.1, 0.2)])
+        if rng.random() < 0.5:
+            pos = state[:2] + rng.uniform(-0.8, 0.8, 2)
+            theta = rng.uniform(-math.pi, math.pi)
+        else:
+            ahead, side = rng.uniform(0.0, 1.0), rng.uniform(-0.5, 0.5)
+            pos = state[:2] + ahead * np.array([c, s]) + side * np.array([-s, c])
+            theta = state[2] + rng.uniform(-0.9, 0.9)
+        rows.append([*pos, theta, v, rng.uniform(0.1, 0.2)])
     return state, np.array(rows).reshape(-1, 5)
+
+
+def _leads(state: np.ndarray, row: np.ndarray, follow_cos: float) -> bool:
+    """Whether ``row`` is a moving robot ahead heading within ``arccos(follow_cos)``."""
+    c, s = math.cos(state[2]), math.sin(state[2])
+    return bool(row[3] > 0.0 and (row[0] - state[0]) * c + (row[1] - state[1]) * s > 0.0
+                and math.cos(row[2] - state[2]) >= follow_cos)
 
 
 @pytest.mark.parametrize("name", MAPS)
 @pytest.mark.parametrize("stopped_speed", [0.0, 0.05])
 def test_free_distance_and_box_agree(name: str, stopped_speed: float) -> None:
     rng, setup, ref, cap, prm, box = _world(name, stopped_speed, seed=len(name))
-    discs, out = np.zeros((8, 3)), np.zeros(4)
-    finite = 0
+    extra, out = np.zeros((8, CAP_COLUMNS)), np.zeros(4)
+    finite = led = 0
     for case in range(CASES):
         state, others = _draw(rng, box, setup.limits.v_max, int(rng.integers(0, 4)))
-        want = ref.free_distance(state, others)
-        got = fast.free_distance_ahead(state[0], state[1], state[2], cap, others, len(others),
-                                       prm, discs)
+        steps = int(rng.integers(0, 20))
+        want = ref.free_distance(state, others, steps)
+        got = fast.free_distance_ahead(state[0], state[1], state[2], steps, cap, others,
+                                       len(others), prm, extra)
         assert got == pytest.approx(want, rel=1e-12, abs=1e-12), f"case {case}: free distance"
         finite += math.isfinite(want) and want > 0.0
+        leaders = [row for row in others if _leads(state, row, ref.follow_cos)]
+        led += bool(leaders) and want < ref.free_distance(state, np.array(
+            [row for row in others if not _leads(state, row, ref.follow_cos)]).reshape(-1, 5),
+            steps)
         goal_cap = rng.choice([math.inf, rng.uniform(0.0, 1.0)])
         lb, ub = ref.bounds(state, others, goal_cap)
-        fast.bounds(state, others, len(others), goal_cap, cap, prm, discs, out)
+        fast.bounds(state, others, len(others), goal_cap, cap, prm, extra, out)
         np.testing.assert_allclose(out, [*lb, *ub], rtol=1e-12, atol=1e-12,
                                    err_msg=f"case {case}: box")
     assert finite > CASES // 10  # a free distance that is neither 0 nor inf
+    assert led > CASES // 40  # a leader's path decides it
 
 
-def test_ray_cast_agrees_with_discs() -> None:
+def test_ray_cast_agrees_with_extra_capsules() -> None:
+    """Extra obstacles (clause 2's stopped robots as discs, clause 3's leader paths as
+    capsules), given to the reference as rows ``(sx, sy, ex, ey, r)`` and to the mirror in
+    the map's layout."""
     rng, _, ref, cap, _, box = _world("intersection", 0.0, seed=3)
     for case in range(CASES):
         origin = rng.uniform(*box)
         angle = rng.uniform(-math.pi, math.pi)
-        discs = np.column_stack([origin + rng.uniform(-1, 1, (3, 2)), rng.uniform(0, 0.3, 3)])
+        start = origin + rng.uniform(-1, 1, (3, 2))
+        end = np.where(rng.random((3, 1)) < 0.3, start, start + rng.uniform(-1, 1, (3, 2)))
+        radius = rng.uniform(0, 0.3, 3)
         n = int(rng.integers(0, 4))
         want = ray_free_distance(origin, np.array([math.cos(angle), math.sin(angle)]), 0.1,
-                                 ref.caps, discs[:n] if n else None)
+                                 ref.caps, np.column_stack([start, end, radius])[:n])
         got = fast.ray_free_distance(origin[0], origin[1], math.cos(angle), math.sin(angle),
-                                     0.1, cap, discs, n)
+                                     0.1, cap, cap_array(Capsules(start, end, radius)), n)
         assert got == pytest.approx(want, rel=1e-12, abs=1e-12), f"case {case}"
 
 
@@ -96,7 +122,7 @@ def test_check_face_agrees(name: str, stopped_speed: float) -> None:
     roles (none, goes first, yields); both verdicts must occur, or the comparison says little."""
     rng, setup, ref, cap, prm, box = _world(name, stopped_speed, seed=7 + len(name))
     lim = setup.limits
-    discs = np.zeros((8, 3))
+    extra = np.zeros((8, CAP_COLUMNS))
     verdicts = {True: 0, False: 0}
     for case in range(CASES):
         state, others = _draw(rng, box, lim.v_max, int(rng.integers(0, 4)))
@@ -105,7 +131,7 @@ def test_check_face_agrees(name: str, stopped_speed: float) -> None:
         roles = rng.choice([-1, 0, 1], len(others), p=[0.4, 0.3, 0.3]).astype(np.int8)
         mapping = {j: bool(r == 1) for j, r in enumerate(roles.tolist()) if r >= 0}
         want = ref.holds_after(state, u, others, mapping)
-        got = fast.holds_after(state, u[0], u[1], others, len(others), roles, cap, prm, discs)
+        got = fast.holds_after(state, u[0], u[1], others, len(others), roles, cap, prm, extra)
         assert got == want, f"case {case}: holds_after {got} != reference {want}"
         paths = braking_paths_clear(state, u, ref.reach, others, ref.dt, lim, stopped_speed,
                                     mapping)

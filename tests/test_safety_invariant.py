@@ -18,7 +18,14 @@ from mpc_smg.control.safety import (
     control_bounds,
 )
 from mpc_smg.control.safety import free_distance_ahead as _free_distance_ahead
-from mpc_smg.model.dynamics import braking_control, braking_speed_cap, euler_step
+from mpc_smg.control.safety.tolerances import HARD_MARGIN
+from mpc_smg.model.dynamics import (
+    braking_control,
+    braking_distance,
+    braking_distance_min,
+    braking_speed_cap,
+    euler_step,
+)
 from mpc_smg.model.geometry import Capsules, point_distances, ray_free_distance
 from mpc_smg.scenario import Limits
 
@@ -27,9 +34,9 @@ STOPPED, FOLLOW_COS = 0.05, 0.5
 
 
 def free_distance_ahead(state: np.ndarray, radius: float, caps: Capsules,
-                        others: np.ndarray) -> float:
-    return _free_distance_ahead(state, radius, caps, others, STOPPED, FOLLOW_COS, 0.2,
-                                LIMITS.a_max)
+                        others: np.ndarray, steps: int = 1) -> float:
+    return _free_distance_ahead(state, radius, caps, others, STOPPED, FOLLOW_COS, 0.2, LIMITS,
+                                steps)
 
 
 def _marched(origin: np.ndarray, heading: np.ndarray, radius: float, caps: Capsules,
@@ -140,20 +147,26 @@ def test_the_goal_cap_stops_a_full_throttle_robot_abreast_of_its_goal(lateral: f
     assert np.hypot(*(x[:2] - goal)) <= abs(lateral) + 0.05
 
 
-def test_free_distance_ahead_counts_a_leader_at_its_stopping_point() -> None:
+@pytest.mark.parametrize("steps", [0, 1, 4, 20])
+def test_free_distance_ahead_counts_a_leader_along_its_path(steps: int) -> None:
+    """Clause 3: a leader is the capsule from its nearest stopping point to the farthest point
+    at which it can be at rest if it drives on at full throttle for ``steps`` steps."""
     empty = Capsules.empty()
     state = np.array([0.0, 0.0, 0.0, 0.3])
     dt, a_max, r = 0.2, 0.1, 0.1
     leader = np.array([[1.0, 0.0, 0.2, 0.2, r]])  # ahead, 11 degrees off our heading
-    ahead = 0.2**2 / (2 * a_max) + 0.5 * 0.2 * dt
-    stop = np.array([1.0 + ahead * math.cos(0.2), ahead * math.sin(0.2)])
-    expected = ray_free_distance(state[:2], np.array([1.0, 0.0]), r, empty,
-                                 np.array([[*stop, r]]))
-    assert free_distance_ahead(state, r, empty, leader) == expected
+    near = 0.2**2 / (2 * a_max) + 0.5 * 0.2 * dt
+    speeds = [min(0.2 + k * a_max * dt, LIMITS.v_max) for k in range(steps + 1)]
+    far = sum(speeds[:steps]) * dt + speeds[-1] ** 2 / (2 * a_max) + speeds[-1] * dt
+    heading = np.array([math.cos(0.2), math.sin(0.2)])
+    path = np.array([[*(leader[0, :2] + near * heading), *(leader[0, :2] + far * heading), r]])
+    expected = ray_free_distance(state[:2], np.array([1.0, 0.0]), r, empty, path)
+    assert free_distance_ahead(state, r, empty, leader, steps) == pytest.approx(expected,
+                                                                                abs=1e-12)
     for other in ([-1.0, 0.0, 0.0, 0.2, r],      # behind us
                   [1.0, 0.0, math.pi, 0.2, r],   # oncoming
                   [1.0, 0.0, math.pi / 2, 0.2, r]):  # crossing
-        assert free_distance_ahead(state, r, empty, np.array([other])) == math.inf
+        assert free_distance_ahead(state, r, empty, np.array([other]), steps) == math.inf
 
 
 @pytest.mark.parametrize("brake_at", [0, 3, 8])
@@ -163,9 +176,9 @@ def test_a_follower_at_the_top_of_its_box_never_hits_its_leader(brake_at: int) -
     dt, r = 0.2, 0.1
     leader = np.array([0.5, 0.0, 0.0, LIMITS.v_max])
     follower = np.array([0.0, 0.0, 0.0, LIMITS.v_max])
+    inv = BrakingInvariant(r, Capsules.empty(), dt, LIMITS, STOPPED, FOLLOW_COS)
     for k in range(60):
-        free = free_distance_ahead(follower, r, Capsules.empty(), np.array([[*leader, r]]))
-        _, ub = control_bounds(follower[3], dt, LIMITS, free)
+        _, ub = inv.bounds(follower, np.array([[*leader, r]]))
         a_lead = -LIMITS.a_max if k >= brake_at else 0.0
         leader = euler_step(leader, np.array([0.0, a_lead]), dt)
         follower = euler_step(follower, np.array([0.0, ub[1]]), dt)
@@ -239,7 +252,7 @@ def test_the_check_face_agrees_with_the_box_face_when_the_heading_is_held() -> N
                           rng.uniform(0.0, LIMITS.v_max)])
         parked = np.array([[*rng.uniform(-1.0, 1.0, 2), 0.0, 0.0, 0.1]])
         lb, ub = inv.bounds(state, parked)
-        if inv.free_distance(state, parked) <= state[3] * 0.2 + 1e-9 or ub[1] <= lb[1]:
+        if inv.free_distance(state, parked, 1) <= state[3] * 0.2 + 1e-9 or ub[1] <= lb[1]:
             continue  # braking is all that is left (or too late): nothing to compare
         checked += 1
         assert inv.holds_after(state, np.array([0.0, ub[1]]), parked)
@@ -352,3 +365,101 @@ def test_a_robot_at_rest_is_clear_to_stay_and_checks_everyone_to_start() -> None
     assert not braking_paths_clear(resting, start, r, parked_close, dt, lim, 0.0)
     assert braking_paths_clear(resting, start, r, np.array([_robot(1.0, 0.0, math.pi, 0.0)]),
                                dt, lim, 0.0)
+
+
+def _closest_in_step(a: np.ndarray, a_next: np.ndarray, b: np.ndarray, b_next: np.ndarray
+                     ) -> float:
+    """Closest distance of two points each moving on a straight line at a constant speed over
+    one step (forward Euler's motion within a step)."""
+    d0, w = b - a, (b_next - b) - (a_next - a)
+    t = min(max(-float(d0 @ w) / float(w @ w), 0.0), 1.0) if float(w @ w) > 0.0 else 0.0
+    return float(np.hypot(*(d0 + t * w)))
+
+
+def _gap_to_a_leader_driving_on(follower: np.ndarray, u: np.ndarray, leader: np.ndarray,
+                                accels: list[float], dt: float = 0.2) -> float:
+    """Smallest centre distance while the follower applies ``u`` and then brakes to rest and
+    the leader keeps its heading with the accelerations ``accels`` (clipped to the speed
+    limits, never reversing; the last one repeated), until the follower is at rest."""
+    f, lead, k, gap = follower.copy(), leader.copy(), 0, math.inf
+    while k == 0 or f[3] > 0.0:
+        a = accels[min(k, len(accels) - 1)]
+        a = min(max(a, -lead[3] / dt), (LIMITS.v_max - lead[3]) / dt)
+        f_next = euler_step(f, u if k == 0 else braking_control(float(f[3]), dt, LIMITS.a_max),
+                            dt)
+        lead_next = euler_step(lead, np.array([0.0, a]), dt)
+        f_next[3], lead_next[3] = max(f_next[3], 0.0), max(lead_next[3], 0.0)
+        gap = min(gap, _closest_in_step(f[:2], f_next[:2], lead[:2], lead_next[:2]))
+        f, lead, k = f_next, lead_next, k + 1
+    return gap
+
+
+def test_a_follower_beside_the_stopping_point_of_a_converging_leader_is_not_brake_safe(
+        ) -> None:
+    """Closed-loop validation episode ``doorway3-s99-00166`` (BarrierNet seed 0, a candidate
+    of the retraining of 840f56a), step 20: robot 2, the follower at full speed, turns a
+    little towards robot 0, a slow leader 7 degrees off its heading whose heading converges on
+    its line. Its braking line passes beside the disc at the leader's nearest stopping point
+    (what clause 3 covered), but the leader, driving on along its heading, reaches that line
+    before the follower has stopped: the contact of that episode (-1.9 cm there). Clause 3 now
+    covers the leader's path, and the invariant refuses the control."""
+    dt, r = 0.2, 0.1
+    leader = np.array([-0.380954, 0.156901, -0.078616, 0.064349])
+    follower = np.array([-0.644299, -0.069803, 0.042049, 0.3])
+    u = np.array([0.028591, 0.0])
+    after = euler_step(follower, u, dt)
+    heading = np.array([math.cos(after[2]), math.sin(after[2])])
+    stop = leader[:2] + braking_distance_min(leader[3], dt, LIMITS.a_max) * np.array(
+        [math.cos(leader[2]), math.sin(leader[2])])
+    beside = ray_free_distance(after[:2], heading, r + HARD_MARGIN, Capsules.empty(),
+                               np.array([[*stop, *stop, r]]))
+    assert beside > braking_distance(after[3], dt, LIMITS.a_max)  # clear of the disc
+    assert _gap_to_a_leader_driving_on(follower, u, leader, [0.0]) < 2 * r  # contact
+    inv = BrakingInvariant.from_spec(r, Capsules.empty(), dt, LIMITS, SafetySpec())
+    assert not inv.holds_after(follower, u, np.array([[*leader, r]]))
+    assert inv.holds_after(follower, u, np.array([[*leader[:3], 0.3, r]]))  # a fast leader
+
+
+@pytest.mark.parametrize("draw", ["converging", "any"])
+def test_braking_from_an_accepted_state_never_touches_a_leader_that_drives_on(draw: str) -> None:
+    """Clause 3's guarantee: from a state the invariant accepts, the follower braking to rest
+    never touches a leader that keeps its heading with any speed profile within the limits
+    (braking, holding, full throttle, braking then full throttle, random), simulated with the
+    forward-Euler dynamics, closest approach within each step. A leader: ahead of the
+    follower's next state, heading within 60 degrees of it, as clause 3 counts one; the
+    follower behind the leader's heading normal, so that the leader owes it nothing (a
+    follower ahead of it is the leader's own clause 3). ``converging``: slow leaders beside
+    the follower's line, heading towards it (the old clause 3, a disc at the nearest stopping
+    point, let about 20 of 400 such draws touch); ``any``: converging or diverging, any
+    speed."""
+    rng = np.random.default_rng(21 if draw == "converging" else 22)
+    dt, r, tried = 0.2, 0.1, 0
+    inv = BrakingInvariant.from_spec(r, Capsules.empty(), dt, LIMITS, SafetySpec())
+    a = LIMITS.a_max
+    while tried < 400:
+        if draw == "converging":
+            follower = np.array([0.0, 0.0, 0.0, rng.uniform(0.1, LIMITS.v_max)])
+            side = rng.choice([-1.0, 1.0]) * rng.uniform(0.2, 0.4)
+            leader = np.array([rng.uniform(0.1, 0.6), side,
+                               -math.copysign(rng.uniform(0.0, 0.8), side),
+                               rng.uniform(0.01, 0.15)])
+        else:
+            follower = np.array([0.0, 0.0, 0.0, rng.uniform(0.0, LIMITS.v_max)])
+            side = rng.uniform(-0.45, 0.45)
+            leader = np.array([rng.uniform(0.1, 1.2), side, rng.uniform(-1.0, 1.0),
+                               rng.uniform(0.01, LIMITS.v_max)])
+        u = np.array([rng.uniform(-LIMITS.omega_max, LIMITS.omega_max), rng.uniform(-a, a)])
+        after = euler_step(follower, u, dt)
+        h_after = np.array([math.cos(after[2]), math.sin(after[2])])
+        h_leader = np.array([math.cos(leader[2]), math.sin(leader[2])])
+        others = np.array([[*leader, r]])
+        if ((leader[:2] - after[:2]) @ h_after <= 0.0 or h_leader @ h_after < 0.5
+                or (follower[:2] - leader[:2]) @ h_leader >= 0.0
+                or np.hypot(*leader[:2]) < 2 * r + HARD_MARGIN
+                or not inv.holds_after(follower, u, others)):
+            continue  # not a leader that owes the follower nothing, touching, or refused
+        tried += 1
+        switch = int(rng.integers(1, 12))
+        for accels in ([-a], [0.0], [a], [-a] * switch + [a], list(rng.uniform(-a, a, 30))):
+            assert _gap_to_a_leader_driving_on(follower, u, leader, accels) >= 2 * r, (
+                follower, u, leader, accels)

@@ -7,15 +7,17 @@ form is kept apart from every other kernel, in this module only, function by fun
 here                             mirrors
 ===============================  ===============================================================
 :func:`ray_free_distance`        :func:`mpc_smg.model.geometry.ray_free_distance` (the exact ray
-                                 cast, with the extra discs)
+                                 cast, with the extra capsules)
 :func:`free_distance_ahead`      :func:`mpc_smg.control.safety.invariant.free_distance_ahead`
 :func:`control_bounds`           :func:`mpc_smg.control.safety.invariant.control_bounds`
 :func:`braking_paths_clear`      :func:`mpc_smg.control.safety.invariant.braking_paths_clear`
+:func:`moving_steps`             :meth:`mpc_smg.control.safety.BrakingInvariant.moving_steps`
 :func:`holds_after`              :meth:`mpc_smg.control.safety.BrakingInvariant.holds_after`
 :func:`bounds`                   :meth:`mpc_smg.control.safety.BrakingInvariant.bounds`
 ===============================  ===============================================================
 
-The braking distances and the speed cap are not mirrored: they are the reference functions of
+The braking distances, the speed cap, the braking steps and the full-throttle travel are not
+mirrored: they are the reference functions of
 :mod:`mpc_smg.model.dynamics`, compiled as they are. ``tests/test_distill_fast_invariant.py``
 checks every mirror against its reference over random states, so a change of the reference
 fails there, loudly, until it is ported here.
@@ -46,6 +48,7 @@ __all__ = [
     "control_bounds",
     "free_distance_ahead",
     "holds_after",
+    "moving_steps",
     "ray_free_distance",
 ]
 
@@ -54,6 +57,8 @@ jit = numba.njit(cache=True, nogil=True)
 braking_distance = jit(dynamics.braking_distance)
 braking_distance_min = jit(dynamics.braking_distance_min)
 braking_speed_cap = jit(dynamics.braking_speed_cap)
+braking_steps = jit(dynamics.braking_steps)
+full_throttle_travel = jit(dynamics.full_throttle_travel)
 
 
 @jit
@@ -96,61 +101,90 @@ def _ray_sides(ox: float, oy: float, hx: float, hy: float, sx: float, sy: float,
 
 
 @jit
-def ray_free_distance(ox: float, oy: float, hx: float, hy: float, radius: float,
-                      cap: np.ndarray, discs: np.ndarray, n_discs: int) -> float:
-    """:func:`mpc_smg.model.geometry.ray_free_distance` (``discs[:n_discs]``: rows x, y, r)."""
-    n_caps = cap.shape[0]
-    if n_caps + n_discs == 0:
-        return math.inf
-    for k in range(n_caps):
-        sx, sy, gx, gy, len2 = cap[k, 0], cap[k, 1], cap[k, 2], cap[k, 3], cap[k, 4]
+def _touches(ox: float, oy: float, radius: float, rows: np.ndarray, n: int) -> bool:
+    """Whether the disc at ``o`` touches one of the capsules ``rows[:n]`` already."""
+    for k in range(n):
+        sx, sy, gx, gy, len2 = rows[k, 0], rows[k, 1], rows[k, 2], rows[k, 3], rows[k, 4]
         t = _segment_parameter(ox, oy, sx, sy, gx, gy, len2)
         cx, cy = sx + t * gx, sy + t * gy
-        if math.sqrt((ox - cx) * (ox - cx) + (oy - cy) * (oy - cy)) - cap[k, 6] <= radius:
-            return 0.0
-    for k in range(n_discs):
-        x, y = discs[k, 0], discs[k, 1]
-        t = _segment_parameter(ox, oy, x, y, 0.0, 0.0, 0.0)
-        cx, cy = x + t * 0.0, y + t * 0.0
-        if math.sqrt((ox - cx) * (ox - cx) + (oy - cy) * (oy - cy)) - discs[k, 2] <= radius:
-            return 0.0
+        if math.sqrt((ox - cx) * (ox - cx) + (oy - cy) * (oy - cy)) - rows[k, 6] <= radius:
+            return True
+    return False
+
+
+@jit
+def _ray_capsules(ox: float, oy: float, hx: float, hy: float, radius: float, rows: np.ndarray,
+                  n: int) -> float:
+    """The first hit of the ray among the capsules ``rows[:n]``, none touched already."""
     best = math.inf
-    for k in range(n_caps):
-        grown = cap[k, 6] + radius
-        best = min(best, _ray_disc(ox, oy, hx, hy, cap[k, 0], cap[k, 1], grown))
-        best = min(best, _ray_disc(ox, oy, hx, hy, cap[k, 7], cap[k, 8], grown))
-        length = cap[k, 5]
+    for k in range(n):
+        grown = rows[k, 6] + radius
+        best = min(best, _ray_disc(ox, oy, hx, hy, rows[k, 0], rows[k, 1], grown))
+        best = min(best, _ray_disc(ox, oy, hx, hy, rows[k, 7], rows[k, 8], grown))
+        length = rows[k, 5]
         if length > 0.0:
-            best = min(best, _ray_sides(ox, oy, hx, hy, cap[k, 0], cap[k, 1], cap[k, 2] / length,
-                                        cap[k, 3] / length, length, grown))
-    for k in range(n_discs):
-        best = min(best, _ray_disc(ox, oy, hx, hy, discs[k, 0], discs[k, 1],
-                                   discs[k, 2] + radius))
+            best = min(best, _ray_sides(ox, oy, hx, hy, rows[k, 0], rows[k, 1],
+                                        rows[k, 2] / length, rows[k, 3] / length, length, grown))
     return best
 
 
 @jit
-def free_distance_ahead(px: float, py: float, theta: float, cap: np.ndarray,
+def _set_capsule(rows: np.ndarray, k: int, sx: float, sy: float, ex: float, ey: float,
+                r: float) -> None:
+    """Row ``k`` of a capsule array (:func:`distill.fast.layout.cap_array`'s columns) for the
+    capsule from ``s`` to ``e`` of radius ``r``, as
+    :func:`mpc_smg.model.geometry.ray_free_distance` builds its ``extra`` rows."""
+    gx, gy = ex - sx, ey - sy
+    len2 = gx * gx + gy * gy
+    rows[k, 0], rows[k, 1], rows[k, 2], rows[k, 3] = sx, sy, gx, gy
+    rows[k, 4], rows[k, 5], rows[k, 6], rows[k, 7], rows[k, 8] = len2, math.sqrt(len2), r, ex, ey
+
+
+@jit
+def ray_free_distance(ox: float, oy: float, hx: float, hy: float, radius: float,
+                      cap: np.ndarray, extra: np.ndarray, n_extra: int) -> float:
+    """:func:`mpc_smg.model.geometry.ray_free_distance` (``extra[:n_extra]``: more capsules,
+    rows as ``cap``'s, :func:`_set_capsule`)."""
+    n_caps = cap.shape[0]
+    if n_caps + n_extra == 0:
+        return math.inf
+    if _touches(ox, oy, radius, cap, n_caps) or _touches(ox, oy, radius, extra, n_extra):
+        return 0.0
+    return min(_ray_capsules(ox, oy, hx, hy, radius, cap, n_caps),
+               _ray_capsules(ox, oy, hx, hy, radius, extra, n_extra))
+
+
+@jit
+def free_distance_ahead(px: float, py: float, theta: float, steps: int, cap: np.ndarray,
                         others: np.ndarray, n_others: int, prm: np.ndarray,
-                        discs: np.ndarray) -> float:
+                        extra: np.ndarray) -> float:
     """:func:`mpc_smg.control.safety.invariant.free_distance_ahead` for the robot of ``prm``
-    (its reach, stopped speed, leader cosine, ``dt``, ``a_max``); ``discs``: scratch rows."""
+    (its reach, stopped speed, leader cosine, ``dt``, limits), which may still move for
+    ``steps`` steps; ``extra``: scratch capsule rows."""
     c, s = math.cos(theta), math.sin(theta)
+    dt, a_max = prm[L.DT], prm[L.A_MAX]
     stopped = prm[L.STOPPED] + prm[L.SPEED_TOL]
     n = 0
     for j in range(n_others):
         x, y, th, v, r = others[j, 0], others[j, 1], others[j, 2], others[j, 3], others[j, 4]
         if v <= stopped:
-            discs[n, 0], discs[n, 1], discs[n, 2] = x, y, r
+            _set_capsule(extra, n, x, y, x, y, r)
             n += 1
         elif ((x - px) * c + (y - py) * s > 0.0
               and c * math.cos(th) + s * math.sin(th) >= prm[L.FOLLOW_COS]):
-            ahead = braking_distance_min(v, prm[L.DT], prm[L.A_MAX])
-            discs[n, 0] = x + ahead * math.cos(th)
-            discs[n, 1] = y + ahead * math.sin(th)
-            discs[n, 2] = r
+            near = braking_distance_min(v, dt, a_max)
+            travel, top = full_throttle_travel(v, steps, dt, a_max, prm[L.V_MAX])
+            far = travel + braking_distance(top, dt, a_max)
+            cj, sj = math.cos(th), math.sin(th)
+            _set_capsule(extra, n, x + near * cj, y + near * sj, x + far * cj, y + far * sj, r)
             n += 1
-    return ray_free_distance(px, py, c, s, prm[L.REACH], cap, discs, n)
+    return ray_free_distance(px, py, c, s, prm[L.REACH], cap, extra, n)
+
+
+@jit
+def moving_steps(v_next: float, prm: np.ndarray) -> int:
+    """:meth:`mpc_smg.control.safety.BrakingInvariant.moving_steps`."""
+    return 1 + braking_steps(v_next, prm[L.DT], prm[L.A_MAX])
 
 
 @jit
@@ -167,11 +201,13 @@ def control_bounds(v: float, free: float, prm: np.ndarray, box: np.ndarray) -> N
 
 @jit
 def bounds(state: np.ndarray, others: np.ndarray, n_others: int, free: float,
-           cap: np.ndarray, prm: np.ndarray, discs: np.ndarray, box: np.ndarray) -> None:
+           cap: np.ndarray, prm: np.ndarray, extra: np.ndarray, box: np.ndarray) -> None:
     """:meth:`mpc_smg.control.safety.BrakingInvariant.bounds` into ``box``."""
-    free = min(free, free_distance_ahead(state[0], state[1], state[2], cap, others, n_others,
-                                         prm, discs))
-    control_bounds(state[3], free, prm, box)
+    v = max(state[3], 0.0)
+    top = min(v + prm[L.A_MAX] * prm[L.DT], prm[L.V_MAX])
+    free = min(free, free_distance_ahead(state[0], state[1], state[2], moving_steps(top, prm),
+                                         cap, others, n_others, prm, extra))
+    control_bounds(v, free, prm, box)
 
 
 @jit
@@ -236,7 +272,7 @@ def braking_paths_clear(px: float, py: float, th: float, v: float, u0: float, u1
 
 @jit
 def holds_after(state: np.ndarray, u0: float, u1: float, others: np.ndarray, n_others: int,
-                roles: np.ndarray, cap: np.ndarray, prm: np.ndarray, discs: np.ndarray) -> bool:
+                roles: np.ndarray, cap: np.ndarray, prm: np.ndarray, extra: np.ndarray) -> bool:
     """:meth:`mpc_smg.control.safety.BrakingInvariant.holds_after` (``roles``: its ``roles``
     mapping as an array)."""
     dt, a_max = prm[L.DT], prm[L.A_MAX]
@@ -244,6 +280,7 @@ def holds_after(state: np.ndarray, u0: float, u1: float, others: np.ndarray, n_o
     v_next = min(max(v + u1 * dt, 0.0), prm[L.V_MAX])
     ax = px + v * math.cos(theta) * dt
     ay = py + v * math.sin(theta) * dt
-    free = free_distance_ahead(ax, ay, theta + u0 * dt, cap, others, n_others, prm, discs)
+    free = free_distance_ahead(ax, ay, theta + u0 * dt, moving_steps(v_next, prm), cap, others,
+                               n_others, prm, extra)
     return (braking_distance(v_next, dt, a_max) <= free + prm[L.LENGTH_TOL]
             and braking_paths_clear(px, py, theta, v, u0, u1, others, n_others, roles, prm))

@@ -302,9 +302,9 @@ def robot_features(state: np.ndarray, others: np.ndarray, n_others: int, u_prev:
     for j in range(n_others):
         if not seen[j]:
             roles[j] = -1
-    discs = np.empty((max(n_others, 1), 3))
+    extra = np.empty((max(n_others, 1), L.CAP_COLUMNS))
     invariant.bounds(state, others, n_others,
-                     free_distance_to_goal(state, goal, prm[L.GOAL_REACH]), cap, prm, discs, box)
+                     free_distance_to_goal(state, goal, prm[L.GOAL_REACH]), cap, prm, extra, box)
     return n_caps, n_rob, n_live
 
 
@@ -447,7 +447,7 @@ def robot_shield(state: np.ndarray, others: np.ndarray, n_others: int, roles: np
     G, h = np.empty((n_stages, n_rows, 2)), np.empty((n_stages, n_rows))
     rows, sboxes = np.empty(n_stages, dtype=np.int64), np.empty((n_stages, 4))
     A, r, uc = np.empty((n_rows + 4, 2)), np.empty(n_rows + 4), np.empty(2)
-    discs = np.empty((max(n_others, 1), 3))
+    extra = np.empty((max(n_others, 1), L.CAP_COLUMNS))
     binding = np.full(n_others, -1, np.int8)
     if prm[L.LIVENESS] > 0.0:
         binding[:] = roles[:n_others]
@@ -469,7 +469,7 @@ def robot_shield(state: np.ndarray, others: np.ndarray, n_others: int, roles: np
                            prm[L.FEAS_TOL], A, r, out):
             continue
         if invariant.holds_after(state, out[0], out[1], others, n_others, binding, cap, prm,
-                                 discs):
+                                 extra):
             return k, solves
     out[0], out[1] = 0.0, box[1]
     return -1, solves

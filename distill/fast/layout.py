@@ -21,7 +21,7 @@ from mpc_smg.model.geometry import Capsules, merge_circle_chains
 from mpc_smg.model.liveness import PARALLEL_TOLERANCE, QUEUE_COS, TIE_TOLERANCE
 from mpc_smg.model.paths import Polyline
 
-__all__ = ["PathArrays", "cap_array", "merged_map", "robot_params"]
+__all__ = ["CAP_COLUMNS", "PathArrays", "cap_array", "merged_map", "robot_params"]
 
 # indices of the parameter vector (robot_params)
 RADIUS, REACH, GOAL_REACH, DT, A_MAX, OMEGA_MAX, V_MAX = 0, 1, 2, 3, 4, 5, 6
@@ -30,6 +30,8 @@ V_FLOOR, TIME_CAP, N_CAPSULES, N_ROBOTS = 11, 12, 13, 14
 PARALLEL_TOL, TIE_TOL, FEAS_TOL, MARGIN, LIVENESS = 15, 16, 17, 18, 19
 QUEUE = 20
 SIZE = 21
+CAP_COLUMNS = 9
+"""Columns of a capsule row (:func:`cap_array`)."""
 
 
 def robot_params(setup: RobotSetup, features: FeatureSpec, qp: QpSpec, safety: SafetySpec
@@ -54,7 +56,7 @@ def robot_params(setup: RobotSetup, features: FeatureSpec, qp: QpSpec, safety: S
 def cap_array(caps: Capsules) -> np.ndarray:
     """Rows ``(sx, sy, gx, gy, len2, length, r, ex, ey)``: :attr:`Capsules.segments` and the
     end points, as the kernels read a map."""
-    out = np.zeros((len(caps), 9))
+    out = np.zeros((len(caps), CAP_COLUMNS))
     for k, seg in enumerate(caps.segments):
         out[k, :7] = seg
     out[:, 7:9] = caps.end

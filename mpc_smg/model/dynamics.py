@@ -19,9 +19,11 @@ __all__ = [
     "braking_distance",
     "braking_distance_min",
     "braking_speed_cap",
+    "braking_steps",
     "clip_control",
     "euler_step",
     "euler_step_casadi",
+    "full_throttle_travel",
     "rhs",
 ]
 
@@ -84,6 +86,25 @@ def braking_distance_min(v: Any, dt: float, a_max: float) -> Any:
     ``|a| <= a_max``: the lower bound ``v^2 / (2 a) + v dt / 2`` of :func:`braking_distance`'s
     expansion (its ``f (1 - f)`` term is 0 when ``v`` is a whole number of ``a dt``)."""
     return v**2 / (2 * a_max) + 0.5 * v * dt
+
+
+def braking_steps(v: float, dt: float, a_max: float) -> int:
+    """Steps :func:`braking_control` takes from speed ``v`` to rest, the steps in which the
+    robot still moves: ``ceil(v / (a_max dt))`` (0 at rest)."""
+    return max(math.ceil(v / (a_max * dt)), 0)
+
+
+def full_throttle_travel(v: float, steps: int, dt: float, a_max: float, v_max: float
+                         ) -> tuple[float, float]:
+    """The farthest a robot at speed ``v`` can drive in ``steps`` steps, and the speed it then
+    has: full throttle to ``v_max`` (the first step moves it ``v dt`` whatever its control,
+    under forward Euler). With :func:`braking_distance` of that speed added, the farthest point
+    at which it can be at rest if it brakes after those steps."""
+    travel, speed = 0.0, max(v, 0.0)
+    for _ in range(steps):
+        travel += speed * dt
+        speed = min(speed + a_max * dt, v_max)
+    return travel, speed
 
 
 def braking_speed_cap(free: float, v: float, dt: float, a_max: float) -> float:

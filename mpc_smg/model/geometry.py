@@ -155,12 +155,12 @@ def _ray_disc(ox: float, oy: float, hx: float, hy: float, cx: float, cy: float, 
 
 def ray_free_distance(origin: Sequence[float], heading: Sequence[float], radius: float,
                       caps: Capsules,
-                      discs: np.ndarray | Sequence[tuple[float, float, float]] | None = None
-                      ) -> float:
+                      extra: np.ndarray | Sequence[tuple[float, float, float, float, float]]
+                      | None = None) -> float:
     """How far a disc of ``radius`` at ``origin`` can move along the unit ``heading`` before it
-    touches a capsule: 0 if it touches one already, ``inf`` if it never does. ``discs``: more
-    obstacles, rows ``(x, y, r)``, counted as capsules appended to ``caps`` (the map's table
-    of :attr:`Capsules.segments` is reused rather than rebuilt with them).
+    touches a capsule: 0 if it touches one already, ``inf`` if it never does. ``extra``: more
+    capsules, rows ``(sx, sy, ex, ey, r)`` (a disc: start = end), appended to ``caps`` (the
+    map's table of :attr:`Capsules.segments` is reused rather than rebuilt with them).
 
     Exact: the disc touches capsule ``k`` when its centre enters the capsule grown by
     ``radius``, whose boundary is two discs (the end points) and two segments (the core
@@ -168,11 +168,15 @@ def ray_free_distance(origin: Sequence[float], heading: Sequence[float], radius:
     handful of capsules per call.
     """
     segs, ends = caps.segments, caps.end_points
-    if discs is not None and len(discs):
-        rows = (discs if isinstance(discs, list)
-                else np.asarray(discs, dtype=float).reshape(-1, 3).tolist())
-        segs = segs + [Segment(x, y, 0.0, 0.0, 0.0, 0.0, r) for x, y, r in rows]
-        ends = ends + [(x, y) for x, y, _ in rows]
+    if extra is not None and len(extra):
+        rows = (extra if isinstance(extra, list)
+                else np.asarray(extra, dtype=float).reshape(-1, 5).tolist())
+        segs, ends = list(segs), list(ends)
+        for sx, sy, ex, ey, r in rows:
+            gx, gy = ex - sx, ey - sy
+            len2 = gx * gx + gy * gy
+            segs.append(Segment(sx, sy, gx, gy, len2, math.sqrt(len2), r))
+            ends.append((ex, ey))
     if not segs:
         return float("inf")
     ox, oy = float(origin[0]), float(origin[1])

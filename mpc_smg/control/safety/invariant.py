@@ -82,7 +82,13 @@ import numpy as np
 
 from mpc_smg.control.safety.shield import SafetySpec
 from mpc_smg.control.safety.tolerances import HARD_MARGIN, LENGTH_TOL, SPEED_TOL
-from mpc_smg.model.dynamics import braking_distance, braking_distance_min, braking_speed_cap
+from mpc_smg.model.dynamics import (
+    braking_distance,
+    braking_distance_min,
+    braking_speed_cap,
+    braking_steps,
+    full_throttle_travel,
+)
 from mpc_smg.model.geometry import Capsules, ray_free_distance
 from mpc_smg.scenario import Limits, Scenario
 
@@ -115,10 +121,13 @@ def control_bounds(v: float, dt: float, limits: Limits, free_distance: float = m
 
 def free_distance_ahead(state: np.ndarray | Sequence[float], radius: float, caps: Capsules,
                         others: np.ndarray, stopped_speed: float, follow_cos: float, dt: float,
-                        a_max: float) -> float:
+                        limits: Limits, steps: int) -> float:
     """How far the robot can drive along its heading before it touches a static capsule, a
-    stopped robot or the nearest stopping point of a leader (clauses 1-3 of the module
-    docstring). ``others``: rows ``(x, y, theta, v, r)``.
+    stopped robot or the path of a leader (clauses 1-3 of the module docstring): the segment
+    along the leader's heading from its nearest stopping point to the farthest point at which
+    it can be at rest if it drives on for ``steps`` steps (those in which this robot may still
+    move, counted from the observation) and brakes from then on. ``others``: rows
+    ``(x, y, theta, v, r)``.
 
     Other moving robots (crossing, oncoming) are not obstacles on the ray: counting them made a
     robot keep a braking distance to robots that would be gone by the time it got there, and
@@ -126,15 +135,19 @@ def free_distance_ahead(state: np.ndarray | Sequence[float], radius: float, caps
     """
     px, py = float(state[0]), float(state[1])
     c, s = math.cos(state[2]), math.sin(state[2])
-    discs = []
+    a_max = limits.a_max
+    extra = []
     for x, y, th, v, r in np.asarray(others, dtype=float).reshape(-1, 5).tolist():
         if v <= stopped_speed + SPEED_TOL:
-            discs.append((x, y, r))
+            extra.append((x, y, x, y, r))
         elif ((x - px) * c + (y - py) * s > 0.0
               and c * math.cos(th) + s * math.sin(th) >= follow_cos):
-            ahead = braking_distance_min(v, dt, a_max)
-            discs.append((x + ahead * math.cos(th), y + ahead * math.sin(th), r))
-    return ray_free_distance((px, py), (c, s), radius, caps, discs)
+            near = braking_distance_min(v, dt, a_max)
+            travel, top = full_throttle_travel(v, steps, dt, a_max, limits.v_max)
+            far = travel + braking_distance(top, dt, a_max)
+            cj, sj = math.cos(th), math.sin(th)
+            extra.append((x + near * cj, y + near * sj, x + far * cj, y + far * sj, r))
+    return ray_free_distance((px, py), (c, s), radius, caps, extra)
 
 
 def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others: np.ndarray,
@@ -228,17 +241,28 @@ class BrakingInvariant:
     def reach(self) -> float:
         return self.radius + HARD_MARGIN
 
-    def free_distance(self, state: np.ndarray | Sequence[float], others: np.ndarray) -> float:
-        """:func:`free_distance_ahead` for this robot."""
+    def free_distance(self, state: np.ndarray | Sequence[float], others: np.ndarray,
+                      steps: int) -> float:
+        """:func:`free_distance_ahead` for this robot, which may still move for ``steps``
+        steps."""
         return free_distance_ahead(state, self.reach, self.caps, others, self.stopped_speed,
-                                   self.follow_cos, self.dt, self.limits.a_max)
+                                   self.follow_cos, self.dt, self.limits, steps)
 
     def bounds(self, state: np.ndarray, others: np.ndarray, free: float = math.inf
                ) -> tuple[np.ndarray, np.ndarray]:
         """The box face: :func:`control_bounds` within the free distance (and within ``free``,
-        a further cap of the caller's)."""
-        free = min(free, self.free_distance(state, others))
-        return control_bounds(float(state[3]), self.dt, self.limits, free)
+        a further cap of the caller's). The leaders' paths are taken over the steps the robot
+        moves from its fastest next speed, so the box is within what :meth:`holds_after`
+        accepts (which takes them over the steps of the next speed it checks)."""
+        v, lim = max(float(state[3]), 0.0), self.limits
+        top = min(v + lim.a_max * self.dt, lim.v_max)
+        free = min(free, self.free_distance(state, others, self.moving_steps(top)))
+        return control_bounds(v, self.dt, lim, free)
+
+    def moving_steps(self, v_next: float) -> int:
+        """The steps, from now, in which the robot still moves if its next speed is ``v_next``
+        and it brakes from then on: this one and :func:`braking_steps` of ``v_next``."""
+        return 1 + braking_steps(v_next, self.dt, self.limits.a_max)
 
     def holds_after(self, state: np.ndarray, u: np.ndarray, others: np.ndarray,
                     roles: Mapping[int, bool] = MappingProxyType({})) -> bool:
@@ -250,8 +274,8 @@ class BrakingInvariant:
         v_next = min(max(v + float(u[1]) * dt, 0.0), self.limits.v_max)
         after = (px + v * math.cos(theta) * dt, py + v * math.sin(theta) * dt,
                  theta + float(u[0]) * dt, v_next)
-        return (braking_distance(v_next, dt, a_max) <= self.free_distance(after, others)
-                + LENGTH_TOL
+        return (braking_distance(v_next, dt, a_max)
+                <= self.free_distance(after, others, self.moving_steps(v_next)) + LENGTH_TOL
                 and braking_paths_clear(state, u, self.reach, others, dt, self.limits,
                                         self.stopped_speed, roles))
 
@@ -268,7 +292,8 @@ def brake_safe_start(scenario: Scenario, spec: SafetySpec | None = None) -> bool
     for i in range(scenario.n_agents):
         invariant = BrakingInvariant.from_spec(float(rows[i, 4]), caps, scenario.dt,
                                                scenario.limits, spec)
-        if braking_distance(float(states[i, 3]), scenario.dt, scenario.limits.a_max) > (
-                invariant.free_distance(states[i], np.delete(rows, i, 0)) + LENGTH_TOL):
+        v, a_max = float(states[i, 3]), scenario.limits.a_max
+        if braking_distance(v, scenario.dt, a_max) > LENGTH_TOL + invariant.free_distance(
+                states[i], np.delete(rows, i, 0), braking_steps(v, scenario.dt, a_max)):
             return False
     return True
