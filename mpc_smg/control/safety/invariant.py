@@ -8,8 +8,13 @@ heading from ``x`` (:func:`mpc_smg.model.dynamics.braking_control`, which covers
 1. every static capsule of the map,
 2. every robot that is stopped (speed at most ``stopped_speed``), where it stands,
 3. every *leader* (a moving robot ahead whose heading is within ``arccos(follow_cos)`` of this
-   one's) at the nearest point where it could stop
-   (:func:`mpc_smg.model.dynamics.braking_distance_min`),
+   one's) along its path: the capsule of its radius along its heading from the nearest point
+   where it could stop (:func:`mpc_smg.model.dynamics.braking_distance_min`) to the farthest
+   point where it can be at rest if it drives on at full throttle while this robot still
+   moves (this step and the braking steps of its next speed,
+   :meth:`BrakingInvariant.moving_steps`) and brakes from then on
+   (:func:`~mpc_smg.model.dynamics.full_throttle_travel` and
+   :func:`~mpc_smg.model.dynamics.braking_distance`),
 
 and when, in addition, for every other moving robot (speed above ``stopped_speed``) that is
 ahead (its centre in front of this robot's heading normal) or shares a liveness conflict with
@@ -29,7 +34,9 @@ ahead or not, with the nine samples and no role relief.
 **Two faces.** :meth:`BrakingInvariant.bounds` is the box face: it caps the next speed so that
 the next state, if the robot holds its heading, is brake-safe against 1-3 (:func:`control_bounds`
 with :meth:`BrakingInvariant.free_distance`). :meth:`BrakingInvariant.holds_after` is the check
-face: it tells whether the state a control leads to is brake-safe, turn included.
+face: it tells whether the state a control leads to is brake-safe, turn included. The box takes
+the leaders' paths over the moving steps of the fastest next speed, the check face over those of
+the next speed it checks (one or two steps fewer), so the box is within what the check accepts.
 The distilled runtime's shield and the experts' fallback chain accept an answer only if
 :meth:`~BrakingInvariant.holds_after` holds (:mod:`mpc_smg.control.safety.shield`); the experts' NLP
 encodes the braking line by the points at :data:`BRAKING_LINE_FRACTIONS` of it.
@@ -43,9 +50,29 @@ acceptable control can always brake, and:
   every robot keeps: one that starts from rest checks all the others first (a start that the
   others, taking it for an obstacle, did not cover, let a yielder touch a leader that had
   stopped and started again in the randomized four-case test);
-* it never rear-ends a leader, *assuming* the leader's motion is at least as far along as its
-  nearest stopping point: it keeps moving or brakes, with the same ``a_max``, and does not
-  reverse (the robots cannot) or turn back across the follower's line;
+* it never runs into a leader, *assuming* the leader keeps its heading, with the same
+  ``a_max`` and ``v_max``, and does not reverse (the robots cannot). Clause 3's set follows:
+  the leader's nearest stopping point only moves forward along its heading (one step of any
+  control moves it ``v dt`` and leaves a speed of at least ``v - a_max dt``, from which it
+  cannot stop sooner), and by the time this robot is at rest the leader can be no farther
+  than full throttle takes it; the leader's braking distance from there is added because this
+  robot, at rest, becomes an obstacle of the leader's clause 2, whose braking line is then
+  already clear of it. Braking keeps clause 3: one step later the leader's segment lies within
+  this one (its near end moved forward, its far end is reached with one step fewer to go) and
+  this robot's braking line has only shortened. Taken without time, the segment costs nothing
+  against a leader parallel to this robot or heading away from its line (the ray meets it at
+  its near end first: the free distance of the old disc at the stopping point); a leader
+  whose heading converges on that line comes nearer to it the farther it drives, and the disc
+  alone let a follower passing 0.22 m beside it be hit (closed-loop validation of a
+  BarrierNet candidate, ``doorway3-s99-00166``, -1.9 cm; the test replays its step 20).
+  Positions short of the stopping point the leader holds only while it brakes, which clause 4
+  samples in time (its braking from its next step); profiles that brake and then speed up
+  again are covered by the randomized test, not by that argument. Outside the statement: the
+  leader's turn (clause 4 samples this step's; bounded by ``omega_max`` over a whole stop,
+  0.5 rad/s for the 3.2 s of a stop from 0.3 m/s with the built-in limits, the path would
+  become a fan of +-92 degrees), and a robot that this one overtakes:
+  once this robot is ahead of the other's heading normal it is the other's leader, for the
+  other's clause 3;
 * against robots crossing ahead, the guarantee covers exactly the sampled next speeds and
   turns of the other robot this step (the extremes and the middle), *assuming* that robot
   brakes from its next step on when it must: the induction holds when every robot keeps the
