@@ -430,7 +430,7 @@ def test_braking_from_an_accepted_state_never_touches_a_leader_that_drives_on(dr
     follower behind the leader's heading normal, so that the leader owes it nothing (a
     follower ahead of it is the leader's own clause 3). ``converging``: slow leaders beside
     the follower's line, heading towards it (the old clause 3, a disc at the nearest stopping
-    point, let about 20 of 400 such draws touch); ``any``: converging or diverging, any
+    point, let 21 of these 400 draws touch); ``any``: converging or diverging, any
     speed."""
     rng = np.random.default_rng(21 if draw == "converging" else 22)
     dt, r, tried = 0.2, 0.1, 0
