@@ -166,6 +166,7 @@ def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others:
     if at_rest and not starting:
         return True  # an obstacle that stays where it is: clause 2 of every other robot
     rows = np.asarray(others, dtype=float).reshape(-1, 5).tolist()
+    track: np.ndarray | None = None  # this robot's, made once
     for row, (x, y, th_j, v_j, r_j) in enumerate(rows):
         if not starting and (v_j <= stopped_speed + SPEED_TOL or (
                 row not in roles and (x - px) * c + (y - py) * s <= 0.0)):
@@ -176,32 +177,81 @@ def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others:
                   + max(v_j, 0.0) * dt + braking_distance(v_j_top, dt, limits.a_max))
         if math.hypot(x - px, y - py) >= reach + travel:
             continue  # too far apart to meet before both have stopped
+        if track is None:
+            track = _braking_track(px, py, c, s, max(v, 0.0), c_next, s_next, v_next, dt, step)
         jc0, js0 = math.cos(th_j), math.sin(th_j)
         if roles.get(row, False) and not starting:
-            samples = [(max(v_j - step, 0.0), (jc0, js0))]
+            speeds, turns = [max(v_j - step, 0.0)], [(jc0, js0)]
         else:
+            speeds = sorted({max(v_j - step, 0.0), v_j, v_j_top})
             turns = [(math.cos(th_j + w * turn), math.sin(th_j + w * turn))
                      for w in (-1.0, 0.0, 1.0)]
-            samples = list(itertools.product({max(v_j - step, 0.0), v_j, v_j_top}, turns))
-        for vj_next, (jc_next, js_next) in samples:
-            ex, ey, ec, es, ev = px, py, c, s, max(v, 0.0)
-            jx, jy, jc, js, jv = x, y, jc0, js0, max(v_j, 0.0)
-            for k in itertools.count():  # ends: both speeds fall by a_max dt a step
-                dx, dy = jx - ex, jy - ey
-                wx, wy = jv * jc - ev * ec, jv * js - ev * es
-                w2 = wx * wx + wy * wy
-                t = min(max(-(dx * wx + dy * wy) / w2, 0.0), dt) if w2 > 0.0 else 0.0
-                if (dx + wx * t) ** 2 + (dy + wy * t) ** 2 < reach * reach:
-                    return False
-                if k > 0 and ev <= 0.0 and jv <= 0.0:
-                    break
-                ex, ey = ex + ev * ec * dt, ey + ev * es * dt
-                jx, jy = jx + jv * jc * dt, jy + jv * js * dt
-                if k == 0:
-                    ec, es, ev, jc, js, jv = c_next, s_next, v_next, jc_next, js_next, vj_next
-                else:
-                    ev, jv = max(ev - step, 0.0), max(jv - step, 0.0)
+        if _paths_meet(track, (x, y, max(v_j, 0.0), jc0, js0), speeds, turns, reach * reach,
+                       dt, step):
+            return False
     return True
+
+
+def _braking_track(px: float, py: float, c: float, s: float, v: float, c_next: float,
+                   s_next: float, v_next: float, dt: float, step: float
+                   ) -> list[tuple[float, float, float, float, bool]]:
+    """This robot's path in :func:`braking_paths_clear`, step by step until it has stopped:
+    ``(x, y, v cos, v sin, stopped)`` at the start of each step (step 0 at speed ``v`` along
+    ``(c, s)``, then ``v_next`` along ``(c_next, s_next)``, falling by ``step`` a step). The
+    same for every row and sample, so it is made once; a stopped robot stays where it is."""
+    out = [(px, py, v * c, v * s, False)]
+    x, y = px + v * c * dt, py + v * s * dt
+    speed = v_next
+    while True:
+        vc, vs = speed * c_next, speed * s_next
+        out.append((x, y, vc, vs, speed <= 0.0))
+        if speed <= 0.0:
+            return out
+        x, y = x + vc * dt, y + vs * dt
+        speed = max(speed - step, 0.0)
+
+
+def _paths_meet(track: list[tuple[float, float, float, float, bool]],
+                other: tuple[float, float, float, float, float], speeds: list[float],
+                turns: list[tuple[float, float]], reach2: float, dt: float, step: float) -> bool:
+    """Whether the other robot ``other = (x, y, v, cos, sin)``, taking any next speed of
+    ``speeds`` and heading of ``turns`` this step and braking from the next, comes closer than
+    ``sqrt(reach2)`` to this robot on its ``track`` (:func:`_braking_track`) in some step: the
+    closest approach of each step (both on straight lines at constant speeds), until both have
+    stopped. The first step is every sample's (the other's control does not move it yet): the
+    first sample checks it, the others start from its end."""
+    x, y, v, c, s = other
+    track = track + [track[-1]] * (int(max(speeds) / step) + 3)  # a stopped robot stays put
+    x1, y1 = x + v * c * dt, y + v * s * dt
+    start = 0
+    for vj_next in speeds:
+        for jc_next, js_next in turns:
+            jx, jy, jc, js, jv = ((x, y, c, s, v) if start == 0
+                                  else (x1, y1, jc_next, js_next, vj_next))
+            for k in itertools.count(start):  # ends: both speeds fall by ``step`` a step
+                ex, ey, evc, evs, ego_stopped = track[k]
+                jvc, jvs = jv * jc, jv * js
+                dx, dy = jx - ex, jy - ey
+                wx, wy = jvc - evc, jvs - evs
+                w2 = wx * wx + wy * wy
+                if w2 > 0.0:  # t = min(max(t*, 0), dt), without the calls
+                    t = -(dx * wx + dy * wy) / w2
+                    t = 0.0 if t < 0.0 else (dt if dt < t else t)
+                else:
+                    t = 0.0
+                if (dx + wx * t) ** 2 + (dy + wy * t) ** 2 < reach2:
+                    return True
+                if k > 0 and ego_stopped and jv <= 0.0:
+                    break
+                jx, jy = jx + jvc * dt, jy + jvs * dt
+                if k == 0:
+                    jc, js, jv = jc_next, js_next, vj_next
+                else:
+                    jv -= step
+                    if jv < 0.0:
+                        jv = 0.0
+            start = 1
+    return False
 
 
 @dataclass(frozen=True)
