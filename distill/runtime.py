@@ -49,10 +49,11 @@ from mpc_smg.control.safety import (
     hocbf_rows,
     liveness_rows,
     penalty,
+    saturate_rows,
     solve,
     stage_box,
     stage_keep,
-    stage_rows,
+    stage_saturates,
     step_qp,
     with_margin,
 )
@@ -168,18 +169,20 @@ class Policy:
         """The QP of one shield stage: every obstacle row, the liveness rows the stage keeps
         (saturated where it says so), the stage's box."""
         ob = terms.obstacle
-        G, h = hocbf_rows(ob.b, ob.lf, ob.lf2, ob.lglf, p[0], p[1])
+        gains = p.tolist()
+        G, h = hocbf_rows(ob.b, ob.lf, ob.lf2, ob.lglf, gains[0], gains[1])
         lb, ub = stage_box(stage.box, *terms.bounds, np)
         if self.qp.liveness and terms.liveness:
-            b = np.array([t.b for t in terms.liveness])
-            delta = np.array([t.delta for t in terms.liveness])
-            G_l, h_l = liveness_rows(b, np.array([t.lf for t in terms.liveness]),
-                                     np.array([t.lg for t in terms.liveness]), delta, p[2], p[3],
-                                     self.qp.liveness_margin)
-            mask = np.ones_like(b)
-            keep = stage_keep(stage, delta, mask) > 0
-            G_l, h_l = stage_rows(stage, G_l, h_l, delta, mask, lb, ub)
-            G, h = np.concatenate([G, G_l[keep]]), np.concatenate([h, h_l[keep]])
+            # row by row in floats: one to three rows, on which numpy's per-call cost was most of
+            # the build
+            kept = [liveness_rows(t.b, t.lf, t.lg, t.delta, gains[2], gains[3],
+                                  self.qp.liveness_margin)
+                    for t in terms.liveness if stage_keep(stage, t.delta, 1.0) > 0]
+            if kept:
+                G_l, h_l = np.array([g for g, _ in kept]), np.array([r for _, r in kept])
+                if stage_saturates(stage):
+                    h_l = saturate_rows(G_l, h_l, lb, ub)
+                G, h = np.concatenate([G, G_l]), np.concatenate([h, h_l])
         return step_qp(u_ref, G, h, lb, ub)
 
     def shield(self, u_ref: np.ndarray, p: np.ndarray, terms: StepTerms,

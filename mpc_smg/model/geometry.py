@@ -42,7 +42,10 @@ class Ops(NamedTuple):
     """``max(x, tiny)``: a circle's zero-length core gives ``t = 0`` instead of ``0 / 0``."""
 
 
-FLOAT_OPS = Ops(lambda t: min(max(t, 0.0), 1.0), lambda x: max(x, 1e-300))
+FLOAT_OPS = Ops(lambda t: 0.0 if t < 0.0 else (1.0 if 1.0 < t else t),
+                lambda x: 1e-300 if x < 1e-300 else x)
+"""``min(max(t, 0), 1)`` and ``max(x, 1e-300)`` (the same values, NaN and signed zeros
+included) without the builtin calls: one point against a handful of capsules per call."""
 NUMPY_OPS = Ops(lambda t: np.clip(t, 0.0, 1.0), lambda x: np.maximum(x, 1e-300))
 
 
@@ -142,6 +145,12 @@ def point_distances(p: np.ndarray, caps: Capsules) -> np.ndarray:
     return np.linalg.norm(p[..., None, :] - c, axis=-1) - caps.radius
 
 
+_BEHIND_MARGIN = 1e-9
+"""m; :func:`ray_free_distance` skips a capsule whose grown shape lies this far behind the
+origin along the ray, where every hit it could report has ``t < 0`` (the margin is a million
+times the round-off of these distances, so the skip never changes the answer)."""
+
+
 def _ray_disc(ox: float, oy: float, hx: float, hy: float, cx: float, cy: float, r: float
               ) -> float:
     """First ``t >= 0`` at which the point ``o + t h`` enters the disc of radius ``r`` at ``c``
@@ -183,6 +192,9 @@ def ray_free_distance(origin: Sequence[float], heading: Sequence[float], radius:
     best = math.inf
     for (sx, sy, gx, gy, _, length, r), (ex, ey) in zip(segs, ends, strict=True):
         grown = r + radius
+        behind = -grown - _BEHIND_MARGIN
+        if (sx - ox) * hx + (sy - oy) * hy < behind and (ex - ox) * hx + (ey - oy) * hy < behind:
+            continue  # the grown capsule lies wholly behind the origin: no hit at t >= 0
         best = min(best, _ray_disc(ox, oy, hx, hy, sx, sy, grown),
                    _ray_disc(ox, oy, hx, hy, ex, ey, grown))
         if length > 0.0:

@@ -46,6 +46,7 @@ from mpc_smg.control.safety.shield import (
     stage_box,
     stage_keep,
     stage_rows,
+    stage_saturates,
 )
 from mpc_smg.control.safety.tolerances import FEASIBILITY_TOL, HARD_MARGIN, row_violation
 
@@ -83,6 +84,7 @@ __all__ = [
     "stage_box",
     "stage_keep",
     "stage_rows",
+    "stage_saturates",
     "step_qp",
     "with_margin",
 ]

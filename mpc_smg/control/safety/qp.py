@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, Final
 
 import numpy as np
@@ -61,6 +62,10 @@ beyond 1e-6), at 1e-11 PIQP 3.1e-6; at 1e-12 PIQP 9.7e-7 with no failure, Clarab
 2 failures (counted; the exact answer stands in)."""
 
 
+_IDENTITY = np.eye(2)
+_IDENTITY.setflags(write=False)  # every step's P, shared
+
+
 @dataclass(frozen=True)
 class StepQp:
     """One step's QP: ``u_ref`` (2,) already clipped into the box, ``G`` (m, 2), ``h`` (m,),
@@ -86,15 +91,23 @@ class StepQp:
     def problem(self) -> qpsolvers.Problem:
         """The same QP as a ``qpsolvers.Problem`` (``P = I``, ``q = -u_ref``)."""
         rows = len(self.h) > 0
-        return qpsolvers.Problem(P=np.eye(2), q=-self.u_ref, G=self.G if rows else None,
+        return qpsolvers.Problem(P=_IDENTITY, q=-self.u_ref, G=self.G if rows else None,
                                  h=self.h if rows else None, lb=self.lb, ub=self.ub)
+
+    @cached_property
+    def constraints(self) -> tuple[list[list[float]], list[float]]:
+        """Every row and bound as ``rows u <= rhs`` in plain floats, the bounds last (``u <= ub``,
+        ``-u <= -lb``): made once per QP for the exact solver and the feasibility check."""
+        (l0, l1), (b0, b1) = self.lb.tolist(), self.ub.tolist()
+        return ([*self.G.tolist(), [1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]],
+                [*self.h.tolist(), b0, b1, -l0, -l1])
 
     def violation(self, u: np.ndarray) -> float:
         """Relative violation of every row and bound by ``u`` (``<= FEASIBILITY_TOL``: feasible)."""
         u0, u1 = float(u[0]), float(u[1])
-        (l0, l1), (b0, b1) = self.lb.tolist(), self.ub.tolist()
-        Gu = [*(g0 * u0 + g1 * u1 for g0, g1 in self.G.tolist()), u0, u1, -u0, -u1]
-        return row_violation(Gu, [*self.h.tolist(), b0, b1, -l0, -l1])
+        rows, rhs = self.constraints
+        Gu = [*(g0 * u0 + g1 * u1 for g0, g1 in rows[:-4]), u0, u1, -u0, -u1]
+        return row_violation(Gu, rhs)
 
 
 def step_qp(u_ref: np.ndarray, G: np.ndarray, h: np.ndarray, lb: np.ndarray, ub: np.ndarray
@@ -119,9 +132,7 @@ def solve_exact(qp: StepQp) -> np.ndarray | None:
     count as infeasible.
     """
     tol = FEASIBILITY_TOL
-    (l0, l1), (b0, b1) = qp.lb.tolist(), qp.ub.tolist()
-    rows = [*qp.G.tolist(), [1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]]
-    rhs = [*qp.h.tolist(), b0, b1, -l0, -l1]
+    rows, rhs = qp.constraints
     if not all(math.isfinite(x) for row in rows for x in row) or not all(
             math.isfinite(x) for x in rhs):
         return None  # a row that is not a number certifies nothing

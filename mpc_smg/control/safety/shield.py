@@ -8,7 +8,8 @@ controller, and ``metrics.json`` counts the steps of each code.
 
 The distilled controllers' stages are data (:data:`STAGES`): which liveness rows the QP keeps and
 which box it uses. The runtime (numpy) and the training layer (torch) build them with the same
-functions of :mod:`mpc_smg.control.safety.rows` and :func:`stage_rows`, so both apply the same
+functions of :mod:`mpc_smg.control.safety.rows`, :func:`stage_keep` and :func:`stage_saturates`
+(:func:`stage_rows` for padded rows), so both apply the same
 policy. The training layer accepts on feasibility alone (the invariant needs the whole map, which a
 training sample does not carry); the stages that restrict the box can only be reached through
 the invariant (each is a sub-problem of a full-box stage before it), so wherever the invariant
@@ -40,6 +41,7 @@ __all__ = [
     "stage_box",
     "stage_keep",
     "stage_rows",
+    "stage_saturates",
 ]
 
 
@@ -172,9 +174,15 @@ def stage_rows(stage: Stage, G: Any, h: Any, delta: Any, mask: Any, lb: Any, ub:
     keep = stage_keep(stage, delta, mask)
     G = G * keep[..., None]
     h = h * keep + (1.0 - keep)
-    if stage.liveness in ("saturated", "yielding"):
+    if stage_saturates(stage):
         h = saturate_rows(G, h, lb, ub)
     return G, h
+
+
+def stage_saturates(stage: Stage) -> bool:
+    """Whether ``stage`` saturates the liveness rows it keeps to its box
+    (:func:`mpc_smg.control.safety.rows.saturate_rows`)."""
+    return stage.liveness in ("saturated", "yielding")
 
 
 def stage_box(box: Box, lb: Any, ub: Any, xp: Any) -> tuple[Any, Any]:
