@@ -73,6 +73,7 @@ __all__ = [
     "default_model_path",
     "get_model",
     "make_distilled",
+    "one_blas_thread",
 ]
 
 class LiveNetParams(BaseModel):
@@ -98,6 +99,19 @@ def default_model_path(kind: str) -> Path:
 
 
 _CACHE: dict[tuple[str, int, int], ModelFile] = {}
+_BLAS_LIMITED = False
+
+
+def one_blas_thread() -> None:
+    """Limit BLAS to one thread in this process, once: the products are small (one robot, or a
+    few hundred rows), where a second thread costs more than it saves on a shared machine (and
+    each output is one thread's sum either way: the same numbers)."""
+    global _BLAS_LIMITED
+    if not _BLAS_LIMITED:
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(limits=1, user_api="blas")
+        _BLAS_LIMITED = True
 
 
 def get_model(path: str | Path) -> ModelFile:
@@ -204,7 +218,7 @@ class Policy:
 
         brake = np.array([0.0, terms.bounds[0][1]])
         u, code, status, _ = first_safe(
-            [(st.code, st.name, partial(propose, st)) for st in self.stages], accept, brake)
+            ((st.code, st.name, partial(propose, st)) for st in self.stages), accept, brake)
         return PolicyOutput(u, code, status, len(tried), failures[0])
 
 
@@ -248,6 +262,7 @@ class LiveNetController:
         self.extractor: FeatureExtractor | None = None
 
     def reset(self, setup: RobotSetup) -> None:
+        one_blas_thread()
         self.setup = setup
         self.invariant = BrakingInvariant.from_spec(
             setup.radius, merge_circle_chains(setup.obstacles), setup.dt, setup.limits,

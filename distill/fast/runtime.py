@@ -19,7 +19,7 @@ from distill.fast import layout
 from distill.fast.kernels import BOX_MODES, LIVENESS_MODES, robot_step
 from distill.fast.network import NetArrays
 from distill.features import FeatureSpec
-from distill.runtime import BarrierNetController, LiveNetController, Policy
+from distill.runtime import BarrierNetController, LiveNetController, Policy, one_blas_thread
 from mpc_smg.control.controllers.base import Fallback, Observation, RobotSetup, StepInfo
 from mpc_smg.errors import ParamsError
 
@@ -28,20 +28,6 @@ __all__ = ["FastBarrierNetController", "FastLiveNetController", "RobotBuffers", 
 
 BRAKE_STATUS = "no stage kept the braking invariant"
 """The status of a step that brakes (:func:`mpc_smg.control.safety.first_safe`'s)."""
-
-_BLAS_LIMITED = False
-
-
-def one_blas_thread() -> None:
-    """Limit BLAS to one thread in this process, once: the products are small (one robot, or a
-    few hundred rows), where a second thread costs more than it saves on a shared machine."""
-    global _BLAS_LIMITED
-    if not _BLAS_LIMITED:
-        from threadpoolctl import threadpool_limits
-
-        threadpool_limits(limits=1, user_api="blas")
-        _BLAS_LIMITED = True
-
 
 def stage_table(policy: Policy) -> np.ndarray:
     """The model's shield stages as the kernel reads them: rows (liveness mode, box mode)."""

@@ -42,7 +42,7 @@ class Ops(NamedTuple):
     """``max(x, tiny)``: a circle's zero-length core gives ``t = 0`` instead of ``0 / 0``."""
 
 
-FLOAT_OPS = Ops(lambda t: 0.0 if t < 0.0 else (1.0 if 1.0 < t else t),
+FLOAT_OPS = Ops(lambda t: 0.0 if t < 0.0 else (1.0 if t > 1.0 else t),
                 lambda x: 1e-300 if x < 1e-300 else x)
 """``min(max(t, 0), 1)`` and ``max(x, 1e-300)`` (the same values, NaN and signed zeros
 included) without the builtin calls: one point against a handful of capsules per call."""
