@@ -145,10 +145,10 @@ def point_distances(p: np.ndarray, caps: Capsules) -> np.ndarray:
     return np.linalg.norm(p[..., None, :] - c, axis=-1) - caps.radius
 
 
-_BEHIND_MARGIN = 1e-9
-"""m; :func:`ray_free_distance` skips a capsule whose grown shape lies this far behind the
-origin along the ray, where every hit it could report has ``t < 0`` (the margin is a million
-times the round-off of these distances, so the skip never changes the answer)."""
+_SKIP_MARGIN = 1e-9
+"""m; :func:`ray_free_distance` skips a capsule that this much more than its bounds says it
+cannot give the answer (wholly behind the origin, or farther than the best hit found): the
+margin is a million times the round-off of these distances, so a skip never changes it."""
 
 
 def _ray_disc(ox: float, oy: float, hx: float, hy: float, cx: float, cy: float, r: float
@@ -186,13 +186,21 @@ def ray_free_distance(origin: Sequence[float], heading: Sequence[float], radius:
         return float("inf")
     ox, oy = float(origin[0]), float(origin[1])
     hx, hy = float(heading[0]), float(heading[1])
+    surface = []  # distance from the origin to each capsule's surface
     for (_, cx, cy), seg in zip(segment_contacts(ox, oy, segs), segs, strict=True):
-        if math.sqrt((ox - cx) * (ox - cx) + (oy - cy) * (oy - cy)) - seg.radius <= radius:
+        gap = math.sqrt((ox - cx) * (ox - cx) + (oy - cy) * (oy - cy)) - seg.radius
+        if gap <= radius:
             return 0.0
+        surface.append(gap)
     best = math.inf
-    for (sx, sy, gx, gy, _, length, r), (ex, ey) in zip(segs, ends, strict=True):
+    for k in sorted(range(len(segs)), key=surface.__getitem__):
+        # nearest first: a capsule whose surface is farther than the best hit plus the disc's
+        # radius cannot be hit sooner (a hit at t needs t >= surface - radius), nor any after it
+        if surface[k] - radius - _SKIP_MARGIN > best:
+            break
+        (sx, sy, gx, gy, _, length, r), (ex, ey) = segs[k], ends[k]
         grown = r + radius
-        behind = -grown - _BEHIND_MARGIN
+        behind = -grown - _SKIP_MARGIN
         if (sx - ox) * hx + (sy - oy) * hy < behind and (ex - ox) * hx + (ey - oy) * hy < behind:
             continue  # the grown capsule lies wholly behind the origin: no hit at t >= 0
         best = min(best, _ray_disc(ox, oy, hx, hy, sx, sy, grown),
