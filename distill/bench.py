@@ -13,8 +13,9 @@ controller call (one robot, one step, wall clock, set-up apart), over ``repeats`
   apart);
 * where the reference's time goes: the median of its stages, replayed on the episode's
   observations with a clock between them (features and QP terms, forward pass, the first
-  stage's QP build, its solve), and the solve again with PIQP's native API on a preallocated
-  solver (the same problem, padded to a fixed row count: what qpsolvers' per-call set-up costs).
+  stage's QP build, its solve, the invariant's check of its answer, the whole shield), and the
+  solve again with PIQP's native API on a preallocated solver (the same problem, padded to a
+  fixed row count: what qpsolvers' per-call set-up costs).
 
 On a machine shared with other jobs the wall times include waiting for a core: the command
 prints the load average (``os.getloadavg``) before and after, and figures are worth comparing
@@ -165,8 +166,9 @@ class _Recorder:
 def _replay(policy: Policy, setup: RobotSetup, observations: list[Observation],
             native: NativePiqp | None) -> dict[str, list[float]]:
     """Time the parts of every step of one robot's episode (µs): features and QP terms, forward
-    pass, the first stage's QP build and solve (``native``: on PIQP's own API), and the whole
-    shield (every stage it runs, each solved and checked against the invariant)."""
+    pass, the first stage's QP build and solve (``native``: on PIQP's own API), the invariant's
+    check of that stage's answer, and the whole shield (every stage it runs, each solved and
+    checked against the invariant)."""
     runtime = LiveNetController(model=policy.model) if policy.model.kind == "livenet" else (
         BarrierNetController(model=policy.model))
     runtime.reset(setup)  # the runtime's own set-up: map, invariant, extractor
@@ -176,7 +178,7 @@ def _replay(policy: Policy, setup: RobotSetup, observations: list[Observation],
     u_prev = np.zeros(2)
     clock = time.perf_counter
     out: dict[str, list[float]] = {"features": [], "forward": [], "build": [], "solve": [],
-                                   "shield": []}
+                                   "check": [], "shield": []}
     roles: dict[int, bool] = {}
     for obs in observations:
         t0 = clock()
@@ -186,18 +188,24 @@ def _replay(policy: Policy, setup: RobotSetup, observations: list[Observation],
         t2 = clock()
         qp = policy.stage_qp(first, u_ref, p, terms)
         t3 = clock()
+        answer = None
         if native is not None:
             native.solve(qp.problem())
         else:
-            solve(qp, policy.qp_solver)
+            answer = solve(qp, policy.qp_solver).u
         t4 = clock()
         if policy.qp.liveness:
             roles = dict(ext.memory.roles)  # as the controller passes them
+        if native is None and answer is not None:
+            t = clock()
+            runtime.invariant.holds_after(obs.state, answer, obs.others, roles)
+            out["check"].append((clock() - t) * 1e6)
+        t5 = clock()
         u_prev = policy.shield(u_ref, p, terms, lambda u, o=obs, d=roles: runtime.invariant
                                .holds_after(o.state, u, o.others, d)).u
-        t5 = clock()
+        t6 = clock()
         for k, dt in (("features", t1 - t0), ("forward", t2 - t1), ("build", t3 - t2),
-                      ("solve", t4 - t3), ("shield", t5 - t4)):
+                      ("solve", t4 - t3), ("shield", t6 - t5)):
             out[k].append(dt * 1e6)
     return out
 

@@ -258,6 +258,7 @@ class FeatureExtractor:
         self._o_rob = self._o_caps + len(CAPSULE) * spec.n_capsules
         self._K = min(spec.n_capsules, len(self.caps))
         self._goal_reach = GOAL_CAP_REACH * setup.goal_tolerance.position
+        self._size = spec.size
 
     def reset(self) -> None:
         self.memory = _Memory()
@@ -290,7 +291,7 @@ class FeatureExtractor:
 
     def __call__(self, obs: Observation, u_prev: np.ndarray) -> tuple[np.ndarray, StepTerms]:
         spec, setup = self.spec, self.setup
-        z = [0.0] * spec.size
+        z = [0.0] * self._size
         state = np.asarray(obs.state, float)
         px, py, theta, v = state.tolist()
         c, s = math.cos(theta), math.sin(theta)

@@ -62,10 +62,6 @@ beyond 1e-6), at 1e-11 PIQP 3.1e-6; at 1e-12 PIQP 9.7e-7 with no failure, Clarab
 2 failures (counted; the exact answer stands in)."""
 
 
-_IDENTITY = np.eye(2)
-_IDENTITY.setflags(write=False)  # every step's P, shared
-
-
 @dataclass(frozen=True)
 class StepQp:
     """One step's QP: ``u_ref`` (2,) already clipped into the box, ``G`` (m, 2), ``h`` (m,),
@@ -91,7 +87,7 @@ class StepQp:
     def problem(self) -> qpsolvers.Problem:
         """The same QP as a ``qpsolvers.Problem`` (``P = I``, ``q = -u_ref``)."""
         rows = len(self.h) > 0
-        return qpsolvers.Problem(P=_IDENTITY, q=-self.u_ref, G=self.G if rows else None,
+        return qpsolvers.Problem(P=np.eye(2), q=-self.u_ref, G=self.G if rows else None,
                                  h=self.h if rows else None, lb=self.lb, ub=self.ub)
 
     @cached_property
