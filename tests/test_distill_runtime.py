@@ -16,11 +16,19 @@ from distill.export import load_model
 from distill.features import FeatureExtractor, FeatureSpec, StepTerms, pad_terms, unpad_terms
 from distill.runtime import LiveNetController, Policy
 from mpc_smg.control.controllers import Fallback, Observation, RobotSetup, StepInfo
-from mpc_smg.control.safety import BrakingInvariant, SafetySpec
+from mpc_smg.control.safety import (
+    BrakingInvariant,
+    SafetySpec,
+    hocbf_rows,
+    liveness_rows,
+    stage_box,
+    stage_keep,
+    stage_rows,
+)
 from mpc_smg.model.barriers import BarrierTerms
 from mpc_smg.model.geometry import merge_circle_chains
 from mpc_smg.model.liveness import LivenessTerms
-from mpc_smg.scenarios import doorway
+from mpc_smg.scenarios import doorway, get_scenario
 from mpc_smg.sim import robot_setups, simulate
 
 
@@ -36,7 +44,7 @@ def test_runtime_imports_and_runs_without_torch(tmp_path: Path) -> None:
         sys.meta_path.insert(0, Block())
         import numpy as np
         from distill.runtime import LiveNetController, LiveNetParams
-        from mpc_smg.scenarios import doorway
+        from mpc_smg.scenarios import doorway, get_scenario
         from mpc_smg.sim import simulate
         scen = doorway(duration=4.0)
         ctrls = [LiveNetController(LiveNetParams(model={str(model)!r})) for _ in scen.agents]
@@ -331,3 +339,53 @@ def test_a_reckless_follower_stops_behind_a_braking_leader(
         return
     assert gap.min() > 0.0
     assert r.states[-1, 1, 3] == 0.0 and r.states[-1, 0, 3] < 1e-6  # both stopped
+
+
+class _Recording(LiveNetController):
+    """The reference controller, keeping each step's observation and previous control."""
+
+    def reset(self, setup: RobotSetup) -> None:
+        super().reset(setup)
+        self.steps: list[tuple[Observation, np.ndarray]] = []
+
+    def act(self, obs: Observation) -> tuple[np.ndarray, StepInfo]:
+        self.steps.append((obs, self.u_prev))
+        return super().act(obs)
+
+
+@pytest.mark.parametrize("name", ["doorway-3", "intersection-4"])
+def test_stage_qps_are_the_padded_stage_rows(name: str) -> None:
+    """Every stage's QP of the reference runtime (its liveness rows built one by one in floats)
+    is the training layer's construction on padded arrays (``pad_terms``, the rows of
+    :mod:`mpc_smg.control.safety.rows`, ``stage_rows``) with the rows of mask 0 and those the
+    stage drops removed, to the bit: over the closed loop's steps, with perturbed reference
+    inputs and penalties so that saturation and every stage's rows occur."""
+    scen = get_scenario(name)
+    ctrls = [_Recording() for _ in scen.agents]
+    simulate(scen, ctrls)
+    rng = np.random.default_rng(0)
+    saturated = 0
+    for ctrl in ctrls:
+        policy, spec, steps = ctrl.policy, ctrl.policy.model.features, ctrl.steps
+        ctrl.reset(ctrl.setup)  # the extractor's memory from the start again
+        assert ctrl.extractor is not None and steps
+        for k, (obs, u_prev) in enumerate(steps):
+            z, terms = ctrl.extractor(obs, u_prev)
+            u_ref, p = policy.outputs(z)
+            u_ref, p = u_ref + rng.normal(0.0, 0.3, 2), p * 10.0 ** rng.uniform(-1.0, 3.0, p.shape)
+            pad = pad_terms(terms, spec)
+            G_o, h_o = hocbf_rows(pad.obs_b, pad.obs_lf, pad.obs_lf2, pad.obs_lglf, p[0], p[1])
+            G_l, h_l = liveness_rows(pad.live_b, pad.live_lf, pad.live_lg, pad.live_delta, p[2],
+                                     p[3], policy.qp.liveness_margin)
+            for stage in policy.stages:
+                lb, ub = stage_box(stage.box, pad.lb, pad.ub, np)
+                G_s, h_s = stage_rows(stage, G_l, h_l, pad.live_delta, pad.live_mask, lb, ub)
+                keep = stage_keep(stage, pad.live_delta, pad.live_mask) > 0
+                got = policy.stage_qp(stage, u_ref, p, terms)
+                where = f"{name} step {k} stage {stage.name}"
+                kept = pad.obs_mask > 0
+                assert np.array_equal(got.G, np.concatenate([G_o[kept], G_s[keep]])), where
+                assert np.array_equal(got.h, np.concatenate([h_o[kept], h_s[keep]])), where
+                assert np.array_equal(got.lb, lb) and np.array_equal(got.ub, ub), where
+                saturated += int(np.any(h_s[keep] != h_l[keep]))
+    assert saturated > 20  # the saturation was exercised
