@@ -156,10 +156,11 @@ def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others:
     Within a step every robot moves along a straight line at a constant speed (forward Euler),
     so a pair's closest approach in each step is exact.
     """
-    px, py, th, v = (float(x) for x in state)
+    px, py, th, v = np.asarray(state, dtype=float).tolist()
+    u0, u1 = np.asarray(u, dtype=float).tolist()
     c, s = math.cos(th), math.sin(th)
-    c_next, s_next = math.cos(th + float(u[0]) * dt), math.sin(th + float(u[0]) * dt)
-    v_next = min(max(v + float(u[1]) * dt, 0.0), limits.v_max)
+    c_next, s_next = math.cos(th + u0 * dt), math.sin(th + u0 * dt)
+    v_next = min(max(v + u1 * dt, 0.0), limits.v_max)
     step, turn = limits.a_max * dt, limits.omega_max * dt
     at_rest = v <= stopped_speed + SPEED_TOL
     starting = at_rest and v_next > stopped_speed + SPEED_TOL
@@ -296,10 +297,11 @@ class BrakingInvariant:
         of ``others`` -> whether this robot goes first before it (liveness roles), for clause 4
         (:func:`braking_paths_clear`)."""
         dt, a_max = self.dt, self.limits.a_max
-        px, py, theta, v = (float(x) for x in state)
-        v_next = min(max(v + float(u[1]) * dt, 0.0), self.limits.v_max)
+        px, py, theta, v = np.asarray(state, dtype=float).tolist()
+        u0, u1 = np.asarray(u, dtype=float).tolist()
+        v_next = min(max(v + u1 * dt, 0.0), self.limits.v_max)
         after = (px + v * math.cos(theta) * dt, py + v * math.sin(theta) * dt,
-                 theta + float(u[0]) * dt, v_next)
+                 theta + u0 * dt, v_next)
         return (braking_distance(v_next, dt, a_max) <= self.free_distance(after, others)
                 + LENGTH_TOL
                 and braking_paths_clear(state, u, self.reach, others, dt, self.limits,
