@@ -29,6 +29,7 @@ __all__ = ["FastBarrierNetController", "FastLiveNetController", "RobotBuffers", 
 BRAKE_STATUS = "no stage kept the braking invariant"
 """The status of a step that brakes (:func:`mpc_smg.control.safety.first_safe`'s)."""
 
+
 def stage_table(policy: Policy) -> np.ndarray:
     """The model's shield stages as the kernel reads them: rows (liveness mode, box mode)."""
     return np.array([[LIVENESS_MODES[s.liveness], BOX_MODES[s.box]] for s in policy.stages],
