@@ -38,7 +38,7 @@ optuna.logging.set_verbosity(optuna.logging.WARNING)
 
 BUDGET = 8
 """COMPLETE trials of the study (about 1 s each on an idle core)."""
-CONFIG = "x-0.5_y0.4_g0.15_facing"
+CONFIG = "x-0.5_y0.3_g0.15_facing"  # the defaults solve it with no fallback
 STUDY = "pg"
 
 

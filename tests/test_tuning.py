@@ -50,7 +50,7 @@ from tuning import (
 from tuning.objective import BASELINE_ATTR
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
-FAST_CONFIG = "x-0.5_y0.4_g0.15_facing"
+FAST_CONFIG = "x-0.5_y0.3_g0.15_facing"
 DEADLOCK_BASE = {"gamma_robot": 0.03}
 """Robot decay rate so small that the yielding pair never gets through the doorway."""
 
@@ -62,7 +62,9 @@ def popen(*args: str) -> subprocess.Popen[str]:
 
 @pytest.fixture(scope="module")
 def fast_scenario(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A doorway-28 configuration the defaults solve in 11.6 s, cut to 13 s, as a YAML file."""
+    """A doorway-28 configuration the defaults solve in 11.0 s with no fallback, cut to 13 s, as a
+    YAML file (in x-0.5_y0.4_g0.15_facing the safety filter answers once since clause 3 covers
+    the leader's path: a fallback, which the tuner counts as infeasible)."""
     scen = dict(get_suite("doorway-28"))[FAST_CONFIG].with_overrides(name="fast-doorway",
                                                                       duration=13.0)
     path = tmp_path_factory.mktemp("scenario") / "fast-doorway.yaml"
