@@ -80,12 +80,14 @@ class DistilledPlugin:
         from mpc_smg.sweep.episode import error_record, record_from_rollout
 
         t0 = time.perf_counter()
+        scenarios: list[Any] = []
         try:
             scenarios = [task.scenario() for task in tasks]
             rollouts = simulate_many(scenarios, model, self.name)
         except Exception as exc:
-            if len(tasks) == 1:  # the episode that raised: its record
-                yield error_record(tasks[0], None, exc, time.perf_counter() - t0)
+            if len(tasks) == 1:  # the episode that raised: its record (and scenario, if built)
+                yield error_record(tasks[0], scenarios[0] if scenarios else None, exc,
+                                   time.perf_counter() - t0)
                 return
             for task in tasks:  # one by one, so that only the episode that raises is lost
                 yield from self._fast_records([task], model)

@@ -55,6 +55,16 @@ def test_noisy_episodes_run_on_the_reference_path_and_a_broken_one_is_recorded()
     assert "nonexistent" in rows[(0, False)]["error"]
 
 
+def test_an_episode_that_raises_in_a_batch_loses_only_itself():
+    good, bad = _task("doorway", 0), _task("nosuch", 0)
+    rows = {r["family"]: r for r in LIVENET.rollout_batch([good, bad])}
+    assert rows["doorway"]["error"] is None and rows["doorway"]["outcome"] == "success"
+    assert rows["nosuch"]["outcome"] == "error" and "nosuch" in rows["nosuch"]["error"]
+    broken = _task("doorway", 1, options={"model": "/nonexistent/livenet.npz"})
+    (row,) = LIVENET.rollout_batch([broken])
+    assert row["outcome"] == "error" and row["n_robots"] == 2  # its scenario was built
+
+
 def test_the_fast_path_refuses_a_sensing_model_it_does_not_have():
     setup = robot_setups(sample("doorway", 0, 0))[0]
     ctrl = FastLiveNetController()
