@@ -111,6 +111,10 @@ class MpcCbfController:
         conflicts bind no one)."""
         return {}
 
+    def _path_reference(self, state: np.ndarray, obs: Observation) -> PathReference:
+        """The reference this step tracks (MPC-CBF: the preferred path, always)."""
+        return self.reference
+
     def _robot_row_steps(self, others: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per slot: plan steps with a robot decay row, and steps with a hard clearance row."""
         n = len(others)
@@ -141,11 +145,22 @@ class MpcCbfController:
         self._hard_robot_columns = [start + width * j + OTHER_FIELDS.index("hard_on")
                                     for j in range(self.n_others)]
 
+    def _perceived(self, obs: Observation) -> Observation:
+        """The others as they are now, moved on from what was observed by the delay at their
+        observed velocity."""
+        setup = self.setup
+        if not setup.observation_delay:
+            return obs
+        return Observation(obs.state, predict_forward(obs.others, setup.observation_delay,
+                                                      setup.dt))
+
+    def _checked_view(self, state: np.ndarray, obs: Observation) -> np.ndarray:
+        """The others as the safety checks see them: grown by the sensing margin."""
+        return with_margin(obs.others, self.setup.sensing_margin, state, self.setup.radius)
+
     def act(self, obs: Observation) -> tuple[np.ndarray, StepInfo]:
         p, setup = self.params, self.setup
-        if setup.observation_delay:  # the others as they are now, by their observed velocity
-            obs = Observation(obs.state, predict_forward(obs.others, setup.observation_delay,
-                                                         setup.dt))
+        obs = self._perceived(obs)
         lim, dt = setup.limits, setup.dt
         state = np.asarray(obs.state, float)
         others = self._nearest_others(state, obs.others)
@@ -167,7 +182,7 @@ class MpcCbfController:
             return results[-1].u[0, :2] if self._usable(results[-1]) else None
 
         nominal = self._nominal(state)
-        guarded = with_margin(obs.others, setup.sensing_margin, state, setup.radius)  # checks' view
+        guarded = self._checked_view(state, obs)
 
         def safety_filter(box: Box) -> np.ndarray | None:
             lb, ub = stage_box(box, *self.invariant.bounds(state, guarded), np)
@@ -231,8 +246,8 @@ class MpcCbfController:
         p, setup = self.params, self.setup
         lim, dt, N = setup.limits, setup.dt, p.horizon
         extra = self._extra_stage_values(obs, others, extras)  # may set roles used below
-        ref_pos, ref_v = self.reference.points(state[:2], float(state[3]), N, dt, lim.v_max,
-                                               lim.a_max)
+        ref_pos, ref_v = self._path_reference(state, obs).points(
+            state[:2], float(state[3]), N, dt, lim.v_max, lim.a_max)
         if self.n_obstacles:
             dist = point_distances(state[:2], self.caps)
             near = self.caps.subset(np.argsort(dist)[: self.n_obstacles])

@@ -1,0 +1,177 @@
+r"""Making way: a robot parked at its goal on another robot's way steps aside, then returns.
+
+Why: the liveness rows make robots yield by changing speed, and speed cannot free a robot that
+waits behind one that has already arrived. In an intersection platoon whose leader's goal lies
+on its follower's path (the ``platoon`` family) the leader parks on the follower's way and both
+stay there; with sensing noise, a robot parked 0.23 m beside a passage that needs its observed
+disc grown by the sensing margin blocks the robot behind it the same way (``doorway3``). The
+parked robot is the only one that can move, so it does, and comes back when the way is clear.
+
+The rule, decentralised (each robot applies it on what it observes; no messages):
+
+* **parked**: this robot is within the goal tolerance of its goal (position and speed);
+* **waiting on me**: another robot ``k``, at most :data:`WAITING_SPEED` fast, that has this
+  robot ahead on its heading ray, at most :data:`REACH` away along it and nearer to the ray
+  than the *passing width* ``w = r + r_k + margin`` (``margin``: the clearance the passage needs
+  beyond contact, :func:`passing_width`);
+* **aside point**: the goal moved across ``k``'s heading to where the ray passes it at
+  ``w + ROOM``, on the side where this robot already is, else on the other side; a side is
+  usable when the point's disc, grown by ``ROOM``, is clear of every wall and every other
+  observed robot. Neither side usable: no move (the robot stays parked);
+* **way clear**: ``k`` has passed the goal (its centre more than ``w`` beyond it along ``k``'s
+  heading), or is more than :data:`REACH` from it, or :data:`PATIENCE_S` has elapsed.
+
+Assumption: the waiting robot's way goes on along its heading past this robot (its path is
+locally straight; a robot that must turn right there may still find the aside point in its way,
+and is then no worse off than before). The controller tracks the aside point and the goal with
+its usual safety (:mod:`mpc_smg.control.controllers.smg_cbf`): the moves are ordinary motion.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mpc_smg.model.geometry import Capsules, point_distances
+from mpc_smg.scenario import GoalTolerance
+
+__all__ = ["PATIENCE_S", "REACH", "ROOM", "TURN_FIRST", "WAITING_SPEED", "Aside", "MakeWay",
+           "aside_point",
+           "passing_width", "waiting_on", "way_clear"]
+
+WAITING_SPEED = 0.05
+"""m/s; a robot at most this fast is waiting (the goal tolerance's speed of the scenes)."""
+REACH = 1.0
+"""m; how far ahead along its heading a waiting robot's way is taken to be blocked."""
+ROOM = 0.05
+"""m; how much wider than the passing width the aside point leaves the way, and how clear of
+walls and robots it must be."""
+TURN_FIRST = np.pi / 4
+"""rad; a robot at rest whose detour's end lies more than this off its heading turns on the spot
+first. The experts track positions only, over a 2 s horizon: a turn they cannot finish within it
+shows them no gain, and a robot 0.29 m from its goal and 2.1 rad off it stayed there
+(``platoon`` #3)."""
+PATIENCE_S = 15.0
+"""s; the longest a robot stays aside for one waiting robot."""
+
+
+@dataclass(frozen=True)
+class Aside:
+    """A move aside in progress: where to, for which observed robot, since which step."""
+
+    point: np.ndarray
+    waiting: int
+    """The waiting robot's row in the observations."""
+    since: int
+
+
+@dataclass
+class MakeWay:
+    """One robot's making-way state, stepped once per control step with what it observes."""
+
+    goal: np.ndarray
+    radius: float
+    tolerance: GoalTolerance
+    walls: Capsules
+    margin: float
+    """m the passage needs beyond contact (see :func:`passing_width`)."""
+    dt: float
+    aside: Aside | None = None
+    target: np.ndarray | None = None
+    """The end of the detour being driven (the aside point, then the goal), if any."""
+    step: int = 0
+
+    def update(self, state: np.ndarray, others: np.ndarray) -> np.ndarray | None:
+        """A new detour ``(2, 2)``, from here to the aside point or back to the goal, when one
+        starts at this step; ``None`` otherwise. ``others``: (k, 5) observed robots."""
+        self.step += 1
+        others = np.asarray(others, float).reshape(-1, 5)
+        here = np.asarray(state, float)[:2]
+        if self.aside is None:
+            parked = (float(np.linalg.norm(here - self.goal)) < self.tolerance.position
+                      and state[3] < self.tolerance.speed)
+            k = waiting_on(here, self.radius, others, self.margin) if parked else None
+            point = (None if k is None else aside_point(self.goal, here, self.radius, others[k],
+                                                        others, self.walls, self.margin))
+            if k is None or point is None:
+                return None
+            self.aside = Aside(point, k, self.step)
+        elif way_clear(self.goal, self.radius, others[self.aside.waiting], self.margin,
+                       (self.step - self.aside.since) * self.dt):
+            self.aside = None
+        else:
+            return None
+        self.target = self.goal if self.aside is None else self.aside.point
+        return np.array([here, self.target])
+
+    def turn(self, state: np.ndarray, omega_max: float) -> float | None:
+        """The heading rate that turns a robot at rest towards the detour's end on the spot,
+        when that end lies more than :data:`TURN_FIRST` off its heading; ``None`` otherwise."""
+        if self.target is None or state[3] > WAITING_SPEED:
+            return None
+        gap = self.target - np.asarray(state, float)[:2]
+        if float(np.linalg.norm(gap)) < self.tolerance.position:
+            return None
+        error = float(np.angle(np.exp(1j * (np.arctan2(gap[1], gap[0]) - state[2]))))
+        if abs(error) <= TURN_FIRST:
+            return None
+        return float(np.clip(error / self.dt, -omega_max, omega_max))
+
+
+def passing_width(radius: float, other_radius: float, margin: float) -> float:
+    """m; how near a robot's centre may be to another's heading ray for the other to pass."""
+    return radius + other_radius + margin
+
+
+def _ray_frame(pose: np.ndarray, point: np.ndarray) -> tuple[float, float]:
+    """``point`` in the frame of ``pose``'s heading: (distance along, signed distance across)."""
+    h = np.array([np.cos(pose[2]), np.sin(pose[2])])
+    d = np.asarray(point, float)[:2] - pose[:2]
+    return float(h @ d), float(h[0] * d[1] - h[1] * d[0])
+
+
+def waiting_on(position: np.ndarray, radius: float, others: np.ndarray, margin: float
+               ) -> int | None:
+    """The row of the nearest observed robot that waits on a robot at ``position``, if any.
+
+    ``others``: (k, 5) observed ``(x, y, theta, v, r)``.
+    """
+    best: tuple[float, int] | None = None
+    for k, row in enumerate(np.asarray(others, float).reshape(-1, 5)):
+        if row[3] > WAITING_SPEED:
+            continue
+        along, across = _ray_frame(row, position)
+        blocked = 0.0 < along <= REACH and abs(across) < passing_width(radius, row[4], margin)
+        if blocked and (best is None or along < best[0]):
+            best = (along, k)
+    return None if best is None else best[1]
+
+
+def aside_point(goal: np.ndarray, position: np.ndarray, radius: float, waiting: np.ndarray,
+                others: np.ndarray, walls: Capsules, margin: float) -> np.ndarray | None:
+    """Where to wait while ``waiting`` (its observed ``(x, y, theta, v, r)``) passes; ``None``
+    if neither side of its way has room (see the module docstring)."""
+    _, across = _ray_frame(waiting, position)
+    normal = np.array([-np.sin(waiting[2]), np.cos(waiting[2])])
+    _, goal_across = _ray_frame(waiting, goal)
+    offset = passing_width(radius, waiting[4], margin) + ROOM
+    side = 1.0 if across >= 0.0 else -1.0
+    rest = np.asarray(others, float).reshape(-1, 5)
+    for s in (side, -side):
+        point = np.asarray(goal, float) + (s * offset - goal_across) * normal
+        clear_walls = len(walls) == 0 or bool(np.all(point_distances(point, walls)
+                                                     >= radius + ROOM))
+        gaps = np.linalg.norm(rest[:, :2] - point, axis=1) - rest[:, 4] - radius
+        if clear_walls and bool(np.all(gaps >= ROOM)):
+            return point
+    return None
+
+
+def way_clear(goal: np.ndarray, radius: float, waiting: np.ndarray, margin: float,
+              waited_s: float) -> bool:
+    """Whether a robot aside for ``waiting`` (its observed state) may go back to ``goal``."""
+    along, _ = _ray_frame(waiting, goal)
+    gone = float(np.linalg.norm(np.asarray(goal, float) - waiting[:2])) > REACH
+    return bool(-along > passing_width(radius, waiting[4], margin) or gone
+                or waited_s >= PATIENCE_S)
