@@ -19,7 +19,7 @@ applied ``u*``), ``fallback`` (the expert's fallback code), and the QP terms of
 :class:`distill.features.PaddedTerms`: ``obs_b, obs_lf, obs_lf2`` (K+M), ``obs_lglf`` (2(K+M),
 row-major), ``obs_mask``, ``live_b, live_lf, live_delta, live_mask`` (M), ``live_lg`` (2M),
 ``lb, ub`` (2). Only successful episodes (every robot at its goal, no collision) are written.
-Steps where the expert makes way for a waiting robot (:mod:`mpc_smg.model.make_way`) are left
+Steps where the expert makes way for a waiting robot (:mod:`mpc_smg.control.make_way`) are left
 out: its control then tracks an aside point that the features do not contain.
 
 Parallelism: one Dask task per perturbation, on a local cluster (2 single-threaded worker

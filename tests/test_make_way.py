@@ -1,4 +1,4 @@
-"""Making way: the rule of :mod:`mpc_smg.model.make_way`, and SMG-CBF freeing a robot that waits
+"""Making way: the rule of :mod:`mpc_smg.control.make_way`, and SMG-CBF freeing a robot that waits
 behind one parked at its goal."""
 
 from __future__ import annotations
@@ -6,11 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import mpc_smg.model.make_way as make_way
+import mpc_smg.control.make_way as make_way
 from mpc_smg.control.controllers import SmgCbfController
-from mpc_smg.metrics import compute_metrics
-from mpc_smg.model.geometry import Capsules
-from mpc_smg.model.make_way import (
+from mpc_smg.control.make_way import (
     PATIENCE_S,
     REACH,
     ROOM,
@@ -19,6 +17,8 @@ from mpc_smg.model.make_way import (
     waiting_on,
     way_clear,
 )
+from mpc_smg.metrics import compute_metrics
+from mpc_smg.model.geometry import Capsules
 from mpc_smg.scenario import Scenario
 from mpc_smg.sim import simulate
 

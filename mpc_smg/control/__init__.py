@@ -5,7 +5,9 @@
 * :mod:`~mpc_smg.control.ocp`: the receding-horizon optimal control problem, in CasADi;
 * :mod:`~mpc_smg.control.nlp`: the NLP back-ends that solve it, one module each;
 * :mod:`~mpc_smg.control.safety`: the safety core (braking invariant, per-step QP, shield)
-  shared by the experts, training and the distilled runtime.
+  shared by the experts, training and the distilled runtime;
+* :mod:`~mpc_smg.control.make_way`: a robot parked at its goal on a waiting robot's way steps
+  aside and returns (SMG-CBF).
 
 It reads :mod:`mpc_smg.model` and is read by :mod:`mpc_smg.sim`. This package imports nothing
 itself, so that ``import mpc_smg.control.safety`` costs neither CasADi nor the registry.

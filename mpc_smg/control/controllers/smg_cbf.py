@@ -31,7 +31,7 @@ while the conflict lasts (a role flip mid-approach deadlocks the pair).
 
 A robot parked at its goal on the way of a robot that waits behind it makes way: it tracks a
 point beside that robot's way instead of its goal until the way is clear, then returns
-(:mod:`mpc_smg.model.make_way`; speed alone cannot free that pair).
+(:mod:`mpc_smg.control.make_way`; speed alone cannot free that pair).
 """
 
 from __future__ import annotations
@@ -45,11 +45,9 @@ from pydantic import Field
 from mpc_smg.control.controllers.base import Fallback, Observation, RobotSetup, StepInfo
 from mpc_smg.control.controllers.mpc_cbf import MpcCbfController, PathReference
 from mpc_smg.control.controllers.params import MpcCbfParams
+from mpc_smg.control.make_way import TURN_STATUS, MakeWay
 from mpc_smg.control.ocp import ExtraRows, StageLayout
-from mpc_smg.control.safety.tolerances import HARD_MARGIN
-from mpc_smg.model.dynamics import clip_control
 from mpc_smg.model.liveness import TIME_MARGIN, V_FLOOR, ahead_of, decide_order, liveness_value
-from mpc_smg.model.make_way import MakeWay
 
 __all__ = ["SmgCbfController", "SmgCbfParams", "speed_rows"]
 
@@ -116,10 +114,10 @@ class SmgCbfController(MpcCbfController):
         self.behind: frozenset[int] = frozenset()
         """Observed robots behind this one (their row index), updated every step."""
         super().reset(setup)
-        self.make_way = MakeWay(setup.goal, setup.radius, setup.goal_tolerance, self.caps,
-                                HARD_MARGIN + self.params.robot_buffer + setup.sensing_margin,
-                                setup.dt)
+        self.make_way = MakeWay.for_robot(setup.goal, setup.radius, setup.goal_tolerance,
+                                          self.caps, setup.sensing_margin, setup.dt)
         self._detour: PathReference | None = None
+        self._step = 0
 
     def _extra_layout(self) -> tuple[tuple[str, int], ...]:
         return (("liveness", 6 * (self.setup.n_robots - 1)), ("liveness_weights", 2))
@@ -129,30 +127,24 @@ class SmgCbfController(MpcCbfController):
 
     # Making way -----------------------------------------------------------------------------
     def act(self, obs: Observation) -> tuple[np.ndarray, StepInfo]:
-        turn = self._turn_in_place(self._perceived(obs))
-        return turn if turn is not None else super().act(obs)
-
-    def _turn_in_place(self, obs: Observation) -> tuple[np.ndarray, StepInfo] | None:
-        """At rest on a detour that starts with a turn (:meth:`MakeWay.turn`): turn on the spot,
-        braking so that the speed stays 0, if the braking invariant allows; ``None`` otherwise
-        (the NLP drives)."""
-        lim, dt, state = self.setup.limits, self.setup.dt, np.asarray(obs.state, float)
-        rate = self.make_way.turn(state, lim.omega_max)
-        if rate is None:
-            return None
-        u = clip_control(np.array([rate, -state[3] / dt]), float(state[3]), dt, lim.a_max,
-                         lim.omega_max, lim.v_max)
-        if not self.invariant.holds_after(state, u, self._checked_view(state, obs),
-                                          self._roles()):
-            return None
-        self.u_prev, self.plan_x, self.plan_u = u, None, None
-        return u, StepInfo(Fallback.NONE, "turn in place", 0, {"making_way": 1.0})
+        """Step the making-way rule, then turn on the spot (:meth:`MakeWay.turn`) if the braking
+        invariant allows, else solve as MPC-CBF does along the path of the moment."""
+        seen = self._perceived(obs)
+        state = np.asarray(seen.state, float)
+        detour = self.make_way.update(state, seen.others, self._step)
+        self._step += 1
+        if detour is not None:
+            self._detour = PathReference(detour)
+        view, roles = self._checked_view(state, seen), self._roles()
+        turn = self.make_way.turn(state, self.setup.limits,
+                                  lambda u: self.invariant.holds_after(state, u, view, roles))
+        if turn is not None:
+            self.u_prev, self.plan_x, self.plan_u = turn, None, None
+            return turn, StepInfo(Fallback.NONE, TURN_STATUS, 0, {"making_way": 1.0})
+        return super().act(obs)
 
     def _path_reference(self, state: np.ndarray, obs: Observation) -> PathReference:
         """The preferred path, or the straight way to the aside point and back to the goal."""
-        detour = self.make_way.update(state, obs.others)
-        if detour is not None:
-            self._detour = PathReference(detour)
         return self._detour if self._detour is not None else self.reference
 
     # Roles ---------------------------------------------------------------------------------

@@ -12,8 +12,8 @@ The rule, decentralised (each robot applies it on what it observes; no messages)
 * **parked**: this robot is within the goal tolerance of its goal (position and speed);
 * **waiting on me**: another robot ``k``, at most :data:`WAITING_SPEED` fast, that has this
   robot ahead on its heading ray, at most :data:`REACH` away along it and nearer to the ray
-  than the *passing width* ``w = r + r_k + margin`` (``margin``: the clearance the passage needs
-  beyond contact, :func:`passing_width`);
+  than the *passing width* ``w = r + r_k + margin`` (``margin``: the hard margin,
+  :data:`PASSING_BUFFER` and the sensing margin, :meth:`MakeWay.for_robot`);
 * **aside point**: the goal moved across ``k``'s heading to where the ray passes it at
   ``w + ROOM``, on the side where this robot already is, else on the other side; a side is
   usable when the point's disc, grown by ``ROOM``, is clear of every wall and every other
@@ -21,29 +21,38 @@ The rule, decentralised (each robot applies it on what it observes; no messages)
 * **way clear**: ``k`` has passed the goal (its centre more than ``w`` beyond it along ``k``'s
   heading), or is more than :data:`REACH` from it, or :data:`PATIENCE_S` has elapsed.
 
+A robot at rest whose detour's end lies more than :data:`TURN_FIRST` off its heading turns on
+the spot first (:meth:`MakeWay.turn`).
+
 Assumption: the waiting robot's way goes on along its heading past this robot (its path is
 locally straight; a robot that must turn right there may still find the aside point in its way,
-and is then no worse off than before). The controller tracks the aside point and the goal with
-its usual safety (:mod:`mpc_smg.control.controllers.smg_cbf`): the moves are ordinary motion.
+and is then no worse off than before). A controller drives the detour with its usual safety:
+SMG-CBF tracks it instead of its preferred path; every control, the turn on the spot included,
+must keep the braking invariant.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
+from mpc_smg.control.safety.tolerances import HARD_MARGIN
+from mpc_smg.model.dynamics import clip_control
 from mpc_smg.model.geometry import Capsules, point_distances
-from mpc_smg.scenario import GoalTolerance
+from mpc_smg.scenario import GoalTolerance, Limits
 
-__all__ = ["PATIENCE_S", "REACH", "ROOM", "TURN_FIRST", "WAITING_SPEED", "Aside", "MakeWay",
-           "aside_point",
-           "passing_width", "waiting_on", "way_clear"]
+__all__ = ["PASSING_BUFFER", "PATIENCE_S", "REACH", "ROOM", "TURN_FIRST", "TURN_STATUS",
+           "WAITING_SPEED",
+           "Aside", "MakeWay", "aside_point", "passing_width", "waiting_on", "way_clear"]
 
 WAITING_SPEED = 0.05
 """m/s; a robot at most this fast is waiting (the goal tolerance's speed of the scenes)."""
 REACH = 1.0
 """m; how far ahead along its heading a waiting robot's way is taken to be blocked."""
+PASSING_BUFFER = 0.02
+"""m; the passage's clearance beyond the hard margin (the experts' default ``robot_buffer``)."""
 ROOM = 0.05
 """m; how much wider than the passing width the aside point leaves the way, and how clear of
 walls and robots it must be."""
@@ -52,6 +61,8 @@ TURN_FIRST = np.pi / 4
 first. The experts track positions only, over a 2 s horizon: a turn they cannot finish within it
 shows them no gain, and a robot 0.29 m from its goal and 2.1 rad off it stayed there
 (``platoon`` #3)."""
+TURN_STATUS = "turn in place"
+"""The status a step records when its control is :meth:`MakeWay.turn`'s."""
 PATIENCE_S = 15.0
 """s; the longest a robot stays aside for one waiting robot."""
 
@@ -80,34 +91,44 @@ class MakeWay:
     aside: Aside | None = None
     target: np.ndarray | None = None
     """The end of the detour being driven (the aside point, then the goal), if any."""
-    step: int = 0
 
-    def update(self, state: np.ndarray, others: np.ndarray) -> np.ndarray | None:
+    @classmethod
+    def for_robot(cls, goal: np.ndarray, radius: float, tolerance: GoalTolerance,
+                  walls: Capsules, sensing_margin: float, dt: float) -> MakeWay:
+        """The rule for one robot; the passage needs the hard margin, :data:`PASSING_BUFFER`
+        and the sensing margin beyond contact."""
+        return cls(np.asarray(goal, float), radius, tolerance, walls,
+                   HARD_MARGIN + PASSING_BUFFER + sensing_margin, dt)
+
+    def update(self, state: np.ndarray, others: np.ndarray, step: int) -> np.ndarray | None:
         """A new detour ``(2, 2)``, from here to the aside point or back to the goal, when one
-        starts at this step; ``None`` otherwise. ``others``: (k, 5) observed robots."""
-        self.step += 1
-        others = np.asarray(others, float).reshape(-1, 5)
+        starts at control step ``step``; ``None`` otherwise. ``others``: (k, 5) observed."""
         here = np.asarray(state, float)[:2]
         if self.aside is None:
-            parked = (float(np.linalg.norm(here - self.goal)) < self.tolerance.position
-                      and state[3] < self.tolerance.speed)
-            k = waiting_on(here, self.radius, others, self.margin) if parked else None
+            if (float(np.linalg.norm(here - self.goal)) >= self.tolerance.position
+                    or state[3] >= self.tolerance.speed):
+                return None  # not parked
+            others = np.asarray(others, float).reshape(-1, 5)
+            k = waiting_on(here, self.radius, others, self.margin)
             point = (None if k is None else aside_point(self.goal, here, self.radius, others[k],
                                                         others, self.walls, self.margin))
             if k is None or point is None:
                 return None
-            self.aside = Aside(point, k, self.step)
-        elif way_clear(self.goal, self.radius, others[self.aside.waiting], self.margin,
-                       (self.step - self.aside.since) * self.dt):
+            self.aside = Aside(point, k, step)
+        elif way_clear(self.goal, self.radius, np.asarray(others, float)[self.aside.waiting],
+                       self.margin, (step - self.aside.since) * self.dt):
             self.aside = None
         else:
             return None
         self.target = self.goal if self.aside is None else self.aside.point
         return np.array([here, self.target])
 
-    def turn(self, state: np.ndarray, omega_max: float) -> float | None:
-        """The heading rate that turns a robot at rest towards the detour's end on the spot,
-        when that end lies more than :data:`TURN_FIRST` off its heading; ``None`` otherwise."""
+    def turn(self, state: np.ndarray, limits: Limits, accept: Callable[[np.ndarray], bool]
+             ) -> np.ndarray | None:
+        """The control ``(omega, a)`` that turns a robot at rest towards the detour's end on
+        the spot, braking (its speed stays 0), when that end lies more than :data:`TURN_FIRST`
+        off its heading and ``accept`` (the braking invariant's check face) takes it; ``None``
+        otherwise. Clipped as the simulator clips."""
         if self.target is None or state[3] > WAITING_SPEED:
             return None
         gap = self.target - np.asarray(state, float)[:2]
@@ -116,7 +137,9 @@ class MakeWay:
         error = float(np.angle(np.exp(1j * (np.arctan2(gap[1], gap[0]) - state[2]))))
         if abs(error) <= TURN_FIRST:
             return None
-        return float(np.clip(error / self.dt, -omega_max, omega_max))
+        u = clip_control(np.array([error / self.dt, -limits.a_max]), float(state[3]), self.dt,
+                         limits.a_max, limits.omega_max, limits.v_max)
+        return u if accept(u) else None
 
 
 def passing_width(radius: float, other_radius: float, margin: float) -> float:
