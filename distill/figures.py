@@ -8,15 +8,14 @@ Markdown table of the closed-loop results (those four scenarios and the doorway-
 intersection-9 suites).
 
 ``python -m distill.figures MODEL [MODEL ...] --validation 40`` instead counts the closed-loop
-outcomes of each model on 40 fresh perturbations (:func:`closed_loop_validation`): how the
-shipped model is chosen among training seeds, on episodes that are neither training data nor a
-test suite.
+outcomes of each model on 40 fresh perturbations (:func:`closed_loop_validation`) and the mean
+makespan ratio of its successes: what the shipped model is chosen by among training seeds
+(:mod:`distill.selection`), on episodes that are neither training data nor a test suite.
 """
 
 from __future__ import annotations
 
 import argparse
-from collections import Counter
 from pathlib import Path
 
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -25,12 +24,14 @@ from matplotlib.figure import Figure
 from distill.export import ModelFile, load_model
 from distill.perturb import Perturbation, draw
 from distill.runtime import BarrierNetController, LiveNetController
+from distill.selection import ValidationEpisode, outcome_counts, score
 from mpc_smg.control.safety import brake_safe_start
 from mpc_smg.metrics import EpisodeMetrics, compute_metrics
 from mpc_smg.reports.plots import plot_speed_profiles, plot_trajectories
 from mpc_smg.scenario import Scenario
 from mpc_smg.scenarios import get_scenario, get_suite
 from mpc_smg.sim import simulate
+from mpc_smg.sweep.episode import makespan_ratio, solo_bound
 
 __all__ = ["VALIDATION_SEED", "closed_loop_validation", "evaluate", "plot_training",
            "validation_perturbations", "write_figures"]
@@ -140,17 +141,22 @@ def validation_perturbations(n: int, seed: int = VALIDATION_SEED) -> list[Pertur
 
 
 def closed_loop_validation(model_path: Path, n: int, seed: int = VALIDATION_SEED
-                           ) -> Counter[tuple[str, str]]:
-    """Outcome counts by (family, outcome) over :func:`validation_perturbations`, driven on the
-    fast path in batches of one map (:func:`distill.fast.batch.simulate_many`; the reference
-    path has the same outcomes, ``tests/test_distill_fast.py``)."""
+                           ) -> list[ValidationEpisode]:
+    """Each episode's outcome and makespan ratio (:func:`mpc_smg.sweep.makespan_ratio`, the
+    sweep's) over :func:`validation_perturbations`, driven on the fast path in batches of one
+    map (:func:`distill.fast.batch.simulate_many`; the reference path has the same outcomes,
+    ``tests/test_distill_fast.py``)."""
     from distill.fast.batch import simulate_many
 
     model = load_model(model_path)
     perts = validation_perturbations(n, seed)
     rollouts = simulate_many([p.scenario for p in perts], model, model.kind)
-    return Counter((p.family, _outcome(compute_metrics(r, None)))
-                   for p, r in zip(perts, rollouts, strict=True))
+    episodes = []
+    for p, r in zip(perts, rollouts, strict=True):
+        m = compute_metrics(r, None)
+        ratio = makespan_ratio(m.makespan, solo_bound(r.scenario, r.preferred_paths))
+        episodes.append(ValidationEpisode(p.scenario.name, p.family, _outcome(m), ratio))
+    return episodes
 
 
 def main() -> None:
@@ -163,10 +169,13 @@ def main() -> None:
     args = parser.parse_args()
     for m in args.models:
         if args.validation:
-            counts = closed_loop_validation(m, args.validation)
-            solved = sum(v for (_, outcome), v in counts.items() if outcome == "success")
-            detail = ", ".join(f"{f} {o}: {v}" for (f, o), v in sorted(counts.items()))
-            print(f"{m}: {solved}/{args.validation} solved ({detail})")
+            episodes = closed_loop_validation(m, args.validation)
+            result = score(0, episodes)
+            detail = ", ".join(f"{f} {o}: {v}"
+                               for (f, o), v in sorted(outcome_counts(episodes).items()))
+            ratio = "-" if result.mean_ratio is None else f"{result.mean_ratio:.4f}"
+            print(f"{m}: {result.solved}/{args.validation} solved, {result.collisions} "
+                  f"collisions, mean makespan ratio {ratio} over the solved ({detail})")
             continue
         if not args.no_figures:
             for p in write_figures(m, args.out):

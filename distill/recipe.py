@@ -22,6 +22,10 @@ class Recipe:
     epochs: int = 30
     batch_size: int = 256
     validation: int = 200
+    tie_margin: float = 0.01
+    """Solved counts this close to the best (a fraction of the validation episodes) tie, and
+    speed decides (:mod:`distill.selection`): 1 %, 2 of 200, is well inside the sampling noise
+    of a count on 200 episodes yet too small to cost a success target (3 points)."""
     workers: int = 2
     """Dask workers of the local cluster (data generation)."""
     jobs: int = 4
@@ -35,3 +39,5 @@ class Recipe:
             raise ValueError("seeds: give at least one seed")
         if self.main_episodes < 1 or self.multi_episodes < 0 or self.validation < 1:
             raise ValueError("main_episodes and validation must be >= 1, multi_episodes >= 0")
+        if not 0 <= self.tie_margin < 1:
+            raise ValueError(f"tie_margin: {self.tie_margin} is not a fraction in [0, 1)")

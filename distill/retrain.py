@@ -7,15 +7,22 @@ The recipe (docs/distillation.md, "Retrain the shipped models"):
    3- and 4-robot ones (seed 1), on Dask (:func:`distill.dataset.generate`);
 2. **training**: each model kind with each seed (:func:`distill.train.train`), ``jobs`` trainings
    at once in separate processes with one torch thread each;
-3. **selection**: every candidate's closed-loop outcomes on ``validation`` fresh perturbations
-   (:func:`distill.figures.closed_loop_validation`, neither training data nor a test suite); the
-   best of each kind (most solved, then fewest collisions, then the lowest seed) is copied
-   atomically to ``out/<kind>.npz``.
+3. **selection**: every candidate's closed-loop episodes on ``validation`` fresh perturbations
+   (:func:`distill.figures.closed_loop_validation`, neither training data nor a test suite:
+   each episode's outcome and makespan over its solo bound); the best of each kind is copied
+   atomically to ``out/<kind>.npz``. Best (:mod:`distill.selection`): fewest collisions (a
+   safety failure outranks any success); then the candidates whose solved count is within
+   ``tie_margin`` (1 % of the episodes by default) of the best; among those, the lowest mean
+   makespan ratio over the validation episodes that all of them solve; then the lowest seed.
+   ``WORK/retrain.json`` records each candidate's solved count, collisions and mean ratio, and
+   why the chosen one was chosen.
 
 Why several seeds: with the same data, two seeds of LiveNet solved 28/28 and 16/28 of doorway-28.
-The choice is made on other episodes, so the reported suite results stay a fair test.
+The choice is made on other episodes, so the reported suite results stay a fair test. Why speed
+weighs: with most-solved alone, LiveNet seed 1 (174/200) won over seed 0 (173/200) on one
+episode, which says nothing, and was the slower of the two on the test scenes.
 
-Every step skips what an earlier run finished (shards, model files, validation counts in
+Every step skips what an earlier run finished (shards, model files, validation episodes in
 ``WORK/validation.json``), so an interrupted run resumes where it stopped.
 """
 
@@ -37,8 +44,10 @@ from distill.dataset import generate, make_tasks
 from distill.export import load_model
 from distill.features import FeatureSpec
 from distill.recipe import Recipe
+from distill.selection import ValidationEpisode, outcome_counts, score, select
 
-__all__ = ["Recipe", "retrain"]
+__all__ = ["VALIDATION_FORMAT", "Recipe", "candidate_paths", "retrain", "select_models",
+           "stale_validations", "validate_candidates", "validation_stamp"]
 
 Log = Callable[[str], None]
 
@@ -128,12 +137,16 @@ def _made_by(path: Path, data: list[Path], kind: str, seed: int, recipe: Recipe)
             and training.get("dataset") == [str(d) for d in data])
 
 
+def candidate_paths(work: Path, recipe: Recipe) -> dict[tuple[str, int], Path]:
+    """Where each (kind, seed) candidate's model file goes."""
+    return {(k, s): work / "models" / f"{k}-s{s}.npz" for k in recipe.kinds for s in recipe.seeds}
+
+
 def train_candidates(data: list[Path], work: Path, recipe: Recipe, log: Log
                      ) -> dict[tuple[str, int], Path]:
     """Step 2: one model file per (kind, seed); finished files are kept, and an interrupted
     training resumes from its checkpoint."""
-    candidates = {(k, s): work / "models" / f"{k}-s{s}.npz"
-                  for k in recipe.kinds for s in recipe.seeds}
+    candidates = candidate_paths(work, recipe)
     todo = {}
     for (kind, seed), path in candidates.items():
         if not path.is_file():
@@ -156,50 +169,89 @@ def train_candidates(data: list[Path], work: Path, recipe: Recipe, log: Log
     return candidates
 
 
-def _validate_one(path: Path, n: int, events: Any) -> dict[str, int]:
+VALIDATION_FORMAT = 2
+"""Version of the entries of ``WORK/validation.json``, part of each entry's stamp: an entry of
+another version (1: outcome counts only) is validated again, never misread."""
+
+
+def _validate_one(path: Path, n: int, events: Any) -> list[dict[str, Any]]:
     from distill.figures import closed_loop_validation
 
     events.put(f"{path.name}: driving {n} validation perturbations")
-    counts = closed_loop_validation(path, n)
-    return {f"{family}/{outcome}": v for (family, outcome), v in sorted(counts.items())}
+    return [e.to_json() for e in closed_loop_validation(path, n)]
+
+
+def validation_stamp(path: Path, recipe: Recipe) -> str:
+    """What a cached validation must match: the format, the file's modification time (a
+    retrained file is validated again) and the number of episodes."""
+    return f"v{VALIDATION_FORMAT}:{path.stat().st_mtime_ns}:{recipe.validation}"
+
+
+def stale_validations(paths: list[Path], cache: dict[str, dict[str, Any]], recipe: Recipe
+                      ) -> list[Path]:
+    """The candidates whose cached validation is missing or stamped otherwise."""
+    return [p for p in paths if cache.get(str(p), {}).get("stamp") != validation_stamp(p, recipe)]
 
 
 def validate_candidates(candidates: dict[tuple[str, int], Path], work: Path, recipe: Recipe,
-                        log: Log) -> dict[str, dict[str, Any]]:
-    """Step 3a: closed-loop counts per candidate, cached in ``WORK/validation.json`` (keyed by
-    file and modification time, so a retrained file is validated again)."""
+                        log: Log) -> dict[Path, list[ValidationEpisode]]:
+    """Step 3a: every candidate's validation episodes, cached in ``WORK/validation.json`` (one
+    entry per file, written as each finishes)."""
     cache_path = work / "validation.json"
     cache: dict[str, dict[str, Any]] = (json.loads(cache_path.read_text(encoding="utf-8"))
                                         if cache_path.is_file() else {})
-    stamp = {str(p): f"{p.stat().st_mtime_ns}:{recipe.validation}" for p in candidates.values()}
-    todo = [p for p in candidates.values() if cache.get(str(p), {}).get("stamp") != stamp[str(p)]]
+    todo = stale_validations(list(candidates.values()), cache, recipe)
 
-    def done(p: Path, counts: dict[str, int]) -> None:
-        cache[str(p)] = {"stamp": stamp[str(p)], "counts": counts}
+    def done(p: Path, episodes: list[dict[str, Any]]) -> None:
+        cache[str(p)] = {"stamp": validation_stamp(p, recipe), "episodes": episodes}
         _atomic_write(cache_path, json.dumps(cache, indent=2, sort_keys=True))
 
     if todo:
         _in_processes(recipe.jobs, {p: (_validate_one, (p, recipe.validation)) for p in todo},
                       done, log)
+    results = {p: [ValidationEpisode.from_json(e) for e in cache[str(p)]["episodes"]]
+               for p in candidates.values()}
     for (kind, seed), p in candidates.items():
-        counts = cache[str(p)]["counts"]
-        log(f"{kind} seed {seed}: {_solved(counts)}/{recipe.validation} solved on the "
-            f"validation perturbations, {_count(counts, 'collision')} collisions")
-    return {str(p): cache[str(p)] for p in candidates.values()}
-
-
-def _count(counts: dict[str, int], outcome: str) -> int:
-    return sum(v for key, v in counts.items() if key.endswith(f"/{outcome}"))
-
-
-def _solved(counts: dict[str, int]) -> int:
-    return _count(counts, "success")
+        s = score(seed, results[p])
+        ratio = "-" if s.mean_ratio is None else f"{s.mean_ratio:.4f}"
+        log(f"{kind} seed {seed}: {s.solved}/{recipe.validation} solved on the validation "
+            f"perturbations, {s.collisions} collisions, mean makespan ratio {ratio}")
+    return results
 
 
 def _atomic_write(path: Path, text: str) -> None:
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     tmp.write_text(text, encoding="utf-8")
     os.replace(tmp, path)
+
+
+def select_models(work: Path, out: Path, recipe: Recipe, data: list[Path],
+                  candidates: dict[tuple[str, int], Path], log: Log) -> dict[str, Any]:
+    """Step 3: validate the candidates, choose one per kind (:func:`distill.selection.select`),
+    copy it atomically to ``out/<kind>.npz``, and write ``WORK/retrain.json``; return it."""
+    results = validate_candidates(candidates, work, recipe, log)
+    out.mkdir(parents=True, exist_ok=True)
+    chosen: dict[str, Any] = {}
+    for kind in recipe.kinds:
+        selection = select({seed: results[candidates[(kind, seed)]] for seed in recipe.seeds},
+                           recipe.tie_margin)
+        source = candidates[(kind, selection.seed)]
+        target = out / f"{kind}.npz"
+        tmp = target.with_name(f".{target.name}.tmp-{os.getpid()}")
+        shutil.copyfile(source, tmp)
+        os.replace(tmp, target)
+        chosen[kind] = {**selection.to_json(), "file": str(target), "from": str(source)}
+        log(f"{kind}: seed {selection.seed} -> {target} ({selection.reason})")
+    validation = {}
+    for (kind, seed), p in candidates.items():
+        s = score(seed, results[p])
+        validation[f"{kind}-s{seed}"] = {
+            "solved": s.solved, "collisions": s.collisions, "mean_ratio": s.mean_ratio,
+            "counts": {f"{f}/{o}": v for (f, o), v in sorted(outcome_counts(results[p]).items())}}
+    summary = {"recipe": asdict(recipe), "data": [str(d) for d in data],
+               "validation": validation, "chosen": chosen}
+    _atomic_write(work / "retrain.json", json.dumps(summary, indent=2, sort_keys=True))
+    return summary
 
 
 def retrain(work: Path, out: Path, recipe: Recipe | None = None, scheduler: str | None = None,
@@ -209,25 +261,4 @@ def retrain(work: Path, out: Path, recipe: Recipe | None = None, scheduler: str 
     work.mkdir(parents=True, exist_ok=True)
     data = record_data(work, recipe, scheduler, log)
     candidates = train_candidates(data, work, recipe, log)
-    results = validate_candidates(candidates, work, recipe, log)
-    out.mkdir(parents=True, exist_ok=True)
-    chosen: dict[str, Any] = {}
-    for kind in recipe.kinds:
-        def rank(seed: int, kind: str = kind) -> tuple[int, int, int]:
-            counts = results[str(candidates[(kind, seed)])]["counts"]
-            return (-_solved(counts), _count(counts, "collision"), seed)
-
-        best = min(recipe.seeds, key=rank)
-        source = candidates[(kind, best)]
-        target = out / f"{kind}.npz"
-        tmp = target.with_name(f".{target.name}.tmp-{os.getpid()}")
-        shutil.copyfile(source, tmp)
-        os.replace(tmp, target)
-        chosen[kind] = {"seed": best, "file": str(target), "from": str(source)}
-        log(f"{kind}: seed {best} -> {target}")
-    summary = {"recipe": asdict(recipe), "data": [str(d) for d in data],
-               "validation": {f"{k}-s{s}": results[str(p)]["counts"]
-                              for (k, s), p in candidates.items()},
-               "chosen": chosen}
-    _atomic_write(work / "retrain.json", json.dumps(summary, indent=2, sort_keys=True))
-    return summary
+    return select_models(work, out, recipe, data, candidates, log)

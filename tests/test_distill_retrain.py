@@ -24,9 +24,13 @@ def test_retrain_chooses_by_validation_and_resumes(tmp_path: Path) -> None:
     chosen = summary["chosen"]["barriernet"]
     model = load_model(tmp_path / "out" / "barriernet.npz")
     assert model.kind == "barriernet" and model.training["config"]["seed"] == chosen["seed"]
-    counts = summary["validation"]
-    assert set(counts) == {"barriernet-s0", "barriernet-s1"}
-    assert all(sum(c.values()) == 1 for c in counts.values())  # one perturbation each
+    validation = summary["validation"]
+    assert set(validation) == {"barriernet-s0", "barriernet-s1"}
+    for v in validation.values():
+        assert sum(v["counts"].values()) == 1  # one perturbation each
+        assert v["solved"] == v["counts"].get("doorway/success", 0)
+        assert (v["mean_ratio"] is None) == (v["solved"] == 0)
+    assert chosen["reason"].startswith("fewest collisions")
     saved = json.loads((tmp_path / "work" / "retrain.json").read_text())
     assert saved["chosen"] == summary["chosen"]
 
@@ -37,6 +41,16 @@ def test_retrain_chooses_by_validation_and_resumes(tmp_path: Path) -> None:
     assert [p.stat().st_mtime_ns for p in candidates] == stamps  # nothing retrained
     assert sum("exists, kept" in line for line in lines) == 2
     assert again["chosen"] == summary["chosen"]
+    assert not any("driving" in line for line in lines)  # validation read from the cache
+
+    cache_path = tmp_path / "work" / "validation.json"  # a cache of format 1: counts only
+    cache = json.loads(cache_path.read_text())
+    cache_path.write_text(json.dumps({p: {"stamp": e["stamp"].split(":", 1)[1],
+                                          "counts": {"doorway/success": 1}}
+                                      for p, e in cache.items()}))
+    lines.clear()
+    assert retrain(tmp_path / "work", tmp_path / "out", recipe, log=lines.append) == again
+    assert sum("driving" in line for line in lines) == 2  # validated again, not misread
 
     lines.clear()  # another epoch budget: the candidates are stale and trained again
     retrain(tmp_path / "work", tmp_path / "out", replace(recipe, epochs=2), log=lines.append)

@@ -14,6 +14,7 @@ if TYPE_CHECKING:
     from mpc_smg.sweep.episode import (
         EpisodeTask,
         error_record,
+        makespan_ratio,
         record_from_rollout,
         run_episode_task,
         solo_bound,
@@ -30,6 +31,7 @@ __all__ = [
     "SweepFolder",
     "SweepRequest",
     "error_record",
+    "makespan_ratio",
     "record_from_rollout",
     "run_episode_task",
     "run_sweep",
@@ -39,8 +41,9 @@ __all__ = [
     "wilson_interval",
 ]
 
-_HOME = {"EpisodeTask": "episode", "error_record": "episode", "record_from_rollout": "episode",
-         "run_episode_task": "episode", "solo_bound": "episode", "BatchedRollouts": "runner",
+_HOME = {"EpisodeTask": "episode", "error_record": "episode", "makespan_ratio": "episode",
+         "record_from_rollout": "episode", "run_episode_task": "episode", "solo_bound": "episode",
+         "BatchedRollouts": "runner",
          "SweepRequest": "runner", "run_sweep": "runner", "tasks_for": "runner",
          "wilson_interval": "stats", "SweepError": "store", "SweepFolder": "store",
          "summarize": "summary"}

@@ -14,8 +14,8 @@ import numpy as np
 
 from mpc_smg.scenario import Scenario
 
-__all__ = ["OUTCOMES", "EpisodeTask", "error_record", "record_from_rollout", "run_episode_task",
-           "solo_bound"]
+__all__ = ["OUTCOMES", "EpisodeTask", "error_record", "makespan_ratio", "record_from_rollout",
+           "run_episode_task", "solo_bound"]
 
 OUTCOMES = ("success", "collision", "deadlock", "timeout", "error")
 """Exactly one per episode; ``error``: the episode raised (a counted failure, never a crash)."""
@@ -72,6 +72,13 @@ def solo_bound(scenario: Scenario, paths: list[np.ndarray]) -> float | None:
     return worst * dt
 
 
+def makespan_ratio(makespan: float | None, bound: float | None) -> float | None:
+    """The makespan over the episode's :func:`solo_bound`: how much longer the robots take
+    together than the slowest alone, at best. None unless both are known (a failed episode has
+    no makespan)."""
+    return _finite(makespan / bound) if makespan is not None and bound else None
+
+
 def _finite(x: float | None) -> float | None:
     return None if x is None or not math.isfinite(x) else float(x)
 
@@ -89,8 +96,7 @@ def record_from_rollout(task: EpisodeTask, rollout: Any, wall_s: float) -> dict[
     return {
         **_key_fields(task, scenario), "outcome": outcome,
         "makespan": _finite(m.makespan), "solo_bound": bound,
-        "makespan_ratio": (_finite(m.makespan / bound) if m.makespan is not None and bound
-                           else None),
+        "makespan_ratio": makespan_ratio(m.makespan, bound),
         "min_clearance": min(clearances) if clearances else None,
         "delta_v": _finite(m.delta_v), "fallback_steps": int(m.fallback_steps),
         "fallback_counts": json.dumps(m.fallback_counts, sort_keys=True),
