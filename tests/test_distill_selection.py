@@ -1,5 +1,6 @@
 """The rule that picks the shipped seed (``distill.selection``) on constructed validation
-episodes, and the versioned cache of ``smg retrain``'s validation: no training, no simulation."""
+episodes, the versioned cache of ``smg retrain``'s validation (no training, no simulation), and
+the validation command at two episodes."""
 
 from __future__ import annotations
 
@@ -124,3 +125,23 @@ def test_an_old_format_validation_cache_is_validated_again(tmp_path: Path) -> No
     assert [e.to_json() for e in results[new]] == recorded  # read back, nothing recomputed
     assert lines == ["livenet seed 0: 1/2 solved on the validation perturbations, 0 collisions, "
                      "mean makespan ratio 1.2500"]
+
+
+def test_the_validation_command_prints_counts_and_the_mean_ratio(monkeypatch, capsys) -> None:
+    """``python -m distill.figures MODEL --validation N`` (docs/distillation.md), at N = 2."""
+    from distill import figures
+    from distill.runtime import default_model_path
+
+    model = default_model_path("livenet")
+    monkeypatch.setattr("sys.argv", ["distill.figures", str(model), "--validation", "2"])
+    figures.main()
+    episodes = figures.closed_loop_validation(model, 2)
+    s = score(0, episodes)
+    ratio = "-" if s.mean_ratio is None else f"{s.mean_ratio:.4f}"
+    line = capsys.readouterr().out.strip()
+    assert line.startswith(f"{model}: {s.solved}/2 solved, {s.collisions} collisions, "
+                           f"mean makespan ratio {ratio} over the solved (")
+    # every success has a ratio, and no pair beats the slowest robot's solo bound
+    assert s.solved >= 1
+    assert all(e.makespan_ratio is not None and e.makespan_ratio >= 1.0
+               for e in episodes if e.outcome == "success")
