@@ -170,12 +170,9 @@ def main() -> None:
     for m in args.models:
         if args.validation:
             episodes = closed_loop_validation(m, args.validation)
-            result = score(0, episodes)
             detail = ", ".join(f"{f} {o}: {v}"
                                for (f, o), v in sorted(outcome_counts(episodes).items()))
-            ratio = "-" if result.mean_ratio is None else f"{result.mean_ratio:.4f}"
-            print(f"{m}: {result.solved}/{args.validation} solved, {result.collisions} "
-                  f"collisions, mean makespan ratio {ratio} over the solved ({detail})")
+            print(f"{m}: {score(0, episodes)} ({detail})")
             continue
         if not args.no_figures:
             for p in write_figures(m, args.out):

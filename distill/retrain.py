@@ -212,10 +212,7 @@ def validate_candidates(candidates: dict[tuple[str, int], Path], work: Path, rec
     results = {p: [ValidationEpisode.from_json(e) for e in cache[str(p)]["episodes"]]
                for p in candidates.values()}
     for (kind, seed), p in candidates.items():
-        s = score(seed, results[p])
-        ratio = "-" if s.mean_ratio is None else f"{s.mean_ratio:.4f}"
-        log(f"{kind} seed {seed}: {s.solved}/{recipe.validation} solved on the validation "
-            f"perturbations, {s.collisions} collisions, mean makespan ratio {ratio}")
+        log(f"{kind} seed {seed}: {score(seed, results[p])} (validation)")
     return results
 
 

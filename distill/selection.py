@@ -56,15 +56,22 @@ class CandidateScore:
     """One candidate's validation in three numbers."""
 
     seed: int
+    episodes: int
     solved: int
     collisions: int
     mean_ratio: float | None
     """Mean makespan ratio over the episodes this candidate solves (None: it solves none)."""
 
+    def __str__(self) -> str:
+        ratio = "-" if self.mean_ratio is None else f"{self.mean_ratio:.4f}"
+        return (f"{self.solved}/{self.episodes} solved, {self.collisions} collisions, "
+                f"mean makespan ratio {ratio} over the solved")
+
 
 def score(seed: int, episodes: list[ValidationEpisode]) -> CandidateScore:
     ratios = _solved_ratios(episodes)
-    return CandidateScore(seed, len(ratios), sum(e.outcome == "collision" for e in episodes),
+    return CandidateScore(seed, len(episodes), len(ratios),
+                          sum(e.outcome == "collision" for e in episodes),
                           sum(ratios.values()) / len(ratios) if ratios else None)
 
 
@@ -102,10 +109,10 @@ def select(episodes: dict[int, list[ValidationEpisode]], tie_margin: float) -> S
     episodes for every seed)."""
     if not episodes:
         raise ValueError("no candidate to select from")
-    sizes = {len(e) for e in episodes.values()}
-    if len(sizes) != 1:
-        raise ValueError(f"candidates validated on different numbers of episodes: {sorted(sizes)}")
-    n = sizes.pop()
+    names = {tuple(e.name for e in eps) for eps in episodes.values()}
+    if len(names) != 1:
+        raise ValueError("candidates validated on different episodes")
+    n = len(names.pop())
     if n == 0:
         raise ValueError("candidates validated on no episode")
     scores = {seed: score(seed, e) for seed, e in sorted(episodes.items())}
@@ -117,10 +124,10 @@ def select(episodes: dict[int, list[ValidationEpisode]], tie_margin: float) -> S
            f"solved within {tie_margin * 100:g} % of the {n} episodes of the best ({best}): "
            f"seed{_plural(contenders)} {_seeds(contenders)}"]
     common_ratio: dict[int, float] = {}
-    common: set[str] = set()
+    common: list[str] = []
     if len(contenders) > 1:
         solved = {seed: _solved_ratios(episodes[seed]) for seed in contenders}
-        common = set.intersection(*(set(r) for r in solved.values()))
+        common = sorted(set.intersection(*(set(r) for r in solved.values())))  # a fixed sum order
         if common:
             common_ratio = {seed: sum(r[name] for name in common) / len(common)
                             for seed, r in solved.items()}

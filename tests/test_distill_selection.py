@@ -85,14 +85,18 @@ def test_equal_ratios_or_no_shared_success_go_to_the_lowest_seed() -> None:
 
 
 def test_select_refuses_candidates_on_different_episodes() -> None:
-    with pytest.raises(ValueError, match="different numbers"):
+    with pytest.raises(ValueError, match="different episodes"):
         select({0: episodes(10), 1: episodes(10)[:-1]}, 0.01)
+    with pytest.raises(ValueError, match="different episodes"):
+        select({0: episodes(10), 1: episodes(10)[::-1]}, 0.01)
 
 
 def test_score_counts_and_means_over_the_candidates_own_successes() -> None:
     s = score(7, episodes(4, collisions=2, ratio=1.5, faster_on=range(2)))
-    assert (s.seed, s.solved, s.collisions) == (7, 4, 2)
+    assert (s.seed, s.episodes, s.solved, s.collisions) == (7, N, 4, 2)
     assert s.mean_ratio == pytest.approx(1.45)
+    assert str(s) == "4/200 solved, 2 collisions, mean makespan ratio 1.4500 over the solved"
+    assert "ratio - over" in str(score(0, episodes(0)))
 
 
 def test_recipe_rejects_a_margin_that_is_no_fraction() -> None:
@@ -123,8 +127,8 @@ def test_an_old_format_validation_cache_is_validated_again(tmp_path: Path) -> No
     lines: list[str] = []
     results = validate_candidates({("livenet", 0): new}, tmp_path, recipe, lines.append)
     assert [e.to_json() for e in results[new]] == recorded  # read back, nothing recomputed
-    assert lines == ["livenet seed 0: 1/2 solved on the validation perturbations, 0 collisions, "
-                     "mean makespan ratio 1.2500"]
+    assert lines == ["livenet seed 0: 1/2 solved, 0 collisions, mean makespan ratio 1.2500 over "
+                     "the solved (validation)"]
 
 
 def test_the_validation_command_prints_counts_and_the_mean_ratio(monkeypatch, capsys) -> None:
@@ -137,10 +141,9 @@ def test_the_validation_command_prints_counts_and_the_mean_ratio(monkeypatch, ca
     figures.main()
     episodes = figures.closed_loop_validation(model, 2)
     s = score(0, episodes)
-    ratio = "-" if s.mean_ratio is None else f"{s.mean_ratio:.4f}"
     line = capsys.readouterr().out.strip()
     assert line.startswith(f"{model}: {s.solved}/2 solved, {s.collisions} collisions, "
-                           f"mean makespan ratio {ratio} over the solved (")
+                           f"mean makespan ratio {s.mean_ratio:.4f} over the solved (")
     # every success has a ratio, and no pair beats the slowest robot's solo bound
     assert s.solved >= 1
     assert all(e.makespan_ratio is not None and e.makespan_ratio >= 1.0
