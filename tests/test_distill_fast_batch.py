@@ -13,11 +13,12 @@ from mpc_smg.scenarios import get_scenario, get_suite
 from mpc_smg.sim import simulate
 
 
-@pytest.mark.parametrize(("kind", "suite", "count"),
-                         [("livenet", "doorway-28", 4), ("barriernet", "intersection-9", 2)])
-def test_batched_rollouts_reproduce_the_per_episode_ones(kind: str, suite: str, count: int
+@pytest.mark.parametrize(("kind", "suite", "picks"),
+                         [("livenet", "doorway-28", slice(0, 28, 9)),  # both halves: x -1.0, -0.5
+                          ("barriernet", "intersection-9", slice(0, 2))])
+def test_batched_rollouts_reproduce_the_per_episode_ones(kind: str, suite: str, picks: slice
                                                          ) -> None:
-    scens = [scen for _, scen in get_suite(suite)[:count]]
+    scens = [scen for _, scen in get_suite(suite)[picks]]
     scens.append(scens[0])  # a repeated configuration: its set-up comes from the cache
     ctrl = FastLiveNetController if kind == "livenet" else FastBarrierNetController
     batched = simulate_batch(scens, kind=kind)
