@@ -12,7 +12,9 @@ Pipeline (each step is a module and an ``smg`` sub-command):
 * :mod:`distill.runtime` - :class:`~distill.runtime.LiveNetController`, numpy only (the
   reference path);
 * :mod:`distill.fast` - the same controller on compiled kernels (numba), and batched rollouts;
-* :mod:`distill.bench` - ``smg bench distilled``.
+* :mod:`distill.bench` - ``smg bench distilled``;
+* :mod:`distill.retrain`, :mod:`distill.selection` - ``smg retrain``: the shipped models from
+  scratch, one seed of each kind chosen by closed-loop validation.
 
 Nothing here imports torch at module level except the training modules; the runtime needs no
 deep-learning framework.
