@@ -19,6 +19,7 @@ from distill.fast.layout import CAP_COLUMNS, cap_array, merged_map, robot_params
 from distill.features import FeatureSpec
 from distill.qp_spec import QpSpec
 from mpc_smg.control.safety import BrakingInvariant, SafetySpec, braking_paths_clear
+from mpc_smg.control.safety.invariant import is_leader, leader_path
 from mpc_smg.model.geometry import Capsules, ray_free_distance
 from mpc_smg.scenarios import get_scenario
 from mpc_smg.sim import robot_setups
@@ -139,3 +140,18 @@ def test_check_face_agrees(name: str, stopped_speed: float) -> None:
             f"case {case}: braking paths")
         verdicts[want] += 1
     assert min(verdicts.values()) > CASES // 20, verdicts
+
+
+def test_leader_path_and_test_agree() -> None:
+    """The compiled clause-3 pieces against the reference's, over random leaders."""
+    rng, setup, ref, _, prm, _ = _world("doorway", 0.05, seed=3)
+    for case in range(CASES):
+        x, y, dx, dy = rng.uniform(-2.0, 2.0, 4)
+        th, heading = rng.uniform(-math.pi, math.pi, 2)
+        v, steps = rng.uniform(0.0, setup.limits.v_max), int(rng.integers(0, 40))
+        want = leader_path(x, y, th, v, steps, setup.dt, setup.limits)
+        np.testing.assert_allclose(fast.leader_path(x, y, th, v, steps, prm), want,
+                                   rtol=1e-12, atol=1e-12, err_msg=f"case {case}: path")
+        c, s = math.cos(heading), math.sin(heading)
+        assert (fast.is_leader(dx, dy, c, s, th, ref.follow_cos)
+                == is_leader(dx, dy, c, s, th, ref.follow_cos)), f"case {case}: test"

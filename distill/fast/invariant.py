@@ -8,6 +8,8 @@ here                             mirrors
 ===============================  ===============================================================
 :func:`ray_free_distance`        :func:`mpc_smg.model.geometry.ray_free_distance` (the exact ray
                                  cast, with the extra capsules)
+:func:`is_leader`                :func:`mpc_smg.control.safety.invariant.is_leader`
+:func:`leader_path`              :func:`mpc_smg.control.safety.invariant.leader_path`
 :func:`free_distance_ahead`      :func:`mpc_smg.control.safety.invariant.free_distance_ahead`
 :func:`control_bounds`           :func:`mpc_smg.control.safety.invariant.control_bounds`
 :func:`braking_paths_clear`      :func:`mpc_smg.control.safety.invariant.braking_paths_clear`
@@ -48,6 +50,8 @@ __all__ = [
     "control_bounds",
     "free_distance_ahead",
     "holds_after",
+    "is_leader",
+    "leader_path",
     "moving_steps",
     "ray_free_distance",
 ]
@@ -155,6 +159,25 @@ def ray_free_distance(ox: float, oy: float, hx: float, hy: float, radius: float,
 
 
 @jit
+def is_leader(dx: float, dy: float, c: float, s: float, theta: float, follow_cos: float
+              ) -> bool:
+    """:func:`mpc_smg.control.safety.invariant.is_leader` (no ``behind``: the check's test)."""
+    return dx * c + dy * s > 0.0 and c * math.cos(theta) + s * math.sin(theta) >= follow_cos
+
+
+@jit
+def leader_path(x: float, y: float, theta: float, v: float, steps: int, prm: np.ndarray
+                ) -> tuple[float, float, float, float]:
+    """:func:`mpc_smg.control.safety.invariant.leader_path` (the limits from ``prm``)."""
+    dt, a_max = prm[L.DT], prm[L.A_MAX]
+    near = braking_distance_min(v, dt, a_max)
+    travel, top = full_throttle_travel(v, steps, dt, a_max, prm[L.V_MAX])
+    far = travel + braking_distance(top, dt, a_max)
+    c, s = math.cos(theta), math.sin(theta)
+    return x + near * c, y + near * s, x + far * c, y + far * s
+
+
+@jit
 def free_distance_ahead(px: float, py: float, theta: float, steps: int, cap: np.ndarray,
                         others: np.ndarray, n_others: int, prm: np.ndarray,
                         extra: np.ndarray) -> float:
@@ -162,7 +185,6 @@ def free_distance_ahead(px: float, py: float, theta: float, steps: int, cap: np.
     (its reach, stopped speed, leader cosine, ``dt``, limits), which may still move for
     ``steps`` steps; ``extra``: scratch capsule rows."""
     c, s = math.cos(theta), math.sin(theta)
-    dt, a_max = prm[L.DT], prm[L.A_MAX]
     stopped = prm[L.STOPPED] + prm[L.SPEED_TOL]
     n = 0
     for j in range(n_others):
@@ -170,13 +192,9 @@ def free_distance_ahead(px: float, py: float, theta: float, steps: int, cap: np.
         if v <= stopped:
             _set_capsule(extra, n, x, y, x, y, r)
             n += 1
-        elif ((x - px) * c + (y - py) * s > 0.0
-              and c * math.cos(th) + s * math.sin(th) >= prm[L.FOLLOW_COS]):
-            near = braking_distance_min(v, dt, a_max)
-            travel, top = full_throttle_travel(v, steps, dt, a_max, prm[L.V_MAX])
-            far = travel + braking_distance(top, dt, a_max)
-            cj, sj = math.cos(th), math.sin(th)
-            _set_capsule(extra, n, x + near * cj, y + near * sj, x + far * cj, y + far * sj, r)
+        elif is_leader(x - px, y - py, c, s, th, prm[L.FOLLOW_COS]):
+            sx, sy, ex, ey = leader_path(x, y, th, v, steps, prm)
+            _set_capsule(extra, n, sx, sy, ex, ey, r)
             n += 1
     return ray_free_distance(px, py, c, s, prm[L.REACH], cap, extra, n)
 

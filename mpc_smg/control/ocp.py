@@ -19,7 +19,9 @@ constraint row of stage ``k`` is a function of ``(x_k, u_k)`` and the stage para
     b_j(F(x_k, u_k)) \ge 0 \quad\text{(hard clearance, at the stages where it is switched on)}
 
     b_o(p_{k+1} + \lambda\, s_{brake}(v_{k+1})\, h_{k+1}) \ge 0,\ \lambda \in \{\tfrac12, 1\}
-    \quad\text{(every stage: the braking line of every planned state is clear of walls)}
+    \quad\text{(every stage: the braking line of every planned state is clear of walls,}
+
+    \qquad\text{and of the path of every leader, where it is switched on)}
 
 Under forward Euler ``p_{k+1}`` depends on ``x_k`` only, so the state after the first step is
 fixed by the current one: its clearance cannot be a row (it would make a step infeasible that
@@ -57,9 +59,13 @@ __all__ = [
 NX_AUG = 7
 """Augmented state size: (px, py, theta, v, omega_prev, a_prev, sigma)."""
 
-OTHER_FIELDS = ("x", "y", "x_next", "y_next", "radius", "decay_on", "hard_on")
+OTHER_FIELDS = ("x", "y", "x_next", "y_next", "radius", "decay_on", "hard_on",
+                "path_sx", "path_sy", "path_ex", "path_ey", "path_radius", "path_on")
 """Per other-robot slot and stage: its predicted centre at this and the next plan step, its
-radius, and whether this stage's decay row and hard clearance row are switched on."""
+radius, and whether this stage's decay row and hard clearance row are switched on; then, where
+it is a leader, the capsule of its path for this stage's braking line
+(:meth:`mpc_smg.control.safety.BrakingInvariant.planned_leader_paths`) and whether that row is
+on."""
 
 WEIGHTS = ("q_position", "q_speed", "r_omega", "r_accel", "rd_omega", "rd_accel",
            "gamma_obstacle", "gamma_robot", "slack_l1", "slack_l2", "obstacle_buffer",
@@ -158,9 +164,10 @@ def build_stage_ocp(horizon: int, dt: float, limits: Limits, layout: StageLayout
     lbg: list[float] = []
     ubg: list[float] = []
     obs = ca.reshape(theta[sl["obstacles"]], 5, layout.n_obstacles)
-    # The braking invariant (mpc_smg.control.safety.invariant) against walls, in the NLP's smooth
-    # encoding: points of the braking line of every planned state, from the first (x_1's line
-    # depends on u_0), must be clear. The applied control is then checked exactly.
+    # The braking invariant (mpc_smg.control.safety.invariant) against walls and leaders' paths
+    # (clauses 1 and 3), in the NLP's smooth encoding: points of the braking line of every
+    # planned state, from the first (x_1's line depends on u_0), must be clear. The applied
+    # control is then checked exactly.
     ops = casadi_ops()
     stop = braking_distance(pose_next[3], dt, limits.a_max) * ca.vertcat(
         ca.cos(pose_next[2]), ca.sin(pose_next[2]))
@@ -185,8 +192,11 @@ def build_stage_ocp(horizon: int, dt: float, limits: Limits, layout: StageLayout
         b_next = disc_barrier(p_next, q_next, reach)
         rows += [_switch(decay_on, b_next - (1 - w["gamma_robot"]) * b_now + s_rob),
                  _switch(hard_on, disc_barrier(p_next, q_next, radius + r + HARD_MARGIN))]
-        lbg += [0.0, 0.0]
-        ubg += [ca.inf, ca.inf]
+        # clause 3 of the braking invariant: the braking line clear of a leader's path
+        a, b, contact = oth[7:9, j], oth[9:11, j], radius + oth[11, j] + HARD_MARGIN
+        rows += [_switch(oth[12, j], capsule_barrier(q, a, b, contact, ops)) for q in stops]
+        lbg += [0.0] * (2 + len(stops))
+        ubg += [ca.inf] * (2 + len(stops))
     if extra_rows is not None:
         e_rows, e_lb, e_ub, e_cost = extra_rows(x, u, x_next, theta, layout)
         rows += e_rows

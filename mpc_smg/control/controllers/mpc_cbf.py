@@ -247,8 +247,10 @@ class MpcCbfController:
         # the state after plan step 1 is fixed by the current one: hard rows from stage 1 on
         hard_on = ((k >= 1) & (k <= hard_steps[None, :])).astype(float)
         radii = np.broadcast_to(others[None, :, 4], (N, len(others)))
+        guarded = with_margin(others[:, :5], setup.sensing_margin, state, setup.radius)
+        paths = self.invariant.planned_leader_paths(state, guarded, N)
         robots = np.concatenate([q_now, q_now + dt * vel[None], radii[..., None],
-                                 decay_on[..., None], hard_on[..., None]], axis=2)
+                                 decay_on[..., None], hard_on[..., None], paths], axis=2)
         sl = self.layout.slices
         thetas = np.zeros((N, self.layout.size))
         thetas[:, sl["ref"]] = np.column_stack([ref_pos, ref_v])

@@ -22,6 +22,8 @@ from mpc_smg.control.safety.invariant import (
     braking_paths_clear,
     control_bounds,
     free_distance_ahead,
+    is_leader,
+    leader_path,
 )
 from mpc_smg.control.safety.qp import (
     DEFAULT_QP_SOLVER,
@@ -74,6 +76,8 @@ __all__ = [
     "first_safe",
     "free_distance_ahead",
     "hocbf_rows",
+    "is_leader",
+    "leader_path",
     "liveness_rows",
     "penalty",
     "row_violation",

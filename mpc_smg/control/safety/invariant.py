@@ -126,6 +126,8 @@ __all__ = [
     "braking_paths_clear",
     "control_bounds",
     "free_distance_ahead",
+    "is_leader",
+    "leader_path",
 ]
 
 BRAKING_LINE_FRACTIONS = (0.5, 1.0)
@@ -162,19 +164,37 @@ def free_distance_ahead(state: np.ndarray | Sequence[float], radius: float, caps
     """
     px, py = float(state[0]), float(state[1])
     c, s = math.cos(state[2]), math.sin(state[2])
-    a_max = limits.a_max
     extra = []
     for x, y, th, v, r in np.asarray(others, dtype=float).reshape(-1, 5).tolist():
         if v <= stopped_speed + SPEED_TOL:
             extra.append((x, y, x, y, r))
-        elif ((x - px) * c + (y - py) * s > 0.0
-              and c * math.cos(th) + s * math.sin(th) >= follow_cos):
-            near = braking_distance_min(v, dt, a_max)
-            travel, top = full_throttle_travel(v, steps, dt, a_max, limits.v_max)
-            far = travel + braking_distance(top, dt, a_max)
-            cj, sj = math.cos(th), math.sin(th)
-            extra.append((x + near * cj, y + near * sj, x + far * cj, y + far * sj, r))
+        elif is_leader(x - px, y - py, c, s, th, follow_cos):
+            extra.append((*leader_path(x, y, th, v, steps, dt, limits), r))
     return ray_free_distance((px, py), (c, s), radius, caps, extra)
+
+
+def is_leader(dx: float, dy: float, c: float, s: float, theta: float, follow_cos: float,
+              behind: float = 0.0) -> bool:
+    """Clause 3's test of a moving robot at offset ``(dx, dy)`` heading ``theta``, seen from a
+    robot heading ``(c, s)``: its centre is ahead of that robot's heading normal (by more than
+    ``-behind`` m) and its heading within ``arccos(follow_cos)`` of that robot's."""
+    return dx * c + dy * s > -behind and c * math.cos(theta) + s * math.sin(theta) >= follow_cos
+
+
+def leader_path(x: float, y: float, theta: float, v: float, steps: int, dt: float,
+                limits: Limits) -> tuple[float, float, float, float]:
+    """Clause 3's segment of a leader at ``(x, y)`` heading ``theta`` at speed ``v``,
+    ``(sx, sy, ex, ey)`` along its heading: from its nearest stopping point
+    (:func:`~mpc_smg.model.dynamics.braking_distance_min`) to the farthest point at which it
+    can be at rest if it drives on at full throttle for ``steps`` steps and brakes from then on
+    (:func:`~mpc_smg.model.dynamics.full_throttle_travel` plus
+    :func:`~mpc_smg.model.dynamics.braking_distance` of its speed then)."""
+    a_max = limits.a_max
+    near = braking_distance_min(v, dt, a_max)
+    travel, top = full_throttle_travel(v, steps, dt, a_max, limits.v_max)
+    far = travel + braking_distance(top, dt, a_max)
+    c, s = math.cos(theta), math.sin(theta)
+    return x + near * c, y + near * s, x + far * c, y + far * s
 
 
 def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others: np.ndarray,
@@ -341,6 +361,53 @@ class BrakingInvariant:
         """The steps, from now, in which the robot still moves if its next speed is ``v_next``
         and it brakes from then on: this one and :func:`braking_steps` of ``v_next``."""
         return 1 + braking_steps(v_next, self.dt, self.limits.a_max)
+
+    def planned_leader_paths(self, state: np.ndarray, others: np.ndarray, horizon: int
+                             ) -> np.ndarray:
+        r"""Clause 3 for the experts' NLP, which keeps the braking line of every planned state
+        clear of the leaders' paths as it keeps it clear of the walls: per plan stage
+        ``k = 0..horizon-1`` (its rows constrain the state ``x_{k+1}``, ``k + 1`` steps ahead)
+        and row of ``others``, the capsule ``(sx, sy, ex, ey, r)`` of that robot's path and 1,
+        or zeros where it is not a leader. ``(horizon, len(others), 6)``.
+
+        *Derivation.* The check face, applied when the robot is at ``x_k`` and moves to
+        ``x_{k+1}``, takes the leader as observed then, with the steps
+        :meth:`moving_steps` ``(v_{k+1})``. *Assuming* the leader keeps its heading, its limits
+        and does not reverse (clause 3's own assumption), from now to then its nearest
+        stopping point only moves forward (so the current near end is kept: the segment only
+        grows backward), and its position and speed are at most those of full throttle from
+        now, so the far end it then has lies no farther than :func:`leader_path` with ``k``
+        more steps: ``k + moving_steps(v_{k+1})``. The plan's speed ``v_{k+1}`` is a decision;
+        it is at most ``min(v + (k+1) a_max dt, v_max)``, whose moving steps are taken. At
+        stage 0 this is the box face's segment (:meth:`bounds`): the check face's at the
+        fastest next speed, and a segment containing it at any other (the same near end, a
+        far end no nearer). A robot counts as a leader where the check face may count it at
+        the next state: from the next position (fixed by this state), for some heading within
+        one step's turn ``omega_max dt`` of this one (each of :func:`is_leader`'s two
+        conditions widened by the turn on its own: a superset); the plan keeps that set at
+        every stage. So the first stage is at least as strict as the check face, equal at the
+        fastest next speed and the leaders it counts, and the previous plan shifted by one step
+        meets every stage but the last against the same leaders (stage ``k`` now lies within
+        stage ``k + 1`` before).
+        """
+        dt, lim = self.dt, self.limits
+        px, py, theta, v = np.asarray(state, dtype=float)[:4].tolist()
+        v = max(v, 0.0)
+        c, s = math.cos(theta), math.sin(theta)
+        ax, ay = px + v * c * dt, py + v * s * dt
+        turn = lim.omega_max * dt
+        wide_cos = math.cos(min(math.acos(self.follow_cos) + turn, math.pi))
+        steps = [k + self.moving_steps(min(v + (k + 1) * lim.a_max * dt, lim.v_max))
+                 for k in range(horizon)]
+        rows = np.asarray(others, dtype=float).reshape(-1, 5).tolist()
+        out = np.zeros((horizon, len(rows), 6))
+        for j, (x, y, th, v_j, r) in enumerate(rows):
+            dx, dy = x - ax, y - ay
+            if v_j > self.stopped_speed + SPEED_TOL and is_leader(
+                    dx, dy, c, s, th, wide_cos, math.hypot(dx, dy) * math.sin(turn)):
+                for k, n in enumerate(steps):
+                    out[k, j] = (*leader_path(x, y, th, v_j, n, dt, lim), r, 1.0)
+        return out
 
     def holds_after(self, state: np.ndarray, u: np.ndarray, others: np.ndarray,
                     roles: Mapping[int, bool] = MappingProxyType({})) -> bool:
