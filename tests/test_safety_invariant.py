@@ -16,6 +16,8 @@ from mpc_smg.control.safety import (
     SafetySpec,
     braking_paths_clear,
     control_bounds,
+    is_leader,
+    leader_path,
 )
 from mpc_smg.control.safety import free_distance_ahead as _free_distance_ahead
 from mpc_smg.control.safety.tolerances import HARD_MARGIN
@@ -24,6 +26,7 @@ from mpc_smg.model.dynamics import (
     braking_distance,
     braking_distance_min,
     braking_speed_cap,
+    clip_control,
     euler_step,
 )
 from mpc_smg.model.geometry import Capsules, point_distances, ray_free_distance
@@ -463,3 +466,77 @@ def test_braking_from_an_accepted_state_never_touches_a_leader_that_drives_on(dr
         for accels in ([-a], [0.0], [a], [-a] * switch + [a], list(rng.uniform(-a, a, 30))):
             assert _gap_to_a_leader_driving_on(follower, u, leader, accels) >= 2 * r, (
                 follower, u, leader, accels)
+
+
+def _leader_ahead(rng: np.random.Generator, follower: np.ndarray) -> np.ndarray:
+    """A moving robot somewhere ahead of ``follower``, heading within about 80 degrees of it
+    (so that some leaders are outside clause 3's cone, or get there by the follower's turn)."""
+    angle = follower[2] + rng.uniform(-1.2, 1.2)
+    dist = rng.uniform(0.3, 1.2)
+    pos = follower[:2] + dist * np.array([math.cos(angle), math.sin(angle)])
+    return np.array([*pos, follower[2] + rng.uniform(-1.4, 1.4), rng.uniform(0.06, 0.3), 0.1])
+
+
+def test_the_nlps_first_stage_leader_path_is_the_check_faces_at_the_fastest_next_speed() -> None:
+    """``planned_leader_paths`` at stage 0 against the check face's own free distance: never
+    less strict for any next speed and turn, and equal at the fastest next speed wherever the
+    check face counts the robot as a leader."""
+    inv = BrakingInvariant(0.1, Capsules.empty(), 0.2, LIMITS, STOPPED, FOLLOW_COS)
+    rng = np.random.default_rng(11)
+    dt, step = 0.2, LIMITS.a_max * 0.2
+    counted = binding = 0
+    for case in range(400):
+        state = np.array([*rng.uniform(-1.0, 1.0, 2), rng.uniform(-math.pi, math.pi),
+                          rng.uniform(0.0, 0.3)])
+        others = _leader_ahead(rng, state)[None]
+        planned = inv.planned_leader_paths(state, others, 4)[0, 0]
+        top = min(state[3] + step, LIMITS.v_max)
+        slower = rng.uniform(max(state[3] - step, 0.0), top)
+        for omega, v_next in [(rng.uniform(-0.5, 0.5), top), (rng.uniform(-0.5, 0.5), slower)]:
+            after = euler_step(state, np.array([omega, (v_next - state[3]) / dt]), dt)
+            check = inv.free_distance(after, others, inv.moving_steps(v_next))
+            heading = (math.cos(after[2]), math.sin(after[2]))
+            nlp = (ray_free_distance(after[:2], heading, inv.reach, Capsules.empty(),
+                                     [tuple(planned[:5])]) if planned[5] else math.inf)
+            assert nlp <= check + 1e-12, f"case {case}: the NLP's path is less strict"
+            leads = is_leader(others[0, 0] - after[0], others[0, 1] - after[1], *heading,
+                              others[0, 2], FOLLOW_COS)
+            if leads and v_next == top:
+                counted += 1
+                binding += math.isfinite(check)
+                assert planned[5] == 1.0 and nlp == pytest.approx(check, abs=1e-12), (
+                    f"case {case}")
+    assert counted > 100 and binding > 30
+
+
+def test_the_nlps_later_stages_contain_the_path_the_check_face_will_see() -> None:
+    """Stage ``k`` against the leader as it is ``k`` steps later, after any speed profile along
+    its heading, and any next speed the plan can reach then: that segment lies within the
+    stage's."""
+    inv = BrakingInvariant(0.1, Capsules.empty(), 0.2, LIMITS, STOPPED, FOLLOW_COS)
+    rng = np.random.default_rng(12)
+    dt, step, horizon = 0.2, LIMITS.a_max * 0.2, 10
+    checked = 0
+    for case in range(150):
+        state = np.array([0.0, 0.0, rng.uniform(-math.pi, math.pi), rng.uniform(0.0, 0.3)])
+        leader = _leader_ahead(rng, state)
+        planned = inv.planned_leader_paths(state, leader[None], horizon)[:, 0]
+        if not planned[0, 5]:
+            continue
+        direction = np.array([math.cos(leader[2]), math.sin(leader[2])])
+        now = leader[:4]
+        for k in range(horizon):
+            reach = min(state[3] + (k + 1) * step, LIMITS.v_max)
+            v_plan = rng.uniform(max(state[3] - (k + 1) * step, 0.0), reach)
+            seen = np.array(leader_path(*now, inv.moving_steps(v_plan), dt, LIMITS))
+            start, end = planned[k, :2], planned[k, 2:4]
+            for point in (seen[:2], seen[2:]):
+                offset = point - start
+                assert abs(offset[0] * direction[1] - offset[1] * direction[0]) < 1e-9
+                assert -1e-12 <= offset @ direction <= np.linalg.norm(end - start) + 1e-12, (
+                    f"case {case}, stage {k}")
+            checked += 1
+            u = clip_control(np.array([0.0, rng.uniform(-0.1, 0.1)]), now[3], dt,
+                             LIMITS.a_max, LIMITS.omega_max, LIMITS.v_max)
+            now = euler_step(now, u, dt)
+    assert checked > 300

@@ -87,6 +87,15 @@ def test_table_command_writes_markdown_json_and_figures(tmp_path):
         assert (out / f"doorway_smg-cbf_{kind}.png").stat().st_size > 0
 
 
+def test_the_nlp_keeps_clear_of_the_leaders_path_where_the_safety_filter_answered():
+    """x = -0.5 doorways converge on the door, where clause 3's leader path binds: before the
+    NLP encoded it, the check face refused its answer 7 times here and the safety filter
+    answered (1-7 times in 11 of the 14 such configurations)."""
+    scen = dict(get_suite("doorway-28"))["x-0.5_y0.5_g0.15_heading0"]
+    m = compute_metrics(simulate(scen, [SmgCbfController() for _ in scen.agents]), None)
+    assert m.success and m.fallback_steps == 0
+
+
 @pytest.mark.slow
 def test_doorway_28_with_one_default_parameter_set():
     """Target: >= 22/28 and no collision anywhere (the paper: 16/28)."""

@@ -62,9 +62,8 @@ def popen(*args: str) -> subprocess.Popen[str]:
 
 @pytest.fixture(scope="module")
 def fast_scenario(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A doorway-28 configuration the defaults solve in 11.0 s with no fallback, cut to 13 s, as a
-    YAML file (in x-0.5_y0.4_g0.15_facing the safety filter answers once since clause 3 covers
-    the leader's path: a fallback, which the tuner counts as infeasible)."""
+    """A doorway-28 configuration the defaults solve in 11.0 s with no fallback (the tuner counts
+    any fallback as infeasible), cut to 13 s, as a YAML file."""
     scen = dict(get_suite("doorway-28"))[FAST_CONFIG].with_overrides(name="fast-doorway",
                                                                       duration=13.0)
     path = tmp_path_factory.mktemp("scenario") / "fast-doorway.yaml"
