@@ -39,7 +39,9 @@ the leaders' paths over the moving steps of the fastest next speed, the check fa
 the next speed it checks (one or two steps fewer), so the box is within what the check accepts.
 The distilled runtime's shield and the experts' fallback chain accept an answer only if
 :meth:`~BrakingInvariant.holds_after` holds (:mod:`mpc_smg.control.safety.shield`); the experts' NLP
-encodes the braking line by the points at :data:`BRAKING_LINE_FRACTIONS` of it.
+encodes clauses 1 and 3 by the points at :data:`BRAKING_LINE_FRACTIONS` of the braking line of
+every planned state, clear of the walls and of the leaders' paths of
+:meth:`BrakingInvariant.planned_leader_paths`.
 
 **What it guarantees, and what it assumes.** If a robot's state is brake-safe, braking keeps
 it brake-safe (it stays on its own braking line, which only shortens), so a robot that finds no
@@ -176,8 +178,8 @@ def free_distance_ahead(state: np.ndarray | Sequence[float], radius: float, caps
 def is_leader(dx: float, dy: float, c: float, s: float, theta: float, follow_cos: float,
               behind: float = 0.0) -> bool:
     """Clause 3's test of a moving robot at offset ``(dx, dy)`` heading ``theta``, seen from a
-    robot heading ``(c, s)``: its centre is ahead of that robot's heading normal (by more than
-    ``-behind`` m) and its heading within ``arccos(follow_cos)`` of that robot's."""
+    robot heading ``(c, s)``: its centre is ahead of that robot's heading normal (or less than
+    ``behind`` m behind it) and its heading within ``arccos(follow_cos)`` of that robot's."""
     return dx * c + dy * s > -behind and c * math.cos(theta) + s * math.sin(theta) >= follow_cos
 
 
