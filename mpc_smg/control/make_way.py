@@ -43,9 +43,21 @@ from mpc_smg.model.dynamics import clip_control
 from mpc_smg.model.geometry import Capsules, point_distances
 from mpc_smg.scenario import GoalTolerance, Limits
 
-__all__ = ["PASSING_BUFFER", "PATIENCE_S", "REACH", "ROOM", "TURN_FIRST", "TURN_STATUS",
-           "WAITING_SPEED",
-           "Aside", "MakeWay", "aside_point", "passing_width", "waiting_on", "way_clear"]
+__all__ = [
+    "PASSING_BUFFER",
+    "PATIENCE_S",
+    "REACH",
+    "ROOM",
+    "TURN_FIRST",
+    "TURN_STATUS",
+    "WAITING_SPEED",
+    "Aside",
+    "MakeWay",
+    "aside_point",
+    "passing_width",
+    "waiting_on",
+    "way_clear",
+]
 
 WAITING_SPEED = 0.05
 """m/s; a robot at most this fast is waiting (the goal tolerance's speed of the scenes)."""

@@ -135,9 +135,8 @@ class SmgCbfController(MpcCbfController):
         self._step += 1
         if detour is not None:
             self._detour = PathReference(detour)
-        view, roles = self._checked_view(state, seen), self._roles()
-        turn = self.make_way.turn(state, self.setup.limits,
-                                  lambda u: self.invariant.holds_after(state, u, view, roles))
+        turn = self.make_way.turn(state, self.setup.limits, lambda u: self.invariant.holds_after(
+            state, u, self._checked_view(state, seen), self._roles()))
         if turn is not None:
             self.u_prev, self.plan_x, self.plan_u = turn, None, None
             return turn, StepInfo(Fallback.NONE, TURN_STATUS, 0, {"making_way": 1.0})
