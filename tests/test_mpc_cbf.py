@@ -6,12 +6,20 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mpc_smg.control.controllers import Fallback, MpcCbfController, MpcCbfParams
+from mpc_smg.control.controllers import (
+    Fallback,
+    MpcCbfController,
+    MpcCbfParams,
+    SmgCbfController,
+    SmgCbfParams,
+)
 from mpc_smg.control.controllers.base import Observation
 from mpc_smg.control.nlp import NlpResult, make_backend
 from mpc_smg.metrics import compute_metrics
+from mpc_smg.model.dynamics import euler_step
 from mpc_smg.scenario import scenario_from_dict
 from mpc_smg.scenarios import doorway, intersection
+from mpc_smg.scenarios.families import sample
 from mpc_smg.sim import robot_setups, simulate
 
 BACKEND = "fatrop"
@@ -142,3 +150,28 @@ def test_simulation_is_deterministic():
     second, _ = _run(scen)
     assert np.array_equal(first.states, second.states)
     assert np.array_equal(first.controls, second.controls)
+
+
+@pytest.mark.parametrize("controller", [MpcCbfController, SmgCbfController])
+def test_a_robot_at_rest_heading_into_a_wall_turns_away_and_goes(controller):
+    """``intersection4`` #4 of seed 0, robot 3 where it stopped for good before the heading term:
+    1 cm from the arm's wall, 24 degrees into it, 7 cm beside its path; the others parked at
+    their goals. With positions alone the NLP's rest is a stationary point (no small change of
+    the inputs lowers the cost); the heading term turns it along the path and it drives on."""
+    scenario = sample("intersection4", 0, 4)
+    setup = robot_setups(scenario)[3]
+    stuck = np.array([0.145, -0.4786, 7.539, 0.0])
+    parked = np.array([[-1.253, -0.095, 3.255, 0.0, 0.1], [-0.747, -0.136, 3.291, 0.0, 0.1],
+                       [-0.159, 1.433, 7.97, 0.0, 0.1]])
+    params_type = SmgCbfParams if controller is SmgCbfController else MpcCbfParams
+    moved = {}
+    for q_heading in (0.0, params_type().q_heading):
+        ctrl = controller(params_type(q_heading=q_heading))
+        ctrl.reset(setup)
+        x = stuck.copy()
+        for _ in range(40):
+            u, _ = ctrl.act(Observation(x.copy(), parked))
+            x = euler_step(x, u, setup.dt)
+        moved[q_heading] = float(np.linalg.norm(x[:2] - stuck[:2]))
+    assert moved[0.0] < 0.01  # the stationary point the term removes
+    assert moved[params_type().q_heading] > 1.0  # on its way (its goal is 1.29 m off)

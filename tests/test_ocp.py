@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import math
 
+import casadi as ca
 import numpy as np
+import pytest
 
 from mpc_smg.control.ocp import NX_AUG, OTHER_FIELDS, WEIGHTS, StageLayout, build_stage_ocp
 from mpc_smg.control.safety import BRAKING_LINE_FRACTIONS, HARD_MARGIN
@@ -63,3 +65,29 @@ def test_leader_rows_are_the_barrier_of_the_braking_line_points_against_the_path
             np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12,
                                        err_msg=f"case {case}: slot {j}")
     assert on_rows > 200
+
+
+def test_the_heading_term_gives_a_turn_at_rest_a_gradient() -> None:
+    """At rest the position terms do not depend on the turn rate (``dp/dtheta = v dt (-sin, cos)``
+    is zero at ``v = 0``); the heading term does, and vanishes along the path's direction.
+    CasADi's derivative against the closed form ``2 q dt sin(theta + omega dt - phi)``."""
+    layout = StageLayout(0, 0)
+    ocp = build_stage_ocp(3, DT, LIMITS, layout)
+    x, u, th = ca.SX.sym("x", NX_AUG), ca.SX.sym("u", ocp.nu), ca.SX.sym("th", layout.size)
+    d_omega = ca.Function("d", [x, u, th], [ca.gradient(ocp.cost(x, u, th), u)[0]])
+
+    def weights(**values: float) -> list[float]:
+        return [values.get(name, 0.0) for name in WEIGHTS]
+
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        heading, phi, omega = *rng.uniform(-math.pi, math.pi, 2), rng.uniform(-0.5, 0.5)
+        theta = np.zeros(layout.size)
+        theta[layout.slices["ref"]] = [*rng.normal(size=2), 0.0, math.cos(phi), math.sin(phi)]
+        rest = np.array([0.3, -0.2, heading, 0.0, 0.0, 0.0, 0.0])
+        u0 = np.array([omega, 0.0, 0.0, 0.0])
+        theta[layout.slices["weights"]] = weights(q_heading=0.7)
+        want = 2.0 * 0.7 * DT * math.sin(heading + omega * DT - phi)
+        assert float(d_omega(rest, u0, theta)) == pytest.approx(want, abs=1e-12)
+        theta[layout.slices["weights"]] = weights(q_position=1.0, q_terminal=1.0, q_speed=1.0)
+        assert float(d_omega(rest, u0, theta)) == 0.0

@@ -52,6 +52,7 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("horizon", 6, 15, integer=True),
     ParamSpec("q_position", 1.0, 100.0, log=True),
     ParamSpec("q_speed", 0.1, 20.0, log=True),
+    ParamSpec("q_heading", 0.01, 2.0, log=True),
     ParamSpec("q_terminal", 1.0, 200.0, log=True),
     ParamSpec("r_omega", 0.01, 1.0, log=True),
     ParamSpec("r_accel", 0.1, 10.0, log=True),

@@ -11,6 +11,7 @@ constraint row of stage ``k`` is a function of ``(x_k, u_k)`` and the stage para
 .. math::
 
     \ell_k = (q_p + q_T^{(k)}) |p_{k+1} - r_{k+1}|^2 + q_v (v_{k+1} - \bar v_{k+1})^2
+           + q_\theta |h(\theta_{k+1}) - t_{k+1}|^2
            + r_\omega \omega_k^2 + r_a a_k^2 + \bar r_\omega (\omega_k - \omega_{k-1})^2
            + \bar r_a (a_k - a_{k-1})^2 + \rho_1 \textstyle\sum s + \rho_2 \sum s^2
 
@@ -22,6 +23,13 @@ constraint row of stage ``k`` is a function of ``(x_k, u_k)`` and the stage para
     \quad\text{(every stage: the braking line of every planned state is clear of walls,}
 
     \qquad\text{and of the path of every leader, where it is switched on)}
+
+with ``h(theta) = (cos theta, sin theta)`` and ``t_{k+1}`` the path's unit direction at the
+reference point. Without the heading term a robot at rest is a stationary point of the cost
+whenever moving along its heading is blocked: ``dp_{k+1}/dtheta_k = v_k dt (-sin, cos)`` is zero
+at ``v = 0``, so no first-order change of the inputs lowers the cost (a robot pushed beside a
+wall, its heading 24 degrees into it, stayed there for good in ``intersection4``). The heading
+term gives the turn a gradient at rest; it vanishes when the robot drives along its path.
 
 Under forward Euler ``p_{k+1}`` depends on ``x_k`` only, so the state after the first step is
 fixed by the current one: its clearance cannot be a row (it would make a step infeasible that
@@ -67,7 +75,7 @@ it is a leader, the capsule of its path for this stage's braking line
 (:meth:`mpc_smg.control.safety.BrakingInvariant.planned_leader_paths`) and whether that row is
 on."""
 
-WEIGHTS = ("q_position", "q_speed", "r_omega", "r_accel", "rd_omega", "rd_accel",
+WEIGHTS = ("q_position", "q_speed", "q_heading", "r_omega", "r_accel", "rd_omega", "rd_accel",
            "gamma_obstacle", "gamma_robot", "slack_l1", "slack_l2", "obstacle_buffer",
            "robot_buffer")
 """Parameter names passed to the NLP as values, so retuning them never rebuilds it."""
@@ -83,7 +91,7 @@ class StageLayout:
     slices: dict[str, slice] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        sizes = [("ref", 3), ("others", len(OTHER_FIELDS) * self.n_others),
+        sizes = [("ref", 5), ("others", len(OTHER_FIELDS) * self.n_others),
                  ("obstacles", 5 * self.n_obstacles), ("weights", len(WEIGHTS)),
                  ("q_terminal", 1), ("hard_obstacle", 1), ("radius", 1), *self.extra]
         out, start = {}, 0
@@ -154,6 +162,8 @@ def build_stage_ocp(horizon: int, dt: float, limits: Limits, layout: StageLayout
     slacks = u[2:4]
     cost = (w["q_position"] * track + theta[sl["q_terminal"]][0] * track
             + w["q_speed"] * (pose_next[3] - ref[2]) ** 2
+            + w["q_heading"] * ca.sumsqr(ca.vertcat(ca.cos(pose_next[2]), ca.sin(pose_next[2]))
+                                         - ref[3:5])
             + w["r_omega"] * u[0] ** 2 + w["r_accel"] * u[1] ** 2
             + w["rd_omega"] * (u[0] - x[4]) ** 2 + w["rd_accel"] * (u[1] - x[5]) ** 2
             + w["slack_l1"] * ca.sum1(slacks) + w["slack_l2"] * ca.sumsqr(slacks))

@@ -69,8 +69,9 @@ class PathReference:
         self.length = self.polyline.length
 
     def points(self, position: np.ndarray, speed: float, horizon: int, dt: float,
-               v_max: float, a_max: float) -> tuple[np.ndarray, np.ndarray]:
-        """Reference positions (N, 2) and speeds (N,) for plan steps 1..N."""
+               v_max: float, a_max: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Reference positions (N, 2), speeds (N,) and the path's unit directions there (N, 2)
+        for plan steps 1..N."""
         s, _ = self.polyline.project(position, s_min=max(0.0, self.progress - 0.05))
         self.progress = max(self.progress, s)
         s_k, v_k = s, speed
@@ -80,7 +81,7 @@ class PathReference:
             v_k = float(min(v_k + a_max * dt, v_max, v_stop))
             s_k = min(s_k + v_k * dt, self.length)
             ss[k], vs[k] = s_k, v_k
-        return self.polyline.points(ss), vs
+        return self.polyline.points(ss), vs, self.polyline.tangents(ss)
 
 
 class MpcCbfController:
@@ -246,7 +247,7 @@ class MpcCbfController:
         p, setup = self.params, self.setup
         lim, dt, N = setup.limits, setup.dt, p.horizon
         extra = self._extra_stage_values(obs, others, extras)  # may set roles used below
-        ref_pos, ref_v = self._path_reference(state, obs).points(
+        ref_pos, ref_v, ref_dir = self._path_reference(state, obs).points(
             state[:2], float(state[3]), N, dt, lim.v_max, lim.a_max)
         if self.n_obstacles:
             dist = point_distances(state[:2], self.caps)
@@ -268,7 +269,7 @@ class MpcCbfController:
                                  decay_on[..., None], hard_on[..., None], paths], axis=2)
         sl = self.layout.slices
         thetas = np.zeros((N, self.layout.size))
-        thetas[:, sl["ref"]] = np.column_stack([ref_pos, ref_v])
+        thetas[:, sl["ref"]] = np.column_stack([ref_pos, ref_v, ref_dir])
         thetas[:, sl["others"]] = robots.reshape(N, -1)
         thetas[:, sl["obstacles"]] = obstacles.ravel()
         thetas[:, sl["weights"]] = self._weights
