@@ -15,6 +15,7 @@ from mpc_smg.control.controllers import (
 )
 from mpc_smg.control.controllers.base import Observation
 from mpc_smg.control.nlp import NlpResult, make_backend
+from mpc_smg.control.ocp import WEIGHTS
 from mpc_smg.metrics import compute_metrics
 from mpc_smg.model.dynamics import euler_step
 from mpc_smg.scenario import scenario_from_dict
@@ -175,3 +176,25 @@ def test_a_robot_at_rest_heading_into_a_wall_turns_away_and_goes(controller):
         moved[q_heading] = float(np.linalg.norm(x[:2] - stuck[:2]))
     assert moved[0.0] < 0.01  # the stationary point the term removes
     assert moved[params_type().q_heading] > 1.0  # on its way (its goal is 1.29 m off)
+
+
+def test_the_heading_term_is_on_at_rest_only_and_holds_no_heading_at_the_goal():
+    scenario = doorway()
+    setup = robot_setups(scenario)[0]
+    ctrl = MpcCbfController()
+    ctrl.reset(setup)
+    column = ctrl.layout.slices["weights"].start + WEIGHTS.index("q_heading")
+    ref = ctrl.layout.slices["ref"]
+    start = scenario.initial_states()[0]
+    others = ctrl._nearest_others(start, np.zeros((0, 5)))
+
+    def thetas(state):
+        return ctrl._stage_parameters(state, Observation(state, np.zeros((0, 5))), others, {})
+
+    moving = np.array([*start[:3], 0.2])
+    resting = np.array([*start[:3], 0.0])
+    assert np.all(thetas(moving)[:, column] == 0.0)
+    assert np.all(thetas(resting)[:, column] == ctrl.params.q_heading)
+    np.testing.assert_allclose(np.linalg.norm(thetas(resting)[:, ref][:, 3:5], axis=1), 1.0)
+    at_goal = np.array([*setup.goal, start[2], 0.0])
+    assert np.all(thetas(at_goal)[:, ref][:, 3:5] == 0.0)

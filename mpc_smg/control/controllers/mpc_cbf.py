@@ -46,10 +46,15 @@ from mpc_smg.model.geometry import Capsules, merge_circle_chains, point_distance
 from mpc_smg.model.paths import Polyline
 from mpc_smg.sensing import predict_forward
 
-__all__ = ["FAR_AWAY", "MpcCbfController", "PathReference"]
+__all__ = ["AT_REST_SPEED", "FAR_AWAY", "MpcCbfController", "PathReference"]
 
 FAR_AWAY = 1.0e3
 """m; where unused obstacle and robot slots are parked, so that their rows are inactive."""
+
+AT_REST_SPEED = 1.0e-3
+"""m/s; at or below it the NLP's heading term (``q_heading``) is on. At rest the position terms
+give a turn no gradient (:mod:`mpc_smg.control.ocp`); a moving robot's position terms do, and a
+heading term there only held robots to their path's direction where they must swerve."""
 
 
 @dataclass
@@ -81,7 +86,10 @@ class PathReference:
             v_k = float(min(v_k + a_max * dt, v_max, v_stop))
             s_k = min(s_k + v_k * dt, self.length)
             ss[k], vs[k] = s_k, v_k
-        return self.polyline.points(ss), vs, self.polyline.tangents(ss)
+        # no heading to hold where the reference has arrived: a robot parked at its goal
+        # keeps whatever heading it has (|h - 0|^2 = 1 whatever the heading)
+        heading = self.polyline.tangents(ss) * (ss < self.length)[:, None]
+        return self.polyline.points(ss), vs, heading
 
 
 class MpcCbfController:
@@ -273,6 +281,8 @@ class MpcCbfController:
         thetas[:, sl["others"]] = robots.reshape(N, -1)
         thetas[:, sl["obstacles"]] = obstacles.ravel()
         thetas[:, sl["weights"]] = self._weights
+        if state[3] > AT_REST_SPEED:  # moving: the position terms see the heading
+            thetas[:, sl["weights"].start + WEIGHTS.index("q_heading")] = 0.0
         thetas[N - 1, sl["q_terminal"]] = p.q_terminal
         thetas[1:, sl["hard_obstacle"]] = 1.0
         thetas[:, sl["radius"]] = setup.radius
