@@ -155,3 +155,28 @@ def test_leader_path_and_test_agree() -> None:
         c, s = math.cos(heading), math.sin(heading)
         assert (fast.is_leader(dx, dy, c, s, th, ref.follow_cos)
                 == is_leader(dx, dy, c, s, th, ref.follow_cos)), f"case {case}: test"
+
+
+@pytest.mark.parametrize("name", ["doorway", "intersection-4"])
+def test_starts_of_two_robots_at_rest_agree(name: str) -> None:
+    """Clause 4 of a robot that starts from rest beside another at rest, a few millimetres
+    apart: the other is sampled staying, or starting only where its own clause 2 lets it
+    (``_starts_past``). The random draws above seldom bring two robots this close."""
+    rng, setup, ref, _, prm, box = _world(name, 0.0, seed=11)
+    lim = setup.limits
+    verdicts = set()
+    for case in range(CASES):
+        state = np.array([*rng.uniform(*box), rng.uniform(-math.pi, math.pi), 0.0])
+        bearing = rng.uniform(-math.pi, math.pi)
+        r_j = rng.uniform(0.1, 0.15)
+        gap = rng.uniform(0.0, 0.012) + ref.reach + r_j
+        others = np.array([[state[0] + gap * math.cos(bearing),
+                            state[1] + gap * math.sin(bearing),
+                            bearing + math.pi + rng.uniform(-0.6, 0.6),
+                            rng.choice([0.0, 3e-17]), r_j]])
+        u = np.array([rng.uniform(-lim.omega_max, lim.omega_max), lim.a_max])
+        want = braking_paths_clear(state, u, ref.reach, others, ref.dt, lim, 0.0)
+        got = fast.braking_paths_clear(*state, *u, others, 1, np.array([-1.0]), prm)
+        assert got == want, f"case {case}"
+        verdicts.add(want)
+    assert verdicts == {True, False}

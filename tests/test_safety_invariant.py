@@ -540,3 +540,21 @@ def test_the_nlps_later_stages_contain_the_path_the_check_face_will_see() -> Non
                              LIMITS.a_max, LIMITS.omega_max, LIMITS.v_max)
             now = euler_step(now, u, dt)
     assert checked > 300
+
+
+def test_a_robot_at_rest_starts_beside_another_at_rest_millimetres_away():
+    """Two robots at rest 3 mm apart, one facing the other: the other may start sideways. The
+    one that faces it is not sampled driving into it, since its own clause 2 refuses that
+    start while the other stands (the assumption the exception rests on, checked here too)."""
+    lim = Limits()
+    caps = Capsules.empty()
+    inv = BrakingInvariant.from_spec(0.1, caps, 0.2, lim, SafetySpec())
+    gap = 2 * 0.1 + HARD_MARGIN + 0.003
+    sideways = np.array([0.0, 0.0, np.pi / 2, 0.0])
+    facing = np.array([-gap, 0.0, 0.0, 0.0])
+    start = np.array([0.0, lim.a_max])
+    assert not inv.holds_after(facing, start, np.array([[*sideways, 0.1]]))
+    assert inv.holds_after(sideways, start, np.array([[*facing, 0.1]]))
+    # farther apart, the facing robot may start towards it, and is sampled doing so
+    far = np.array([-(2 * 0.1 + HARD_MARGIN + 0.02), 0.0, 0.0, 0.0])
+    assert inv.holds_after(far, start, np.array([[*sideways, 0.1]]))

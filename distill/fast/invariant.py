@@ -13,6 +13,7 @@ here                             mirrors
 :func:`free_distance_ahead`      :func:`mpc_smg.control.safety.invariant.free_distance_ahead`
 :func:`control_bounds`           :func:`mpc_smg.control.safety.invariant.control_bounds`
 :func:`braking_paths_clear`      :func:`mpc_smg.control.safety.invariant.braking_paths_clear`
+                                 (with :func:`_free_to_standing` for its ``_starts_past``)
 :func:`moving_steps`             :meth:`mpc_smg.control.safety.BrakingInvariant.moving_steps`
 :func:`holds_after`              :meth:`mpc_smg.control.safety.BrakingInvariant.holds_after`
 :func:`bounds`                   :meth:`mpc_smg.control.safety.BrakingInvariant.bounds`
@@ -235,7 +236,7 @@ def braking_paths_clear(px: float, py: float, th: float, v: float, u0: float, u1
     """:func:`mpc_smg.control.safety.invariant.braking_paths_clear`: a row with a role is
     checked wherever it is, and against a row this robot goes first before only its braking is
     sampled; a robot at rest that stays is clear, one that starts checks every row with all
-    nine samples."""
+    nine samples, but a row at rest with only the starts its own clause 2 allows."""
     dt, a_max, v_max = prm[L.DT], prm[L.A_MAX], prm[L.V_MAX]
     radius = prm[L.REACH]
     stopped = prm[L.STOPPED] + prm[L.SPEED_TOL]
@@ -260,12 +261,19 @@ def braking_paths_clear(px: float, py: float, th: float, v: float, u0: float, u1
             continue
         jc0, js0 = math.cos(th_j), math.sin(th_j)
         leads = roles[j] == 1 and not starting  # the yielder's fallback only: braking
+        both_rest = v_j <= stopped  # (this robot starts: the others at rest are skipped else)
+        top_line = braking_distance(v_j_top, dt, a_max)
         for which in range(1 if leads else 3):
+            if both_rest and which == 1:
+                continue  # it stays (which 0) or starts (which 2)
             vj_next = max(v_j - step, 0.0) if which == 0 else (v_j if which == 1 else v_j_top)
             for k_turn in range(1 if leads else 3):
                 w = 0.0 if leads else k_turn - 1.0
                 jc_next, js_next = ((jc0, js0) if leads else
                                     (math.cos(th_j + w * turn), math.sin(th_j + w * turn)))
+                if both_rest and which == 2 and not top_line <= _free_to_standing(
+                        x, y, jc_next, js_next, px, py, reach) + prm[L.LENGTH_TOL]:
+                    continue  # a start its own clause 2 refuses while this robot stands
                 ex, ey, ec, es, ev = px, py, c, s, max(v, 0.0)
                 jx, jy, jc, js, jv = x, y, jc0, js0, max(v_j, 0.0)
                 k = 0
@@ -286,6 +294,17 @@ def braking_paths_clear(px: float, py: float, th: float, v: float, u0: float, u1
                         ev, jv = max(ev - step, 0.0), max(jv - step, 0.0)
                     k += 1
     return True
+
+
+@jit
+def _free_to_standing(x: float, y: float, hx: float, hy: float, px: float, py: float,
+                      reach: float) -> float:
+    """:func:`ray_free_distance` from ``(x, y)`` along ``(hx, hy)`` with the disc at ``(px, py)``
+    as its one capsule (a point, the radii in ``reach``), as
+    :func:`mpc_smg.control.safety.invariant._starts_past` calls the reference."""
+    if math.sqrt((x - px) * (x - px) + (y - py) * (y - py)) <= reach:
+        return 0.0
+    return _ray_disc(x, y, hx, hy, px, py, reach)
 
 
 @jit

@@ -29,7 +29,14 @@ touches that robot doing the same after its own control this step (clause 4,
 
 A robot at rest that stays at rest meets clause 4 (it is an obstacle the others' clause 2 keeps
 away from); one that starts from rest meets it against every other robot, stopped or moving,
-ahead or not, with the nine samples and no role relief.
+ahead or not, with the nine samples and no role relief, except that another robot also at rest
+is sampled staying, or starting at ``a_max dt`` only along those of its three headings whose
+braking line is clear of this robot where it stands: the starts its own clause 2 allows it
+this step, when it sees this robot at rest (*assuming*, as the induction does, that it keeps
+the invariant). Without that exception two robots that came to rest a few millimetres apart
+(the hard margin and one start's braking line, ``a_max dt^2``) could never start again: each
+sampled the other driving into it (a LiveNet robot waiting 1 mm behind one parked at its goal,
+``doorway3``).
 
 **Two faces.** :meth:`BrakingInvariant.bounds` is the box face: it caps the next speed so that
 the next state, if the robot holds its heading, is brake-safe against 1-3 (:func:`control_bounds`
@@ -132,6 +139,8 @@ __all__ = [
     "leader_path",
 ]
 
+_NO_WALLS = Capsules.empty()
+
 BRAKING_LINE_FRACTIONS = (0.5, 1.0)
 """Where the experts' NLP samples the braking line of every planned state (a smooth encoding;
 the applied control is checked exactly by :meth:`BrakingInvariant.holds_after`)."""
@@ -213,7 +222,9 @@ def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others:
     yielder's own fallback is sampled: it brakes along its heading from now on. A robot at rest
     that stays at rest is clear (the others' clause 2 keeps away from it); one that starts
     checks every other robot, stopped ones included (they may start too), with all nine
-    samples: the others took it for an obstacle that stays, so none of them covered its start.
+    samples: the others took it for an obstacle that stays, so none of them covered its start;
+another robot at rest is sampled with only the starts its own clause 2 allows against this
+robot standing (:func:`_starts_past`).
 
     Within a step every robot moves along a straight line at a constant speed (forward Euler),
     so a pair's closest approach in each step is exact.
@@ -243,16 +254,30 @@ def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others:
         if track is None:
             track = _braking_track(px, py, c, s, max(v, 0.0), c_next, s_next, v_next, dt, step)
         jc0, js0 = math.cos(th_j), math.sin(th_j)
+        turns = [(math.cos(th_j + w * turn), math.sin(th_j + w * turn)) for w in (-1.0, 0.0, 1.0)]
         if roles.get(row, False) and not starting:
-            speeds, turns = [max(v_j - step, 0.0)], [(jc0, js0)]
+            samples = [([max(v_j - step, 0.0)], [(jc0, js0)])]
+        elif v_j <= stopped_speed + SPEED_TOL:  # both at rest
+            samples = [([0.0], [(jc0, js0)]),
+                       ([v_j_top], _starts_past(x, y, turns, px, py, reach,
+                                                braking_distance(v_j_top, dt, limits.a_max)))]
         else:
-            speeds = sorted({max(v_j - step, 0.0), v_j, v_j_top})
-            turns = [(math.cos(th_j + w * turn), math.sin(th_j + w * turn))
-                     for w in (-1.0, 0.0, 1.0)]
-        if _paths_meet(track, (x, y, max(v_j, 0.0), jc0, js0), speeds, turns, reach * reach,
-                       dt, step):
-            return False
+            samples = [(sorted({max(v_j - step, 0.0), v_j, v_j_top}), turns)]
+        for speeds, headings in samples:
+            if headings and _paths_meet(track, (x, y, max(v_j, 0.0), jc0, js0), speeds,
+                                        headings, reach * reach, dt, step):
+                return False
     return True
+
+
+def _starts_past(x: float, y: float, headings: list[tuple[float, float]], px: float,
+                 py: float, reach: float, line: float) -> list[tuple[float, float]]:
+    """The headings along which a robot at rest at ``(x, y)`` may start, to a braking line of
+    ``line``, by its own clause 2 against a robot standing at ``(px, py)`` (``reach``: the two
+    radii and the hard margin): the starts it can make while that robot is still at rest."""
+    stand = [(px, py, px, py, 0.0)]
+    return [h for h in headings
+            if line <= ray_free_distance((x, y), h, reach, _NO_WALLS, stand) + LENGTH_TOL]
 
 
 def _braking_track(px: float, py: float, c: float, s: float, v: float, c_next: float,
