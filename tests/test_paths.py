@@ -59,3 +59,8 @@ def test_tangents_are_the_unit_direction_of_the_segment_at_each_arc_length() -> 
             step = ahead[1] - ahead[0]
             if np.linalg.norm(step) > 0.5e-6:  # not past the end
                 np.testing.assert_allclose(step / np.linalg.norm(step), ti, atol=1e-6)
+
+
+def test_a_path_of_zero_length_has_no_direction() -> None:
+    line = Polyline(np.array([[1.0, 2.0], [1.0, 2.0]]))
+    np.testing.assert_array_equal(line.tangents(np.array([0.0, 1.0])), np.zeros((2, 2)))

@@ -151,12 +151,13 @@ class Polyline:
     def tangents(self, s: np.ndarray) -> np.ndarray:
         """Unit directions of the path at arc lengths ``s`` (clipped to the path): (len(s), 2);
         at a vertex, the direction of the segment that starts there (the last segment's at the
-        end). Zero-length segments take the next segment's direction."""
+        end). Zero-length segments take the next segment's direction; a path of zero length has
+        none (zeros)."""
         s = np.clip(np.asarray(s, float), 0.0, self.length)
-        seg = np.clip(np.searchsorted(self.cum, s, side="right") - 1, 0, len(self._seg) - 1)
         solid = np.flatnonzero(self._seg_len > 0.0)
         if not len(solid):
-            raise ValueError("Polyline.tangents: a path of zero length has no direction")
+            return np.zeros((len(s), 2))
+        seg = np.clip(np.searchsorted(self.cum, s, side="right") - 1, 0, len(self._seg) - 1)
         seg = solid[np.minimum(np.searchsorted(solid, seg), len(solid) - 1)]
         return self._seg[seg] / self._seg_len[seg, None]
 

@@ -223,8 +223,8 @@ def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others:
     that stays at rest is clear (the others' clause 2 keeps away from it); one that starts
     checks every other robot, stopped ones included (they may start too), with all nine
     samples: the others took it for an obstacle that stays, so none of them covered its start;
-another robot at rest is sampled with only the starts its own clause 2 allows against this
-robot standing (:func:`_starts_past`).
+    another robot at rest is sampled with only the starts its own clause 2 allows against this
+    robot standing (:func:`_starts_past`).
 
     Within a step every robot moves along a straight line at a constant speed (forward Euler),
     so a pair's closest approach in each step is exact.
@@ -254,15 +254,17 @@ robot standing (:func:`_starts_past`).
         if track is None:
             track = _braking_track(px, py, c, s, max(v, 0.0), c_next, s_next, v_next, dt, step)
         jc0, js0 = math.cos(th_j), math.sin(th_j)
-        turns = [(math.cos(th_j + w * turn), math.sin(th_j + w * turn)) for w in (-1.0, 0.0, 1.0)]
         if roles.get(row, False) and not starting:
             samples = [([max(v_j - step, 0.0)], [(jc0, js0)])]
-        elif v_j <= stopped_speed + SPEED_TOL:  # both at rest
-            samples = [([0.0], [(jc0, js0)]),
-                       ([v_j_top], _starts_past(x, y, turns, px, py, reach,
-                                                braking_distance(v_j_top, dt, limits.a_max)))]
         else:
-            samples = [(sorted({max(v_j - step, 0.0), v_j, v_j_top}), turns)]
+            turns = [(math.cos(th_j + w * turn), math.sin(th_j + w * turn))
+                     for w in (-1.0, 0.0, 1.0)]
+            if v_j <= stopped_speed + SPEED_TOL:  # both at rest
+                line = braking_distance(v_j_top, dt, limits.a_max)
+                samples = [([0.0], [(jc0, js0)]),
+                           ([v_j_top], _starts_past(x, y, turns, px, py, reach, line))]
+            else:
+                samples = [(sorted({max(v_j - step, 0.0), v_j, v_j_top}), turns)]
         for speeds, headings in samples:
             if headings and _paths_meet(track, (x, y, max(v_j, 0.0), jc0, js0), speeds,
                                         headings, reach * reach, dt, step):
