@@ -555,6 +555,6 @@ def test_a_robot_at_rest_starts_beside_another_at_rest_millimetres_away():
     start = np.array([0.0, lim.a_max])
     assert not inv.holds_after(facing, start, np.array([[*sideways, 0.1]]))
     assert inv.holds_after(sideways, start, np.array([[*facing, 0.1]]))
-    # farther apart, the facing robot may start towards it, and is sampled doing so
+    # 2 cm apart, its own clause 2 lets the facing robot start towards the other
     far = np.array([-(2 * 0.1 + HARD_MARGIN + 0.02), 0.0, 0.0, 0.0])
     assert inv.holds_after(far, start, np.array([[*sideways, 0.1]]))
