@@ -50,7 +50,14 @@ from mpc_smg.control.controllers.base import Observation, RobotSetup
 from mpc_smg.control.safety import BrakingInvariant
 from mpc_smg.model.barriers import BarrierTerms, obstacle_barrier_terms
 from mpc_smg.model.geometry import Capsules, segment_contacts
-from mpc_smg.model.liveness import V_FLOOR, LivenessTerms, decide_order, liveness_terms
+from mpc_smg.model.liveness import (
+    V_FLOOR,
+    Conflict,
+    LivenessTerms,
+    RoleBook,
+    decide_order,
+    liveness_terms,
+)
 from mpc_smg.model.paths import Polyline
 
 Pair = tuple[float, float]
@@ -230,7 +237,10 @@ def _own(dx: float, dy: float, c: float, s: float) -> tuple[float, float]:
 @dataclass
 class _Memory:
     progress: float = 0.0
+    book: RoleBook = field(default_factory=RoleBook)
+    """The kept orders of every pair observed: label 0 this robot, ``k + 1`` observed row ``k``."""
     roles: dict[int, bool] = field(default_factory=dict)
+    """Observed row -> whether this robot goes first, for the robots of its slots in conflict."""
 
 
 class FeatureExtractor:
@@ -326,9 +336,18 @@ class FeatureExtractor:
         live: list[LivenessTerms] = []
         slots: list[int] = []
         mem = self.memory
-        seen: set[int] = set()
         ego = (px, py, theta, v, radius)
         seen_rows = [ego, *(tuple(r) for r in rows)]
+        conflicts: dict[int, Conflict] = {}
+
+        def decide(a: int, b: int) -> bool | None:
+            conflict = decide_order(seen_rows[a], seen_rows[b], spec.v_floor, seen_rows)
+            if conflict is not None and a == 0:
+                conflicts[b - 1] = conflict
+            return None if conflict is None else conflict.ego_first
+
+        mem.book.update(dict(enumerate(seen_rows)), decide)
+        mem.roles = {}
         for slot, index in enumerate(order):
             row = rows[index]
             dx, dy = row[0] - px, row[1] - py
@@ -337,11 +356,10 @@ class FeatureExtractor:
             z[o:o + 7] = (*_own(dx, dy, c, s), math.cos(dth), math.sin(dth), row[3],
                           row[4], d_rob[index] - row[4] - radius)
             z[o + 11] = 1.0
-            conflict = decide_order(ego, tuple(row), spec.v_floor, seen_rows)
+            conflict = conflicts.get(index)
             if conflict is None:
                 continue
-            seen.add(index)
-            first = mem.roles.setdefault(index, conflict.ego_first)
+            first = mem.roles[index] = bool(mem.book.goes_first(0, index + 1))
             if first != conflict.ego_first:
                 conflict = dataclasses.replace(conflict, ego_first=first)
             lt = liveness_terms(conflict, v, spec.v_floor)
@@ -349,9 +367,6 @@ class FeatureExtractor:
             slots.append(slot)
             z[o + 7:o + 11] = (1.0, lt.delta, min(conflict.t_ego, spec.time_cap),
                                min(conflict.t_other, spec.time_cap))
-        if len(mem.roles) != len(seen):
-            for index in [i for i in mem.roles if i not in seen]:
-                del mem.roles[index]
         return others[order], live, slots
 
 

@@ -11,18 +11,57 @@ import numpy as np
 import pytest
 
 from distill.fast.cache import refresh
-from distill.fast.kernels import decide_order, robot_shield, solve_exact, stage_qp
+from distill.fast.kernels import (
+    decide_order,
+    robot_shield,
+    solve_exact,
+    stage_qp,
+    update_book,
+)
 from distill.fast.runtime import FastLiveNetController, stage_table
 from distill.features import FeatureExtractor
 from distill.runtime import LiveNetController, LiveNetParams
 from mpc_smg.control.controllers.base import Observation
 from mpc_smg.control.safety import FEASIBILITY_TOL, StepQp
 from mpc_smg.control.safety import solve_exact as reference_solve_exact
-from mpc_smg.model.liveness import PARALLEL_TOLERANCE, QUEUE_COS, TIE_TOLERANCE, V_FLOOR
+from mpc_smg.model.liveness import (
+    PARALLEL_TOLERANCE,
+    QUEUE_COS,
+    TIE_TOLERANCE,
+    V_FLOOR,
+    RoleBook,
+)
 from mpc_smg.model.liveness import decide_order as reference_decide_order
 from mpc_smg.scenarios import get_scenario
 from mpc_smg.sim import robot_setups
 
+
+def test_update_book_agrees() -> None:
+    """The role book over random decisions for 2 to 7 robots and 30 steps (rows with ties in
+    their first fields, so the new pairs' order falls to later fields and to the labels): the
+    same kept orders as :class:`mpc_smg.model.liveness.RoleBook` at every step, many of them
+    other than the step's own decision (kept from before, or implied by a chain)."""
+    rng = np.random.default_rng(7)
+    differ = 0
+    for trial in range(200):
+        n = int(rng.integers(2, 8))
+        rows = rng.integers(0, 3, size=(n, 5)).astype(float)
+        ref, book = RoleBook(), np.full((n, n), -1, dtype=np.int8)
+        labelled = {i: tuple(r) for i, r in enumerate(rows.tolist())}
+        for _ in range(30):
+            now = np.full((n, n), -1, dtype=np.int8)
+            for i in range(n):
+                for j in range(i + 1, n):
+                    if rng.random() < 0.6:
+                        now[i, j] = int(rng.random() < 0.5)
+            ref.update(labelled, lambda a, b, now=now: None if now[a, b] < 0 else bool(now[a, b]))
+            update_book(rows, n, now, book)
+            want = {(i, j): int(f) for (i, j), f in ref.first.items()}
+            got = {(i, j): int(book[i, j]) for i in range(n) for j in range(i + 1, n)
+                   if book[i, j] >= 0}
+            assert got == want, trial
+            differ += sum(want[ij] != now[ij] for ij in want)
+    assert differ > 100, differ
 
 def test_decide_order_agrees() -> None:
     """The pair's order and times, with the queue floors of up to three more robots, some of
@@ -170,7 +209,7 @@ def fast_features(fast: FastLiveNetController, obs: Observation, u_prev: np.ndar
     b, path = fast.buf, fast.path
     return robot_features(obs.state, obs.others, len(obs.others), u_prev, fast.goal,
                           path.points, path.seg, path.seg_len, path.cum, path.length, fast.look,
-                          fast.cap, fast.prm, b.mem, b.roles, b.z, b.ob, b.lv, b.box)
+                          fast.cap, fast.prm, b.mem, b.roles, b.book, b.z, b.ob, b.lv, b.box)
 
 
 def test_the_disk_cache_follows_every_source(tmp_path) -> None:

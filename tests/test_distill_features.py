@@ -37,7 +37,7 @@ from mpc_smg.model.geometry import (
     point_distances,
     segment_contacts,
 )
-from mpc_smg.model.liveness import LivenessTerms, decide_order, liveness_terms
+from mpc_smg.model.liveness import LivenessTerms, RoleBook, decide_order, liveness_terms
 from mpc_smg.model.paths import Polyline
 from mpc_smg.scenarios import get_scenario
 from mpc_smg.sim import robot_setups
@@ -54,6 +54,7 @@ class _Reference:
         self.path = np.asarray(setup.preferred_path, float)
         self.length = float(np.sum(np.linalg.norm(np.diff(self.path, axis=0), axis=1)))
         self.progress = 0.0
+        self.book = RoleBook()
         self.roles: dict[int, bool] = {}
 
     def __call__(self, obs: Observation, u_prev: np.ndarray) -> tuple[np.ndarray, StepTerms]:
@@ -79,9 +80,13 @@ class _Reference:
         order_r = np.argsort(d_rob, kind="stable")[: spec.n_robots]
         chosen = others[order_r]
         ego = np.append(state, setup.radius)
-        observed = [ego, *others]  # the queue floors of the order see every observed robot
+        observed = [tuple(ego.tolist()), *map(tuple, others.tolist())]
+        # the order of every observed pair, kept and never cyclic; the slots read their own
+        self.book.update(dict(enumerate(observed)), lambda a, b: getattr(
+            decide_order(observed[a], observed[b], spec.v_floor, observed), "ego_first", None))
         live: list[LivenessTerms] = []
         slots: list[int] = []
+        self.roles = {}
         for slot, index in enumerate(order_r.tolist()):
             row = chosen[slot]
             entry = [*(rot @ (row[:2] - p)), math.cos(row[2] - theta), math.sin(row[2] - theta),
@@ -89,7 +94,7 @@ class _Reference:
                      1.0]
             conflict = decide_order(ego, row, spec.v_floor, observed)
             if conflict is not None:
-                first = self.roles.setdefault(index, conflict.ego_first)
+                first = self.roles[index] = self.book.goes_first(0, index + 1)
                 conflict = dataclasses.replace(conflict, ego_first=first)
                 lt = liveness_terms(conflict, v, spec.v_floor)
                 live.append(lt)
@@ -98,8 +103,6 @@ class _Reference:
                                min(conflict.t_other, spec.time_cap)]
             z += entry
         z += [0.0] * (len(ROBOT) * (spec.n_robots - len(order_r)))
-        seen = {int(order_r[s]) for s in slots}
-        self.roles = {i: r for i, r in self.roles.items() if i in seen}
         caps = self.caps.subset(order) if K else Capsules.empty()
         terms = obstacle_barrier_terms(state, setup.radius, caps, chosen)
         goal = free_distance_to_goal(state, setup.goal,

@@ -11,6 +11,7 @@ import pytest
 
 from mpc_smg.model.liveness import (
     PARALLEL_TOLERANCE,
+    RoleBook,
     ahead_of,
     arrival_floor,
     decide_order,
@@ -173,3 +174,69 @@ def test_a_queued_robot_arrives_no_sooner_than_the_robot_it_follows():
     assert queued.ego_first and not seen_by_3.ego_first
     assert queued.t_other >= arrival_floor(r3, tuple(queued.point), sorted(rows), V_FLOOR) > 0.0
     assert arrival_floor(r2, tuple(queued.point), sorted(rows), V_FLOOR) == 0.0
+
+
+def _orders(book: RoleBook, rows: dict) -> dict:
+    """The book's orders by the robots' rows (labels differ from robot to robot)."""
+    return {(rows[a], rows[b]) if rows[a] < rows[b] else (rows[b], rows[a]):
+            f if rows[a] < rows[b] else not f for (a, b), f in book.first.items()}
+
+
+def _has_cycle(book: RoleBook, labels) -> bool:
+    first = {x: {y for y in labels if y != x and book.goes_first(x, y)} for x in labels}
+    reach = {x: set(first[x]) for x in labels}
+    for _ in labels:
+        for x in labels:
+            reach[x] |= set().union(*(reach[y] for y in reach[x]))
+    return any(x in reach[x] for x in labels)
+
+
+def test_a_new_pair_takes_the_order_the_kept_ones_imply():
+    """doorway3 sweep seed 0 #22: at the first step 1 goes before 0 and 0 before 2; at a later
+    step the pair (1, 2) first conflicts, decided 2 before 1 on its own: a cycle in which all
+    three crept for 26 s. The book gives the new pair the order of the chain (1 before 2), and
+    keeps the first orders when a later step decides them otherwise."""
+    rows = {0: (0.0, 0.4, 0.0, 0.02, 0.1), 1: (-0.8, 0.1, 0.0, 0.07, 0.1),
+            2: (-1.7, 0.6, 0.0, 0.19, 0.1)}
+    step1 = {(0, 1): False, (0, 2): True}
+    step2 = {(0, 1): True, (0, 2): False, (1, 2): False}  # every pair decided the other way
+    book = RoleBook()
+    book.update(rows, lambda a, b: step1.get((a, b)))
+    assert book.goes_first(1, 0) and book.goes_first(0, 2) and book.goes_first(1, 2) is None
+    book.update(rows, lambda a, b: step2.get((a, b)))
+    assert book.goes_first(1, 0) and book.goes_first(0, 2) and book.goes_first(1, 2)
+    assert not _has_cycle(book, rows)
+    book.update(rows, lambda a, b: {(0, 1): True}.get((a, b)))  # the other conflicts end
+    assert book.first == {(0, 1): False}
+    plain = RoleBook()  # with no chain, a new pair takes its own decision
+    plain.update(rows, lambda a, b: {(1, 2): False}.get((a, b)))
+    assert plain.goes_first(2, 1)
+
+
+def test_role_books_never_cycle_and_agree_under_any_labels():
+    """Random decisions over 40 steps for 3 to 6 robots: no book ever holds a cycle, and books
+    kept under different labels of the same robots (each robot labels the others its own way)
+    hold the same orders by robot."""
+    rng = np.random.default_rng(3)
+    for trial in range(60):
+        n = int(rng.integers(3, 7))
+        robots = [tuple(rng.normal(size=5).round(3).tolist()) for _ in range(n)]
+        books = [(RoleBook(), {int(k): r for k, r in zip(rng.permutation(n), robots, strict=True)})
+                 for _ in range(3)]
+        for _ in range(40):
+            decided = {}
+            for i in range(n):
+                for j in range(i + 1, n):
+                    if rng.random() < 0.6:
+                        decided[(robots[i], robots[j])] = bool(rng.random() < 0.5)
+
+            def decide(a, b, rows, decided=decided):
+                ra, rb = rows[a], rows[b]
+                f = decided.get((ra, rb) if ra < rb else (rb, ra))
+                return None if f is None else f if ra < rb else not f
+
+            for book, rows in books:
+                book.update(rows, lambda a, b, rows=rows: decide(a, b, rows))
+                assert not _has_cycle(book, list(rows)), trial
+            reference = _orders(*books[0])
+            assert all(_orders(*b) == reference for b in books[1:]), trial

@@ -178,6 +178,30 @@ def test_a_robot_at_rest_heading_into_a_wall_turns_away_and_goes(controller):
     assert moved[params_type().q_heading] > 1.0  # on its way (its goal is 1.29 m off)
 
 
+@pytest.mark.parametrize("controller", [MpcCbfController, SmgCbfController])
+def test_a_robot_at_rest_beside_its_path_turns_toward_the_reference_and_goes(controller):
+    """``merge`` #3 of seed 0, robot 2 where it stopped for good with the path's direction as
+    the heading target: 13 cm left of its path, 1 cm from a wall's end ahead-left, heading
+    along the path (so the path's direction asked for no turn, and straight on is blocked).
+    The direction toward the reference points turns it toward its path, clear of the wall."""
+    scenario = sample("merge", 0, 3)
+    setup = robot_setups(scenario)[2]
+    stuck = np.array([-0.126, 0.1879, 7.4996, 0.0])
+    parked = np.array([[0.7206, 1.639, 7.4395, 0.0, 0.1], [0.719, 1.2674, 7.1727, 0.0, 0.1]])
+    params_type = SmgCbfParams if controller is SmgCbfController else MpcCbfParams
+    moved = {}
+    for q_heading in (0.0, params_type().q_heading):
+        ctrl = controller(params_type(q_heading=q_heading))
+        ctrl.reset(setup)
+        x = stuck.copy()
+        for _ in range(40):
+            u, _ = ctrl.act(Observation(x.copy(), parked))
+            x = euler_step(x, u, setup.dt)
+        moved[q_heading] = float(np.linalg.norm(x[:2] - stuck[:2]))
+    assert moved[0.0] < 0.01
+    assert moved[params_type().q_heading] > 0.5  # on its way (its goal is 1.41 m off)
+
+
 def test_the_heading_term_is_on_at_rest_only_and_holds_no_heading_at_the_goal():
     scenario = doorway()
     setup = robot_setups(scenario)[0]

@@ -44,23 +44,3 @@ def test_point_and_project_are_the_vectorised_ones_to_the_bit() -> None:
             p = rng.normal(size=2) * 3.0
             s_min = float(rng.choice([0.0, rng.uniform(0.0, line.length)]))
             assert line.project(p, s_min) == _project(line, p, s_min), (path, p, s_min)
-
-
-def test_tangents_are_the_unit_direction_of_the_segment_at_each_arc_length() -> None:
-    rng = np.random.default_rng(1)
-    for path in _paths(rng):
-        line = Polyline(path)
-        s = np.concatenate([rng.uniform(-1.0, line.length + 1.0, 40), line.cum])
-        got = line.tangents(s)
-        np.testing.assert_allclose(np.linalg.norm(got, axis=1), 1.0, atol=1e-12)
-        # a point a little further along lies in that direction (on the same segment)
-        for si, ti in zip(np.clip(s, 0.0, line.length), got, strict=True):
-            ahead = line.points(np.array([si, si + 1e-6]))
-            step = ahead[1] - ahead[0]
-            if np.linalg.norm(step) > 0.5e-6:  # not past the end
-                np.testing.assert_allclose(step / np.linalg.norm(step), ti, atol=1e-6)
-
-
-def test_a_path_of_zero_length_has_no_direction() -> None:
-    line = Polyline(np.array([[1.0, 2.0], [1.0, 2.0]]))
-    np.testing.assert_array_equal(line.tangents(np.array([0.0, 1.0])), np.zeros((2, 2)))

@@ -10,6 +10,7 @@ from _cli import smg
 
 from mpc_smg.control.controllers import SmgCbfController, SmgCbfParams
 from mpc_smg.metrics import compute_metrics
+from mpc_smg.model.liveness import decide_order
 from mpc_smg.reports import suite as suite_module
 from mpc_smg.reports.suite import suite_rows
 from mpc_smg.scenarios import get_scenario, get_suite
@@ -132,11 +133,39 @@ def test_a_robot_keeps_no_rows_for_one_behind_it_and_leads_it():
     assert decay[1] > 0 and hard[1] > 0
 
 
+def test_three_robots_keep_orders_without_a_cycle():
+    """doorway3 of seed 0, #22 (its states at 0 s and 1 s, to the mm): at 0 s robot 1 goes
+    before 0 and 0 before 2, the pair (1, 2) has no conflict; at 1 s that pair first conflicts,
+    and on its own is decided 2 before 1, which closed a cycle (all three crept for 26 s). Each
+    robot's book gives the new pair the order of the chain, 1 before 2, and the three robots
+    agree on every pair."""
+    from mpc_smg.scenarios.families import sample
+    from mpc_smg.sim import robot_setups
+
+    steps = [np.array([[-0.367, 0.439, 5.712, 0.017], [-0.806, 0.07, 5.927, 0.066],
+                       [-1.681, 0.591, 6.043, 0.191]]),
+             np.array([[-0.337, 0.42, 5.732, 0.048], [-0.706, 0.038, 6.028, 0.124],
+                       [-1.528, 0.548, 5.949, 0.112]])]
+    late = [tuple(np.append(x, 0.1)) for x in steps[1]]
+    assert not decide_order(late[1], late[2], 0.05, late).ego_first  # alone: 2 before 1
+    ctrls = [SmgCbfController() for _ in range(3)]
+    for ctrl, setup in zip(ctrls, robot_setups(sample("doorway3", 0, 22)), strict=True):
+        ctrl.reset(setup)
+    first = {}
+    for x in steps:
+        for i, ctrl in enumerate(ctrls):
+            others = [j for j in range(3) if j != i]
+            rows = np.array([[*x[j], 0.1, row] for row, j in enumerate(others)])
+            ctrl._update_roles(x[i], rows)
+            first.update({(i, others[row]): f for row, f in ctrl.roles.items()})
+    assert first[(1, 0)] and first[(0, 2)] and first[(1, 2)]
+    assert all(first[(j, i)] == (not f) for (i, j), f in first.items())
+
 @pytest.mark.slow
-@pytest.mark.parametrize("index", [6, 13])
+@pytest.mark.parametrize("index", [6, 13, 22, 26])
 def test_three_robot_doorways_that_deadlocked_now_succeed(index):
     """doorway3 of seed 0: #6 and #13 pushed a robot past its goal (docs/sweeps.md, why crowds
-    failed)."""
+    failed); #22 and #26 crept in a cycle of kept orders (the role book)."""
     from mpc_smg.scenarios.families import sample
 
     scen = sample("doorway3", 0, index)

@@ -128,8 +128,8 @@ def simulate_batch(scenarios: Sequence[Scenario], model: ModelFile | str | Path 
     while active.any():
         t0 = time.perf_counter()
         batch_features(x, radii, active, buf.u, goal, path, seg, seg_len, cum, n_path, length,
-                       look, cap, prm, buf.mem, buf.roles, buf.z, buf.ob, buf.lv, buf.box,
-                       buf.counts, others)
+                       look, cap, prm, buf.mem, buf.roles, buf.book, buf.z, buf.ob, buf.lv,
+                       buf.box, buf.counts, others)
         u_ref, p = net.outputs(buf.z.reshape(E * n, -1), layers)
         batch_shield(x, radii, active, u_ref.reshape(E, n, 2), p.reshape(E, n, -1), buf.ob,
                      buf.lv, buf.box, buf.counts, buf.roles, stages, cap, prm, others, buf.u,

@@ -6,6 +6,7 @@ invariant's mirrors live apart, in :mod:`distill.fast.invariant`.
 here                             mirrors
 ===============================  ===============================================================
 :func:`decide_order`             :func:`mpc_smg.model.liveness.decide_order`
+:func:`update_book`              :meth:`mpc_smg.model.liveness.RoleBook.update`
 :func:`barrier_row`              one row of :func:`mpc_smg.model.barriers.obstacle_barrier_terms`
 :func:`robot_features`           :meth:`distill.features.FeatureExtractor.__call__` (with the
                                  path projection of :meth:`mpc_smg.model.paths.Polyline.project`
@@ -31,7 +32,9 @@ inputs and ``tests/test_distill_fast.py`` over every step of four scenes.
 Buffers (preallocated by the caller, :mod:`distill.fast.runtime`): ``ob`` rows
 ``(b, lf, lf2, lglf_omega, lglf_a)`` (capsules, then robots); ``lv`` rows ``(b, lg_a, delta)``
 (the liveness terms; ``lf`` and ``lg_omega`` are 0 by construction); ``box`` ``(lb_omega, lb_a,
-ub_omega, ub_a)``; ``roles``: per row of ``others``, 1 goes first, 0 yields, -1 no conflict.
+ub_omega, ub_a)``; ``roles``: per row of ``others``, 1 goes first, 0 yields, -1 no conflict;
+``book``: (n_others + 1)^2, the kept orders of every observed pair (:func:`update_book`; label 0
+the robot itself, ``k + 1`` row ``k`` of ``others``).
 """
 
 from __future__ import annotations
@@ -48,7 +51,7 @@ from mpc_smg.model import dynamics
 
 __all__ = ["BOX_MODES", "LIVENESS_MODES", "batch_features", "batch_shield", "clip_control",
            "decide_order", "robot_features", "robot_shield", "robot_step", "solve_exact",
-           "stage_qp"]
+           "stage_qp", "update_book"]
 
 jit = numba.njit(cache=True, nogil=True)
 
@@ -166,6 +169,71 @@ def decide_order(rows: np.ndarray, n: int, ie: int, io: int, v_floor: float,
 
 
 @jit
+def _reaches(before: np.ndarray, n: int, src: int, dst: int) -> bool:
+    """Whether a chain of ``before[i, j]`` ("robot i goes before j") leads from ``src`` to
+    ``dst`` (the closure of :class:`mpc_smg.model.liveness.RoleBook`, by a search)."""
+    stack = np.empty(n, dtype=np.int64)
+    mark = np.zeros(n, dtype=np.bool_)
+    stack[0], mark[src], top = src, True, 1
+    while top:
+        top -= 1
+        k = stack[top]
+        for m in range(n):
+            if before[k, m] and not mark[m]:
+                if m == dst:
+                    return True
+                mark[m] = True
+                stack[top] = m
+                top += 1
+    return False
+
+
+@jit
+def _new_pair_before(rows: np.ndarray, i: int, j: int, k: int, m: int) -> bool:
+    """Whether the new pair ``(i, j)`` comes before ``(k, m)`` in the book's order: the pair's
+    rows (the smaller first), then the labels."""
+    lo1, hi1 = (i, j) if _lex_le(rows[i], rows[j]) else (j, i)
+    lo2, hi2 = (k, m) if _lex_le(rows[k], rows[m]) else (m, k)
+    for a, b in ((lo1, lo2), (hi1, hi2)):
+        for q in range(rows.shape[1]):
+            if rows[a, q] != rows[b, q]:
+                return rows[a, q] < rows[b, q]
+    return (i, j) < (k, m)
+
+
+@jit
+def update_book(rows: np.ndarray, n: int, now: np.ndarray, book: np.ndarray) -> None:
+    """:meth:`mpc_smg.model.liveness.RoleBook.update`: ``now[i, j]`` (``i < j``) this step's
+    decisions (1 robot ``i`` goes first, 0 ``j``, -1 no conflict) into the kept ``book``
+    (the same coding), a new pair taking the order the kept ones imply."""
+    before = np.zeros((n, n), dtype=np.bool_)
+    new = np.empty((n * n, 2), dtype=np.int64)
+    n_new = 0
+    for i in range(n):
+        for j in range(i + 1, n):
+            if now[i, j] < 0:
+                book[i, j] = -1
+            elif book[i, j] >= 0:
+                before[i, j], before[j, i] = book[i, j] == 1, book[i, j] == 0
+            else:
+                k = n_new  # insertion sort: a handful of pairs
+                while k > 0 and _new_pair_before(rows, i, j, new[k - 1, 0], new[k - 1, 1]):
+                    new[k] = new[k - 1]
+                    k -= 1
+                new[k, 0], new[k, 1] = i, j
+                n_new += 1
+    for k in range(n_new):
+        i, j = new[k, 0], new[k, 1]
+        f = now[i, j]
+        if _reaches(before, n, j, i):
+            f = 0
+        elif _reaches(before, n, i, j):
+            f = 1
+        book[i, j] = f
+        before[i, j], before[j, i] = f == 1, f == 0
+
+
+@jit
 def barrier_row(state: np.ndarray, cx: float, cy: float, wx: float, wy: float, r: float,
                 tx: float, ty: float, out: np.ndarray) -> None:
     """One row of :func:`mpc_smg.model.barriers.obstacle_barrier_terms` (its ``_terms``)."""
@@ -209,11 +277,13 @@ def _project(px: float, py: float, s_min: float, path: np.ndarray, seg: np.ndarr
 def robot_features(state: np.ndarray, others: np.ndarray, n_others: int, u_prev: np.ndarray,
                    goal: np.ndarray, path: np.ndarray, seg: np.ndarray, seg_len: np.ndarray,
                    cum: np.ndarray, length: float, look: np.ndarray, cap: np.ndarray,
-                   prm: np.ndarray, mem: np.ndarray, roles: np.ndarray, z: np.ndarray,
-                   ob: np.ndarray, lv: np.ndarray, box: np.ndarray) -> tuple[int, int, int]:
+                   prm: np.ndarray, mem: np.ndarray, roles: np.ndarray, book: np.ndarray,
+                   z: np.ndarray, ob: np.ndarray, lv: np.ndarray, box: np.ndarray
+                   ) -> tuple[int, int, int]:
     """:meth:`distill.features.FeatureExtractor.__call__`: ``z``, the obstacle rows ``ob``
     (returns their counts: capsules, robots), the liveness rows ``lv`` (returns their count) and
-    the box; ``mem[0]`` is the path progress, ``roles`` the kept liveness roles."""
+    the box; ``mem[0]`` is the path progress, ``book`` the kept orders of every observed pair,
+    ``roles`` this robot's own for its slots."""
     px, py, theta, v = state[0], state[1], state[2], state[3]
     radius = prm[L.RADIUS]
     c, s = math.cos(theta), math.sin(theta)
@@ -268,7 +338,20 @@ def robot_features(state: np.ndarray, others: np.ndarray, n_others: int, u_prev:
     seen_rows = np.empty((n_others + 1, 5))
     seen_rows[0] = (px, py, theta, v, radius)
     seen_rows[1:] = others[:n_others]
-    seen = np.zeros(n_others, dtype=np.bool_)
+    n_seen = n_others + 1
+    now = np.full((n_seen, n_seen), -1, dtype=np.int8)
+    ego = np.zeros((n_others, 3))  # d_ego, t_ego, t_other of this robot's conflicts
+    for i in range(n_seen):
+        for j in range(i + 1, n_seen):
+            found, d_ego, t_ego, t_other, first = decide_order(
+                seen_rows, n_seen, i, j, prm[L.V_FLOOR], prm[L.PARALLEL_TOL], prm[L.TIE_TOL],
+                prm[L.QUEUE])
+            if found:
+                now[i, j] = 1 if first else 0
+                if i == 0:
+                    ego[j - 1, 0], ego[j - 1, 1], ego[j - 1, 2] = d_ego, t_ego, t_other
+    update_book(seen_rows, n_seen, now, book)
+    roles[:n_others] = -1
     n_live = 0
     for slot in range(n_rob):
         j = rank[slot]
@@ -283,14 +366,10 @@ def robot_features(state: np.ndarray, others: np.ndarray, n_others: int, u_prev:
         z[base + 11] = 1.0
         barrier_row(state, x, y, vj * math.cos(th), vj * math.sin(th), radius + rj, 0.0, 0.0,
                     ob[n_caps + slot])
-        found, d_ego, t_ego, t_other, first = decide_order(
-            seen_rows, n_others + 1, 0, j + 1, prm[L.V_FLOOR], prm[L.PARALLEL_TOL],
-            prm[L.TIE_TOL], prm[L.QUEUE])
-        if not found:
+        if now[0, j + 1] < 0:
             continue
-        seen[j] = True
-        if roles[j] < 0:
-            roles[j] = 1 if first else 0
+        d_ego, t_ego, t_other = ego[j, 0], ego[j, 1], ego[j, 2]
+        roles[j] = book[0, j + 1]
         delta = 1.0 if roles[j] == 1 else -1.0
         vv = max(v, prm[L.V_FLOOR])
         lv[n_live, 0] = delta * (t_other - t_ego)
@@ -299,9 +378,6 @@ def robot_features(state: np.ndarray, others: np.ndarray, n_others: int, u_prev:
         n_live += 1
         z[base + 7], z[base + 8] = 1.0, delta
         z[base + 9], z[base + 10] = min(t_ego, prm[L.TIME_CAP]), min(t_other, prm[L.TIME_CAP])
-    for j in range(n_others):
-        if not seen[j]:
-            roles[j] = -1
     extra = np.empty((max(n_others, 1), L.CAP_COLUMNS))
     invariant.bounds(state, others, n_others,
                      free_distance_to_goal(state, goal, prm[L.GOAL_REACH]), cap, prm, extra, box)
@@ -479,8 +555,8 @@ def robot_shield(state: np.ndarray, others: np.ndarray, n_others: int, roles: np
 def robot_step(state: np.ndarray, others: np.ndarray, u_prev: np.ndarray, goal: np.ndarray,
                path: np.ndarray, seg: np.ndarray, seg_len: np.ndarray, cum: np.ndarray,
                look: np.ndarray, cap: np.ndarray, prm: np.ndarray, mem: np.ndarray,
-               roles: np.ndarray, w: np.ndarray, b: np.ndarray, dims: np.ndarray,
-               stages: np.ndarray, out: np.ndarray) -> tuple[int, int, int]:
+               roles: np.ndarray, book: np.ndarray, w: np.ndarray, b: np.ndarray,
+               dims: np.ndarray, stages: np.ndarray, out: np.ndarray) -> tuple[int, int, int]:
     """One robot-step of :meth:`distill.runtime.LiveNetController.act` in one call:
     :func:`robot_features`, the forward pass (:func:`distill.fast.network.forward`) and
     :func:`robot_shield`. ``out``: the control (2), then the penalties; returns (the stage,
@@ -492,7 +568,7 @@ def robot_step(state: np.ndarray, others: np.ndarray, u_prev: np.ndarray, goal: 
     lv, box = np.empty((n_lv, 3)), np.empty(4)
     n_caps, n_rob, n_live = robot_features(
         state, others, n_others, u_prev, goal, path, seg, seg_len, cum, cum[-1], look, cap,
-        prm, mem, roles, z, ob, lv, box)
+        prm, mem, roles, book, z, ob, lv, box)
     h0, h1, y = np.empty(dims[1]), np.empty(dims[2]), np.empty(dims[3])
     nonzero = np.empty(max(dims[0], dims[1], dims[2]), dtype=np.int64)
     u_ref, p = np.empty(2), out[2:]
@@ -533,9 +609,9 @@ def batch_features(states: np.ndarray, radii: np.ndarray, active: np.ndarray,
                    u_prev: np.ndarray, goal: np.ndarray, path: np.ndarray, seg: np.ndarray,
                    seg_len: np.ndarray, cum: np.ndarray, n_path: np.ndarray,
                    length: np.ndarray, look: np.ndarray, cap: np.ndarray, prm: np.ndarray,
-                   mem: np.ndarray, roles: np.ndarray, z: np.ndarray, ob: np.ndarray,
-                   lv: np.ndarray, box: np.ndarray, counts: np.ndarray, others: np.ndarray
-                   ) -> None:
+                   mem: np.ndarray, roles: np.ndarray, book: np.ndarray, z: np.ndarray,
+                   ob: np.ndarray, lv: np.ndarray, box: np.ndarray, counts: np.ndarray,
+                   others: np.ndarray) -> None:
     """:func:`robot_features` for every robot of every active episode (leading axes: episode,
     robot; ``path`` and its tables padded, ``n_path`` vertices each)."""
     n = states.shape[1]
@@ -548,7 +624,8 @@ def batch_features(states: np.ndarray, radii: np.ndarray, active: np.ndarray,
             c0, c1, c2 = robot_features(
                 states[e, i], others, n - 1, u_prev[e, i], goal[e, i], path[e, i, :m],
                 seg[e, i, :m - 1], seg_len[e, i, :m - 1], cum[e, i, :m], length[e, i], look,
-                cap, prm[e, i], mem[e, i], roles[e, i], z[e, i], ob[e, i], lv[e, i], box[e, i])
+                cap, prm[e, i], mem[e, i], roles[e, i], book[e, i], z[e, i], ob[e, i], lv[e, i],
+                box[e, i])
             counts[e, i, 0], counts[e, i, 1], counts[e, i, 2] = c0, c1, c2
 
 

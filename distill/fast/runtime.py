@@ -61,6 +61,8 @@ class RobotBuffers:
         self.counts = np.zeros((*lead, 3), dtype=np.int64)
         self.mem = np.zeros((*lead, 1))
         self.roles = np.full((*lead, max(n_others, 0)), -1, dtype=np.int8)
+        self.book = np.full((*lead, max(n_others, 0) + 1, max(n_others, 0) + 1), -1,
+                            dtype=np.int8)
         self.u = np.zeros((*lead, 2))
         self.out = np.zeros((*lead, 2 + n_penalties))
 
@@ -111,7 +113,7 @@ class FastLiveNetController(LiveNetController):
         stage, solves, n_live = robot_step(
             np.ascontiguousarray(obs.state, dtype=float), others, self.u_prev, self.goal,
             path.points, path.seg, path.seg_len, path.cum, self.look, self.cap, self.prm, b.mem,
-            b.roles, net.w, net.b, net.dims, self.stage_rows, b.out)
+            b.roles, b.book, net.w, net.b, net.dims, self.stage_rows, b.out)
         u0, u1, p1, p2 = b.out[:4].tolist()
         u = self.u_prev = np.array([u0, u1])
         code, status = self._outcomes[stage]

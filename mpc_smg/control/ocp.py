@@ -24,13 +24,14 @@ constraint row of stage ``k`` is a function of ``(x_k, u_k)`` and the stage para
 
     \qquad\text{and of the path of every leader, where it is switched on)}
 
-with ``h(theta) = (cos theta, sin theta)`` and ``t_{k+1}`` the path's unit direction at the
-reference point (zero where the reference has reached the goal). Without the heading term a
-robot at rest is a stationary point of the cost whenever moving along its heading is blocked:
-``dp_{k+1}/dtheta_k = v_k dt (-sin, cos)`` is zero at ``v = 0``, so no first-order change of the
-inputs lowers the cost (a robot pushed beside a wall, its heading 24 degrees into it, stayed
-there for good in ``intersection4``). The heading term gives the turn a gradient at rest; the
-controller switches it on only then (:data:`mpc_smg.control.controllers.mpc_cbf.AT_REST_SPEED`).
+with ``h(theta) = (cos theta, sin theta)`` and ``t_{k+1}`` the unit direction from the robot's
+position to the reference point (zero where the reference has reached the goal). Without the
+heading term a robot at rest is a stationary point of the cost whenever moving along its
+heading is blocked: ``dp_{k+1}/dtheta_k = v_k dt (-sin, cos)`` is zero at ``v = 0``, so no
+first-order change of the inputs lowers the cost (a robot pushed beside a wall, its heading 24
+degrees into it, stayed there for good in ``intersection4``). The heading term gives the turn a
+gradient at rest; the controller switches it on only then
+(:data:`mpc_smg.control.controllers.mpc_cbf.AT_REST_SPEED`).
 
 Under forward Euler ``p_{k+1}`` depends on ``x_k`` only, so the state after the first step is
 fixed by the current one: its clearance cannot be a row (it would make a step infeasible that

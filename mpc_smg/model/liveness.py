@@ -34,6 +34,11 @@ skipped such queues cost the expert 12 % more speed change in the doorway, 0.006
 braking behind a parked robot, is the shield's: the braking invariant's box stops it and the
 liveness rows are saturated to that box. docs/experts.md has the figures.)
 
+Kept orders. A pair's order is fixed at first sight and kept while its conflict lasts; every
+robot keeps the orders of all the pairs it observes in a :class:`RoleBook`, where a new pair
+takes the order a chain of kept ones implies, so that orders fixed at different steps never
+close a cycle.
+
 Queue floors. A robot cannot pass the robot it follows, so its arrival time at a conflict is
 floored at the time the robots queued ahead of it need to reach that point
 (:func:`arrival_floor`), when :func:`decide_order` is given every robot the pair sees (the
@@ -48,7 +53,7 @@ roles, and none of the 26 successes; with the floors, 30 of 30).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Hashable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -61,6 +66,7 @@ __all__ = [
     "V_FLOOR",
     "Conflict",
     "LivenessTerms",
+    "RoleBook",
     "ahead_of",
     "arrival_floor",
     "decide_order",
@@ -251,3 +257,77 @@ def liveness_value(ego: np.ndarray, other: np.ndarray) -> float:
         return math.pi
     cos = float(np.clip(np.dot(dp, dv) / norm, -1.0, 1.0))
     return math.pi - math.acos(cos)
+
+
+Decide = Callable[[Hashable, Hashable], "bool | None"]
+"""The order of a pair of robots (by label): whether the first goes first, ``None`` for no
+conflict. It must depend on the two robots' observed rows only, so every robot agrees."""
+
+
+def _closure(n: int, before: list[list[bool]]) -> list[list[bool]]:
+    """``reach[i][j]``: a chain of "goes before" leads from robot ``i`` to robot ``j``."""
+    reach = [row[:] for row in before]
+    for k in range(n):
+        for i in range(n):
+            if reach[i][k]:
+                for j in range(n):
+                    if reach[k][j]:
+                        reach[i][j] = True
+    return reach
+
+
+class RoleBook:
+    """The kept liveness orders of every pair of robots one robot sees, never a cycle.
+
+    A pair's order is fixed at first sight and kept while its conflict lasts (a flip
+    mid-approach deadlocks the pair). Orders fixed at different steps can close a cycle: robot
+    1 before 0 and 0 before 2 from one step, 2 before 1 from a later one, and each robot waits
+    for one that waits (all three crept for 26 s in ``doorway3`` sweep episodes 22 and 26). So a
+    new pair takes the order that the orders kept already imply, through a chain of robots, and
+    its own decision only when they imply none; the kept orders then never form a cycle (a
+    new order follows every chain, and dropping an order closes none).
+
+    A robot sees such a chain only if it keeps the orders of the pairs it is not in as well,
+    hence the book of every pair. Every robot keeps the same book from the same observations
+    with the same rule (new pairs in the order of their rows, never of labels), so all reach
+    the same orders and no message is needed.
+    """
+
+    def __init__(self) -> None:
+        self.first: dict[tuple[Hashable, Hashable], bool] = {}
+        """(label a, label b) with ``a`` before ``b`` in label order -> ``a`` goes first."""
+
+    def goes_first(self, a: Hashable, b: Hashable) -> bool | None:
+        """Whether robot ``a`` goes before ``b`` (``None``: no conflict between them)."""
+        if (a, b) in self.first:
+            return self.first[(a, b)]
+        f = self.first.get((b, a))
+        return None if f is None else not f
+
+    def update(self, rows: Mapping[Hashable, Row], decide: Decide) -> None:
+        """Decide this step's pairs, keep the orders of the pairs seen before, and give each new
+        pair the order the kept ones imply. ``rows``: label -> robot row of every robot seen
+        (the labels must sort)."""
+        labels = sorted(rows)
+        n = len(labels)
+        before = [[False] * n for _ in range(n)]
+        kept: dict[tuple[int, int], bool] = {}
+        new: list[tuple[tuple[Row, Row], int, int, bool]] = []
+        for i in range(n):
+            for j in range(i + 1, n):
+                f = decide(labels[i], labels[j])
+                if f is None:
+                    continue
+                old = self.first.get((labels[i], labels[j]))
+                if old is None:
+                    a, b = rows[labels[i]], rows[labels[j]]
+                    new.append(((min(a, b), max(a, b)), i, j, f))
+                else:
+                    kept[(i, j)] = old
+                    before[i][j], before[j][i] = old, not old
+        for _, i, j, f in sorted(new):
+            reach = _closure(n, before)
+            first = False if reach[j][i] else True if reach[i][j] else f
+            kept[(i, j)] = first
+            before[i][j], before[j][i] = first, not first
+        self.first = {(labels[i], labels[j]): f for (i, j), f in kept.items()}

@@ -148,19 +148,6 @@ class Polyline:
         return np.stack([np.interp(s, self.cum, self.path[:, 0]),
                          np.interp(s, self.cum, self.path[:, 1])], axis=1)
 
-    def tangents(self, s: np.ndarray) -> np.ndarray:
-        """Unit directions of the path at arc lengths ``s`` (clipped to the path): (len(s), 2);
-        at a vertex, the direction of the segment that starts there (the last segment's at the
-        end). Zero-length segments take the next segment's direction; a path of zero length has
-        none (zeros)."""
-        s = np.clip(np.asarray(s, float), 0.0, self.length)
-        solid = np.flatnonzero(self._seg_len > 0.0)
-        if not len(solid):
-            return np.zeros((len(s), 2))
-        seg = np.clip(np.searchsorted(self.cum, s, side="right") - 1, 0, len(self._seg) - 1)
-        seg = solid[np.minimum(np.searchsorted(solid, seg), len(solid) - 1)]
-        return self._seg[seg] / self._seg_len[seg, None]
-
     def point(self, s: float) -> tuple[float, float]:
         """:meth:`points` at one arc length: numpy's ``interp`` on the clipped ``s``, step for
         step (the last vertex at or before ``s``, that vertex itself where ``s`` falls on it)."""

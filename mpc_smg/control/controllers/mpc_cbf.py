@@ -54,7 +54,7 @@ FAR_AWAY = 1.0e3
 AT_REST_SPEED = 1.0e-3
 """m/s; at or below it the NLP's heading term (``q_heading``) is on. At rest the position terms
 give a turn no gradient (:mod:`mpc_smg.control.ocp`); a moving robot's position terms do, and a
-heading term there only held robots to their path's direction where they must swerve."""
+heading term there only held robots to a direction where they must swerve."""
 
 
 @dataclass
@@ -75,8 +75,8 @@ class PathReference:
 
     def points(self, position: np.ndarray, speed: float, horizon: int, dt: float,
                v_max: float, a_max: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Reference positions (N, 2), speeds (N,) and the path's unit directions there (N, 2)
-        for plan steps 1..N."""
+        """Reference positions (N, 2), speeds (N,) and the unit directions from ``position`` to
+        them (N, 2; zero where the reference has arrived) for plan steps 1..N."""
         s, _ = self.polyline.project(position, s_min=max(0.0, self.progress - 0.05))
         self.progress = max(self.progress, s)
         s_k, v_k = s, speed
@@ -86,10 +86,15 @@ class PathReference:
             v_k = float(min(v_k + a_max * dt, v_max, v_stop))
             s_k = min(s_k + v_k * dt, self.length)
             ss[k], vs[k] = s_k, v_k
-        # no heading to hold where the reference has arrived: a robot parked at its goal
-        # keeps whatever heading it has (|h - 0|^2 = 1 whatever the heading)
-        heading = self.polyline.tangents(ss) * (ss < self.length)[:, None]
-        return self.polyline.points(ss), vs, heading
+        # toward the reference, not along the path: a robot beside its path with the path's
+        # direction blocked ahead turns toward the path (merge #3). No heading to hold where the
+        # reference has arrived: a robot parked at its goal keeps its heading (|h - 0|^2 = 1)
+        points = self.polyline.points(ss)
+        toward = points - np.asarray(position, float)[None, :]
+        norm = np.linalg.norm(toward, axis=1)
+        heading = np.where((norm > 1e-9)[:, None], toward / np.maximum(norm, 1e-9)[:, None], 0.0)
+        heading *= (ss < self.length)[:, None]
+        return points, vs, heading
 
 
 class MpcCbfController:

@@ -35,9 +35,9 @@ class MpcCbfParams(BaseModel):
     q_speed: float = Field(2.0, ge=0, allow_inf_nan=False)
     """Weight on (v_k - v_ref,k)^2; v_ref is the fastest speed that can still stop at the goal."""
     q_heading: float = Field(0.05, ge=0, allow_inf_nan=False)
-    """Weight on |h(theta_k) - t_k|^2, the heading against the path's direction at the reference
-    point, for a robot at rest only: it lets it turn when moving along its heading is blocked
-    (see :mod:`mpc_smg.control.ocp`)."""
+    """Weight on |h(theta_k) - t_k|^2, the heading against the direction from the robot to the
+    reference point, for a robot at rest only: it lets it turn when moving along its heading is
+    blocked (see :mod:`mpc_smg.control.ocp`)."""
     q_terminal: float = Field(20.0, ge=0, allow_inf_nan=False)
     """Extra weight on the last plan position."""
     r_omega: float = Field(0.1, ge=0, allow_inf_nan=False)

@@ -27,7 +27,9 @@ speed floor: a floor fights the clearance rows when the way ahead is blocked by 
 (it rear-ended a stopped robot in ``intersection-4``).
 
 Roles are decided from the observed pair by :func:`mpc_smg.model.liveness.decide_order` and kept
-while the conflict lasts (a role flip mid-approach deadlocks the pair).
+while the conflict lasts (a role flip mid-approach deadlocks the pair); every robot keeps the
+orders of all the pairs it sees, so that orders kept from different steps that close a cycle are
+broken alike by all (:class:`mpc_smg.model.liveness.RoleBook`).
 
 A robot parked at its goal on the way of a robot that waits behind it makes way: it tracks a
 point beside that robot's way instead of its goal until the way is clear, then returns
@@ -47,10 +49,20 @@ from mpc_smg.control.controllers.mpc_cbf import MpcCbfController, PathReference
 from mpc_smg.control.controllers.params import MpcCbfParams
 from mpc_smg.control.make_way import TURN_STATUS, MakeWay
 from mpc_smg.control.ocp import ExtraRows, StageLayout
-from mpc_smg.model.liveness import TIME_MARGIN, V_FLOOR, ahead_of, decide_order, liveness_value
+from mpc_smg.model.liveness import (
+    TIME_MARGIN,
+    V_FLOOR,
+    RoleBook,
+    Row,
+    ahead_of,
+    decide_order,
+    liveness_value,
+)
 
 __all__ = ["SmgCbfController", "SmgCbfParams", "speed_rows"]
 
+EGO = -1
+"""This robot's label in its :class:`RoleBook` (the others' are their rows, from 0)."""
 INACTIVE_ROW = (1.0, 0.0, 0.0)
 """``h = c0 + c_sigma sigma + c_v v`` with ``c0 = 1``: strictly satisfied, never binding."""
 
@@ -111,6 +123,8 @@ class SmgCbfController(MpcCbfController):
 
     def reset(self, setup: RobotSetup) -> None:
         self.roles: dict[int, bool] = {}
+        """Row of the observation -> whether this robot goes first (its pairs of :attr:`book`)."""
+        self.book = RoleBook()
         self.behind: frozenset[int] = frozenset()
         """Observed robots behind this one (their row index), updated every step."""
         super().reset(setup)
@@ -148,32 +162,35 @@ class SmgCbfController(MpcCbfController):
 
     # Roles ---------------------------------------------------------------------------------
     def _update_roles(self, state: np.ndarray, others: np.ndarray) -> dict[int, Any]:
-        """Conflicts with each observed robot; roles fixed at first sight, kept while they last;
-        and which robots are behind this one (:attr:`behind`)."""
+        """Conflicts with each observed robot, their roles from the :class:`RoleBook` of every
+        observed pair (fixed at first sight, kept while they last, no cycle), and which robots
+        are behind this one (:attr:`behind`)."""
         p = self.params
-        ego = np.append(state, self.setup.radius)
+        ego = tuple(np.append(state, self.setup.radius).tolist())
+        rows: dict[int, Row] = {EGO: ego}
+        rows.update((int(r[5]), tuple(r[:5].tolist())) for r in others if r[5] >= 0)
+        seen = list(rows.values())
         conflicts: dict[int, Any] = {}
-        behind = set()
-        seen = [tuple(ego.tolist())] + [tuple(r[:5].tolist()) for r in others if r[5] >= 0]
-        for row in others:
-            index = int(row[5])
-            if index < 0:
-                continue
-            if ahead_of(tuple(ego.tolist()), tuple(row[:5].tolist())):
-                behind.add(index)
-            conflict = decide_order(ego, row[:5], p.v_floor, seen)
-            if conflict is None or (p.strategy == "threshold"
-                                    and liveness_value(ego, row[:5]) >= p.liveness_threshold):
-                self.roles.pop(index, None)
-                continue
-            if p.strategy == "threshold" and index not in self.roles:
-                slower = (state[3], state[1], state[0]) < (row[3], row[1], row[0])
-                self.roles[index] = not slower
-            self.roles.setdefault(index, conflict.ego_first)
-            conflicts[index] = conflict
-        for index in [i for i in self.roles if i not in conflicts]:
-            del self.roles[index]
-        self.behind = frozenset(behind)
+
+        def decide(a: int, b: int) -> bool | None:
+            ra, rb = rows[a], rows[b]
+            conflict = decide_order(ra, rb, p.v_floor, seen)
+            if conflict is None:
+                return None
+            if p.strategy == "threshold":
+                if liveness_value(ra, rb) >= p.liveness_threshold:
+                    return None
+                first = not (ra[3], ra[1], ra[0]) < (rb[3], rb[1], rb[0])  # the slower yields
+            else:
+                first = conflict.ego_first
+            if a == EGO:
+                conflicts[b] = conflict
+            return first
+
+        self.book.update(rows, decide)
+        self.roles = {index: bool(self.book.goes_first(EGO, index)) for index in conflicts}
+        self.behind = frozenset(index for index, row in rows.items()
+                                if index != EGO and ahead_of(ego, row))
         return conflicts
 
     def _roles(self) -> dict[int, bool]:
