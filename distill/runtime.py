@@ -49,6 +49,7 @@ from mpc_smg.control.safety import (
     hocbf_rows,
     liveness_rows,
     penalty,
+    same_numbers,
     saturate_rows,
     solve,
     stage_box,
@@ -223,8 +224,13 @@ class Policy:
 
 
 def _same(a: StepQp, b: StepQp) -> bool:
-    return (a.h.shape == b.h.shape and np.array_equal(a.h, b.h) and np.array_equal(a.G, b.G)
-            and np.array_equal(a.lb, b.lb) and np.array_equal(a.ub, b.ub))
+    """One problem: the same rows and box to :data:`mpc_smg.control.safety.SAME_QP_TOL`."""
+    if a.h.shape != b.h.shape:
+        return False
+    pairs = zip((*a.h.tolist(), *a.G.ravel().tolist(), *a.lb.tolist(), *a.ub.tolist()),
+                (*b.h.tolist(), *b.G.ravel().tolist(), *b.lb.tolist(), *b.ub.tolist()),
+                strict=True)
+    return all(same_numbers(x, y) for x, y in pairs)
 
 
 class LiveNetController:

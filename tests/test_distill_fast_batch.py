@@ -14,11 +14,15 @@ from mpc_smg.sim import simulate
 
 
 @pytest.mark.parametrize(("kind", "suite", "picks"),
-                         [("livenet", "doorway-28", slice(0, 28, 9)),  # both halves: x -1.0, -0.5
-                          ("barriernet", "intersection-9", slice(0, 2))])
-def test_batched_rollouts_reproduce_the_per_episode_ones(kind: str, suite: str, picks: slice
-                                                         ) -> None:
-    scens = [scen for _, scen in get_suite(suite)[picks]]
+                         # both halves of doorway-28 (x -1.0, -0.5); #14 and #15 had a step whose
+                         # stage QPs were one problem on one path and two on the other (round-off
+                         # of the forward pass, before SAME_QP_TOL): QP counts 4 and 3
+                         [("livenet", "doorway-28", (0, 9, 14, 15, 18, 27)),
+                          ("barriernet", "intersection-9", (0, 1))])
+def test_batched_rollouts_reproduce_the_per_episode_ones(kind: str, suite: str,
+                                                         picks: tuple[int, ...]) -> None:
+    configurations = get_suite(suite)
+    scens = [configurations[i][1] for i in picks]
     scens.append(scens[0])  # a repeated configuration: its set-up comes from the cache
     ctrl = FastLiveNetController if kind == "livenet" else FastBarrierNetController
     batched = simulate_batch(scens, kind=kind)

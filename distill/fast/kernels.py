@@ -25,7 +25,9 @@ here                             mirrors
 :func:`clip_control`             :func:`mpc_smg.model.dynamics.clip_control`
 ===============================  ===============================================================
 
-The goal cap is the reference :func:`distill.features.free_distance_to_goal`, compiled as it is.
+The goal cap is the reference :func:`distill.features.free_distance_to_goal`, and the shield's
+test of two stages' QPs for one problem :func:`mpc_smg.control.safety.same_numbers`, compiled as
+they are.
 ``tests/test_distill_fast_kernels.py`` checks the mirrors against the reference over random
 inputs and ``tests/test_distill_fast.py`` over every step of four scenes.
 
@@ -47,6 +49,7 @@ import numpy as np
 from distill import features as reference_features
 from distill.fast import cache, invariant, network
 from distill.fast import layout as L
+from mpc_smg.control.safety import tolerances
 from mpc_smg.model import dynamics
 
 __all__ = ["BOX_MODES", "LIVENESS_MODES", "batch_features", "batch_shield", "clip_control",
@@ -56,6 +59,7 @@ __all__ = ["BOX_MODES", "LIVENESS_MODES", "batch_features", "batch_shield", "cli
 jit = numba.njit(cache=True, nogil=True)
 
 free_distance_to_goal = jit(reference_features.free_distance_to_goal)
+same_numbers = jit(tolerances.same_numbers)
 
 LIVENESS_MODES = {"all": 0, "saturated": 1, "yielding": 2, "none": 3}
 """:attr:`mpc_smg.control.safety.Stage.liveness` as the kernels code it."""
@@ -493,15 +497,16 @@ def _feasible(A: np.ndarray, r: np.ndarray, n: int, x: float, y: float, scale: f
 
 @jit
 def _same_qp(G: np.ndarray, h: np.ndarray, m: int, sbox: np.ndarray, G2: np.ndarray,
-             h2: np.ndarray, m2: int, sbox2: np.ndarray) -> bool:
-    """:func:`distill.runtime._same`."""
+             h2: np.ndarray, m2: int, sbox2: np.ndarray, tol: float) -> bool:
+    """:func:`distill.runtime._same` (``tol``: its :data:`mpc_smg.control.safety.SAME_QP_TOL`)."""
     if m != m2:
         return False
     for k in range(4):
-        if sbox[k] != sbox2[k]:
+        if not same_numbers(sbox[k], sbox2[k], tol):
             return False
-    for k in range(m):  # noqa: SIM110 (numba compiles no generator inside all())
-        if h[k] != h2[k] or G[k, 0] != G2[k, 0] or G[k, 1] != G2[k, 1]:
+    for k in range(m):
+        if not (same_numbers(h[k], h2[k], tol) and same_numbers(G[k, 0], G2[k, 0], tol)
+                and same_numbers(G[k, 1], G2[k, 1], tol)):
             return False
     return True
 
@@ -534,7 +539,7 @@ def robot_shield(state: np.ndarray, others: np.ndarray, n_others: int, roles: np
         repeat = False
         for i in range(solves):
             if _same_qp(G[solves], h[solves], m, sboxes[solves], G[i], h[i], rows[i],
-                        sboxes[i]):
+                        sboxes[i], prm[L.SAME_TOL]):
                 repeat = True
                 break
         if repeat:
@@ -654,6 +659,6 @@ def batch_shield(states: np.ndarray, radii: np.ndarray, active: np.ndarray,
 cache.refresh([*(v for v in globals().values() if isinstance(v, numba.core.dispatcher.Dispatcher)),
                *(v for module in (invariant, network) for v in vars(module).values()
                  if isinstance(v, numba.core.dispatcher.Dispatcher))],
-              [invariant, network, L, reference_features, dynamics, cache])
+              [invariant, network, L, reference_features, dynamics, tolerances, cache])
 """A kernel's cache written with other sources than these is flushed (:mod:`distill.fast.cache`;
 this module's own changes numba sees by itself)."""

@@ -50,7 +50,13 @@ from mpc_smg.control.safety.shield import (
     stage_rows,
     stage_saturates,
 )
-from mpc_smg.control.safety.tolerances import FEASIBILITY_TOL, HARD_MARGIN, row_violation
+from mpc_smg.control.safety.tolerances import (
+    FEASIBILITY_TOL,
+    HARD_MARGIN,
+    SAME_QP_TOL,
+    row_violation,
+    same_numbers,
+)
 
 __all__ = [
     "BRAKING_LINE_FRACTIONS",
@@ -60,6 +66,7 @@ __all__ = [
     "HARD_MARGIN",
     "QP_SOLVERS",
     "QP_SOLVER_OPTIONS",
+    "SAME_QP_TOL",
     "SENSING_Z",
     "STAGES",
     "BrakingInvariant",
@@ -81,6 +88,7 @@ __all__ = [
     "liveness_rows",
     "penalty",
     "row_violation",
+    "same_numbers",
     "saturate_rows",
     "sensing_margin",
     "solve",
