@@ -153,17 +153,30 @@ def test_simulation_is_deterministic():
     assert np.array_equal(first.controls, second.controls)
 
 
+STUCK_AT_REST = {
+    # intersection4 #4 of seed 0, robot 3, where it stopped for good before the heading term:
+    # 1 cm from the arm's wall, 24 degrees into it, 7 cm beside its path; its goal 1.29 m off
+    "into a wall": ("intersection4", 4, 3, [0.145, -0.4786, 7.539, 0.0],
+                    [[-1.253, -0.095, 3.255, 0.0, 0.1], [-0.747, -0.136, 3.291, 0.0, 0.1],
+                     [-0.159, 1.433, 7.97, 0.0, 0.1]], 1.0),
+    # merge #3 of seed 0, robot 2, where it stopped for good with the path's direction as the
+    # target: 13 cm left of its path, heading along it, a wall's end 1 cm ahead-left (the
+    # path's direction asked for no turn); its goal 1.41 m off
+    "beside its path": ("merge", 3, 2, [-0.126, 0.1879, 7.4996, 0.0],
+                        [[0.7206, 1.639, 7.4395, 0.0, 0.1], [0.719, 1.2674, 7.1727, 0.0, 0.1]],
+                        0.5),
+}
+
+
 @pytest.mark.parametrize("controller", [MpcCbfController, SmgCbfController])
-def test_a_robot_at_rest_heading_into_a_wall_turns_away_and_goes(controller):
-    """``intersection4`` #4 of seed 0, robot 3 where it stopped for good before the heading term:
-    1 cm from the arm's wall, 24 degrees into it, 7 cm beside its path; the others parked at
-    their goals. With positions alone the NLP's rest is a stationary point (no small change of
-    the inputs lowers the cost); the heading term turns it along the path and it drives on."""
-    scenario = sample("intersection4", 0, 4)
-    setup = robot_setups(scenario)[3]
-    stuck = np.array([0.145, -0.4786, 7.539, 0.0])
-    parked = np.array([[-1.253, -0.095, 3.255, 0.0, 0.1], [-0.747, -0.136, 3.291, 0.0, 0.1],
-                       [-0.159, 1.433, 7.97, 0.0, 0.1]])
+@pytest.mark.parametrize("case", sorted(STUCK_AT_REST))
+def test_a_robot_at_rest_whose_way_ahead_is_blocked_turns_and_goes(controller, case):
+    """With positions alone the NLP's rest is a stationary point (no small change of the inputs
+    lowers the cost); the heading term, toward the reference point, turns the robot and it
+    drives on. The others stand parked at their goals."""
+    family, index, robot, stuck, parked, on_its_way = STUCK_AT_REST[case]
+    setup = robot_setups(sample(family, 0, index))[robot]
+    stuck, parked = np.array(stuck), np.array(parked)
     params_type = SmgCbfParams if controller is SmgCbfController else MpcCbfParams
     moved = {}
     for q_heading in (0.0, params_type().q_heading):
@@ -175,31 +188,7 @@ def test_a_robot_at_rest_heading_into_a_wall_turns_away_and_goes(controller):
             x = euler_step(x, u, setup.dt)
         moved[q_heading] = float(np.linalg.norm(x[:2] - stuck[:2]))
     assert moved[0.0] < 0.01  # the stationary point the term removes
-    assert moved[params_type().q_heading] > 1.0  # on its way (its goal is 1.29 m off)
-
-
-@pytest.mark.parametrize("controller", [MpcCbfController, SmgCbfController])
-def test_a_robot_at_rest_beside_its_path_turns_toward_the_reference_and_goes(controller):
-    """``merge`` #3 of seed 0, robot 2 where it stopped for good with the path's direction as
-    the heading target: 13 cm left of its path, 1 cm from a wall's end ahead-left, heading
-    along the path (so the path's direction asked for no turn, and straight on is blocked).
-    The direction toward the reference points turns it toward its path, clear of the wall."""
-    scenario = sample("merge", 0, 3)
-    setup = robot_setups(scenario)[2]
-    stuck = np.array([-0.126, 0.1879, 7.4996, 0.0])
-    parked = np.array([[0.7206, 1.639, 7.4395, 0.0, 0.1], [0.719, 1.2674, 7.1727, 0.0, 0.1]])
-    params_type = SmgCbfParams if controller is SmgCbfController else MpcCbfParams
-    moved = {}
-    for q_heading in (0.0, params_type().q_heading):
-        ctrl = controller(params_type(q_heading=q_heading))
-        ctrl.reset(setup)
-        x = stuck.copy()
-        for _ in range(40):
-            u, _ = ctrl.act(Observation(x.copy(), parked))
-            x = euler_step(x, u, setup.dt)
-        moved[q_heading] = float(np.linalg.norm(x[:2] - stuck[:2]))
-    assert moved[0.0] < 0.01
-    assert moved[params_type().q_heading] > 0.5  # on its way (its goal is 1.41 m off)
+    assert moved[params_type().q_heading] > on_its_way
 
 
 def test_the_heading_term_is_on_at_rest_only_and_holds_no_heading_at_the_goal():
