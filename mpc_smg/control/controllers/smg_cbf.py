@@ -28,8 +28,9 @@ speed floor: a floor fights the clearance rows when the way ahead is blocked by 
 
 Roles are decided from the observed pair by :func:`mpc_smg.model.liveness.decide_order` and kept
 while the conflict lasts (a role flip mid-approach deadlocks the pair); every robot keeps the
-orders of all the pairs it sees, so that orders kept from different steps that close a cycle are
-broken alike by all (:class:`mpc_smg.model.liveness.RoleBook`).
+orders of all the pairs it sees, and a new pair takes the order a chain of kept ones implies, so
+that orders kept from different steps never close a cycle
+(:class:`mpc_smg.model.liveness.RoleBook`).
 
 A robot parked at its goal on the way of a robot that waits behind it makes way: it tracks a
 point beside that robot's way instead of its goal until the way is clear, then returns
