@@ -52,10 +52,9 @@ from mpc_smg.model.barriers import BarrierTerms, obstacle_barrier_terms
 from mpc_smg.model.geometry import Capsules, segment_contacts
 from mpc_smg.model.liveness import (
     V_FLOOR,
-    Conflict,
     LivenessTerms,
     RoleBook,
-    decide_order,
+    kept_conflicts,
     liveness_terms,
 )
 from mpc_smg.model.paths import Polyline
@@ -338,15 +337,7 @@ class FeatureExtractor:
         mem = self.memory
         ego = (px, py, theta, v, radius)
         seen_rows = [ego, *(tuple(r) for r in rows)]
-        conflicts: dict[int, Conflict] = {}
-
-        def decide(a: int, b: int) -> bool | None:
-            conflict = decide_order(seen_rows[a], seen_rows[b], spec.v_floor, seen_rows)
-            if conflict is not None and a == 0:
-                conflicts[b - 1] = conflict
-            return None if conflict is None else conflict.ego_first
-
-        mem.book.update(dict(enumerate(seen_rows)), decide)
+        conflicts = kept_conflicts(mem.book, dict(enumerate(seen_rows)), 0, spec.v_floor)
         mem.roles = {}
         for slot, index in enumerate(order):
             row = rows[index]
@@ -356,7 +347,7 @@ class FeatureExtractor:
             z[o:o + 7] = (*_own(dx, dy, c, s), math.cos(dth), math.sin(dth), row[3],
                           row[4], d_rob[index] - row[4] - radius)
             z[o + 11] = 1.0
-            conflict = conflicts.get(index)
+            conflict = conflicts.get(index + 1)
             if conflict is None:
                 continue
             first = mem.roles[index] = bool(mem.book.goes_first(0, index + 1))

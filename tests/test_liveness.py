@@ -15,6 +15,7 @@ from mpc_smg.model.liveness import (
     ahead_of,
     arrival_floor,
     decide_order,
+    kept_conflicts,
     liveness_terms,
     liveness_value,
     queue_leader,
@@ -240,3 +241,17 @@ def test_role_books_never_cycle_and_agree_under_any_labels():
                 assert not _has_cycle(book, list(rows)), trial
             reference = _orders(*books[0])
             assert all(_orders(*b) == reference for b in books[1:]), trial
+
+
+def test_kept_conflicts_are_the_egos_and_need_its_label_first():
+    """The book of every pair and the ego's own conflicts, by the other's label; a label order
+    that puts the ego elsewhere is refused (its pairs would be decided from the other side)."""
+    rows = {0: (0.0, 0.0, 0.0, 0.2, 0.1), 1: (1.0, -1.0, math.pi / 2, 0.2, 0.1),
+            2: (1.5, 1.0, -2.0, 0.2, 0.1)}
+    book = RoleBook()
+    mine = kept_conflicts(book, rows, 0, V_FLOOR)
+    assert set(mine) == {1, 2}
+    assert all(book.goes_first(0, k) == mine[k].ego_first for k in mine)
+    assert book.goes_first(1, 2) is not None  # a pair the ego is not in
+    with pytest.raises(ValueError, match="must sort first"):
+        kept_conflicts(RoleBook(), rows, 1, V_FLOOR)

@@ -69,7 +69,9 @@ __all__ = [
     "RoleBook",
     "ahead_of",
     "arrival_floor",
+    "by_arrival",
     "decide_order",
+    "kept_conflicts",
     "liveness_terms",
     "liveness_value",
     "queue_leader",
@@ -331,3 +333,32 @@ class RoleBook:
             kept[(i, j)] = first
             before[i][j], before[j][i] = first, not first
         self.first = {(labels[i], labels[j]): f for (i, j), f in kept.items()}
+
+
+def by_arrival(a: Row, b: Row, conflict: Conflict) -> bool | None:
+    """The time-to-conflict order: robot ``a`` goes first when :func:`decide_order` says so."""
+    return conflict.ego_first
+
+
+def kept_conflicts(book: RoleBook, rows: Mapping[Hashable, Row], ego: Hashable, v_floor: float,
+                   order: Callable[[Row, Row, Conflict], bool | None] = by_arrival
+                   ) -> dict[Hashable, Conflict]:
+    """Update ``book`` with this step's pairs of ``rows`` (label -> row, every robot seen, the
+    queue floors included) and return the conflicts of robot ``ego`` (its label must sort first)
+    by the other's label. Each pair is decided by :func:`decide_order`; ``order`` may turn a
+    conflict into a decision otherwise (``None``: no role; the threshold strategy's rule). The
+    one rule of the expert and of the distilled features."""
+    if rows and ego != min(rows):
+        raise ValueError(f"kept_conflicts: the ego's label {ego!r} must sort first")
+    seen = list(rows.values())
+    mine: dict[Hashable, Conflict] = {}
+
+    def decide(a: Hashable, b: Hashable) -> bool | None:
+        conflict = decide_order(rows[a], rows[b], v_floor, seen)
+        first = None if conflict is None else order(rows[a], rows[b], conflict)
+        if first is not None and a == ego:
+            mine[b] = conflict
+        return first
+
+    book.update(rows, decide)
+    return mine

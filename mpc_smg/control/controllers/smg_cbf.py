@@ -53,10 +53,12 @@ from mpc_smg.control.ocp import ExtraRows, StageLayout
 from mpc_smg.model.liveness import (
     TIME_MARGIN,
     V_FLOOR,
+    Conflict,
     RoleBook,
     Row,
     ahead_of,
-    decide_order,
+    by_arrival,
+    kept_conflicts,
     liveness_value,
 )
 
@@ -170,29 +172,19 @@ class SmgCbfController(MpcCbfController):
         ego = tuple(np.append(state, self.setup.radius).tolist())
         rows: dict[int, Row] = {EGO: ego}
         rows.update((int(r[5]), tuple(r[:5].tolist())) for r in others if r[5] >= 0)
-        seen = list(rows.values())
-        conflicts: dict[int, Any] = {}
-
-        def decide(a: int, b: int) -> bool | None:
-            ra, rb = rows[a], rows[b]
-            conflict = decide_order(ra, rb, p.v_floor, seen)
-            if conflict is None:
-                return None
-            if p.strategy == "threshold":
-                if liveness_value(ra, rb) >= p.liveness_threshold:
-                    return None
-                first = not (ra[3], ra[1], ra[0]) < (rb[3], rb[1], rb[0])  # the slower yields
-            else:
-                first = conflict.ego_first
-            if a == EGO:
-                conflicts[b] = conflict
-            return first
-
-        self.book.update(rows, decide)
+        order = self._slower_yields if p.strategy == "threshold" else by_arrival
+        conflicts = kept_conflicts(self.book, rows, EGO, p.v_floor, order)
         self.roles = {index: bool(self.book.goes_first(EGO, index)) for index in conflicts}
         self.behind = frozenset(index for index, row in rows.items()
                                 if index != EGO and ahead_of(ego, row))
         return conflicts
+
+    def _slower_yields(self, a: Row, b: Row, conflict: Conflict) -> bool | None:
+        """The threshold strategy's order: a role only while the liveness value is below the
+        threshold, and then the slower robot (by ``v``, then ``y``, then ``x``) yields."""
+        if liveness_value(a, b) >= self.params.liveness_threshold:
+            return None
+        return not (a[3], a[1], a[0]) < (b[3], b[1], b[0])
 
     def _roles(self) -> dict[int, bool]:
         return dict(self.roles)
