@@ -30,6 +30,7 @@ from mpc_smg.model.liveness import (
     TIE_TOLERANCE,
     V_FLOOR,
     RoleBook,
+    queued_ahead,
 )
 from mpc_smg.model.liveness import decide_order as reference_decide_order
 from mpc_smg.scenarios import get_scenario
@@ -65,9 +66,10 @@ def test_update_book_agrees() -> None:
 
 def test_decide_order_agrees() -> None:
     """The pair's order and times, with the queue floors of up to three more robots, some of
-    them queued ahead of one of the pair (near its heading, in front of it)."""
+    them queued ahead of one of the pair (near its heading, in front of it), and pairs where
+    one robot is queued behind the other (it never goes first)."""
     rng = np.random.default_rng(0)
-    found = floored = 0
+    found = floored = queued = 0
     for case in range(3000):
         ego = np.array([*rng.uniform(-1, 1, 2), rng.uniform(-math.pi, math.pi),
                         rng.choice([0.0, rng.uniform(0, 0.3)]), 0.1])
@@ -75,6 +77,10 @@ def test_decide_order_agrees() -> None:
                           rng.choice([0.0, ego[3], rng.uniform(0, 0.3)]), 0.1])
         if case % 7 == 0:
             other[0] = ego[0]  # ties in x: the order falls to y, theta, ...
+        if case % 5 == 1:  # the other queued behind the ego, in its lane
+            back = rng.uniform(0.25, 0.8)
+            other[:3] = [ego[0] - back * math.cos(ego[2]), ego[1] - back * math.sin(ego[2]),
+                         ego[2] + rng.normal(0.0, 0.4)]
         extra = []
         for _ in range(int(rng.integers(0, 4))):
             base = ego if rng.random() < 0.5 else other
@@ -90,12 +96,21 @@ def test_decide_order_agrees() -> None:
         assert got[0] == (want is not None), f"case {case}"
         if want is not None:
             found += 1
+            queued += tuple(ego) in queued_ahead(tuple(other), sorted(seen))
             plain = reference_decide_order(ego, other, V_FLOOR)
             floored += plain.t_other != want.t_other
             assert got[4] == want.ego_first, case  # floats to rounding (LLVM may fuse a*b+c)
             times = (want.d_ego, want.t_ego, want.t_other)
             assert got[1:4] == pytest.approx(times, rel=1e-12), case
-    assert found > 300 and floored > 30, (found, floored)
+    assert found > 300 and floored > 30 and queued > 50, (found, floored, queued)
+    # platoon #31 of seed 0 (tests/test_liveness.py): robot 5, queued behind robot 4, "arrives"
+    # first by the times; the robot ahead goes first
+    platoon = np.array([[0.0054, 0.3115, 4.6444, 0.2998], [0.0496, 1.1811, 4.7168, 0.2383],
+                        [-0.0433, 1.5537, 4.6693, 0.2417], [0.464, -0.0139, 9.2052, 0.2262],
+                        [0.829, 0.0517, 9.4906, 0.2276], [1.343, -0.0707, 9.4233, 0.2999]])
+    platoon = np.column_stack([platoon, np.full(6, 0.1)])
+    args = (V_FLOOR, PARALLEL_TOLERANCE, TIE_TOLERANCE, QUEUE_COS)
+    assert decide_order(platoon, 6, 4, 5, *args)[4] and not decide_order(platoon, 6, 5, 4, *args)[4]
 
 
 def _random_qp(rng: np.random.Generator) -> StepQp:

@@ -15,10 +15,12 @@ from mpc_smg.model.liveness import (
     ahead_of,
     arrival_floor,
     decide_order,
+    in_the_way,
     kept_conflicts,
     liveness_terms,
     liveness_value,
     queue_leader,
+    queued_ahead,
     ray_conflict,
 )
 
@@ -175,6 +177,41 @@ def test_a_queued_robot_arrives_no_sooner_than_the_robot_it_follows():
     assert queued.ego_first and not seen_by_3.ego_first
     assert queued.t_other >= arrival_floor(r3, tuple(queued.point), sorted(rows), V_FLOOR) > 0.0
     assert arrival_floor(r2, tuple(queued.point), sorted(rows), V_FLOOR) == 0.0
+
+
+def test_a_robot_queued_behind_the_other_never_goes_first():
+    """platoon sweep seed 0 #31 at 3.2 s, robots 4 and 5 of one arm (5 follows 4, 0.53 m
+    behind). The floor compares robot 4's distance along its heading from its centre with the
+    pair's times from the critical points (robot 4's lies behind its centre), so robot 5's
+    floored time undercut robot 4's own and robot 5 went first; robot 4 then waited for the
+    robot behind it, for good. With every robot seen, the robot ahead goes first, by both."""
+    rows = [(0.0054, 0.3115, 4.6444, 0.2998, 0.1), (0.0496, 1.1811, 4.7168, 0.2383, 0.1),
+            (-0.0433, 1.5537, 4.6693, 0.2417, 0.1), (0.464, -0.0139, 9.2052, 0.2262, 0.1),
+            (0.829, 0.0517, 9.4906, 0.2276, 0.1), (1.343, -0.0707, 9.4233, 0.2999, 0.1)]
+    leader, follower = rows[4], rows[5]
+    assert queued_ahead(follower, sorted(rows))[0] == leader
+    c = decide_order(leader, follower, V_FLOOR, rows)
+    floor = arrival_floor(follower, tuple(c.point), sorted(rows), V_FLOOR)
+    assert floor < c.t_other < c.t_ego  # floored, robot 5 still "arrived" first
+    assert c.ego_first and not decide_order(follower, leader, V_FLOOR, rows[::-1]).ego_first
+
+
+def test_robots_side_by_side_keep_the_times_order_under_sensing_noise():
+    """doorway sweep seed 0 #1 at 0 s: the two robots converge on the door from either side,
+    robot 1 "ahead of" robot 0 by 7 mm (:func:`ahead_of` is a sign test) and in its queue. It is
+    not in robot 0's way, so the times decide (robot 0 first), and with 1 cm, 0.01 rad and
+    0.01 m/s of noise on what each sees of the other, the pair never disagrees (before, one
+    robot's noise put robot 1 in front, both yielded and both crept for 30 s)."""
+    rows = [(-0.2785, 0.7187, 5.3946, 0.1194, 0.1), (-0.7269, 0.0583, 5.6694, 0.0171, 0.1)]
+    assert queued_ahead(rows[0], sorted(rows)) == [rows[1]]
+    assert not in_the_way(rows[0], rows[1])
+    assert decide_order(rows[0], rows[1], V_FLOOR, rows).ego_first
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        seen = [tuple(np.add(r, [*rng.normal(0.0, 0.01, 4), 0.0])) for r in rows]
+        first = decide_order(rows[0], seen[1], V_FLOOR, [rows[0], seen[1]]).ego_first
+        second = decide_order(rows[1], seen[0], V_FLOOR, [rows[1], seen[0]]).ego_first
+        assert first != second
 
 
 def _orders(book: RoleBook, rows: dict) -> dict:

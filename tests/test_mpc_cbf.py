@@ -211,3 +211,25 @@ def test_the_heading_term_is_on_at_rest_only_and_holds_no_heading_at_the_goal():
     np.testing.assert_allclose(np.linalg.norm(thetas(resting)[:, ref][:, 3:5], axis=1), 1.0)
     at_goal = np.array([*setup.goal, start[2], 0.0])
     assert np.all(thetas(at_goal)[:, ref][:, 3:5] == 0.0)
+
+
+def test_a_used_up_plan_is_no_initial_guess():
+    """The fallbacks may have left the robot anywhere since its last accepted plan: once that
+    plan is used up, the guess is a coast from the current state (``doorway6`` #7: a plan 32
+    steps old guessed 0.18 m off, and both FATROP and IPOPT called a feasible problem
+    infeasible)."""
+    ctrl = MpcCbfController()
+    ctrl.reset(robot_setups(doorway())[0])
+    N = ctrl.params.horizon
+    x0 = np.concatenate([[0.3, 0.1, 0.5, 0.0], [0.0, 0.0, 0.0]])
+    fresh_x, fresh_u = ctrl._initial_guess(x0)
+    np.testing.assert_allclose(fresh_x, np.tile(x0, (N + 1, 1)))  # at rest: it stays
+    ctrl.plan_x = np.tile(x0 + np.array([0.18, 0, 0, 0, 0, 0, 0]), (N + 1, 1))
+    ctrl.plan_u = np.zeros_like(fresh_u)
+    ctrl._plan_age = N - 2  # one stage of it left: still the guess
+    young_x, _ = ctrl._initial_guess(x0)
+    assert young_x[1, 0] == pytest.approx(x0[0] + 0.18)
+    ctrl._plan_age = N - 1  # used up
+    stale_x, stale_u = ctrl._initial_guess(x0)
+    np.testing.assert_array_equal(stale_x, fresh_x)
+    np.testing.assert_array_equal(stale_u, fresh_u)

@@ -125,6 +125,26 @@ def _queue_leader(i: int, rows: np.ndarray, n: int, queue_cos: float) -> int:
 
 
 @jit
+def _queued_behind(i: int, j: int, rows: np.ndarray, n: int, queue_cos: float) -> bool:
+    """Whether ``rows[j]`` is among the robots ``rows[i]`` is queued behind
+    (:func:`mpc_smg.model.liveness.queued_ahead`) and in its way
+    (:func:`mpc_smg.model.liveness.in_the_way`)."""
+    dx, dy = rows[j, 0] - rows[i, 0], rows[j, 1] - rows[i, 1]
+    c, s = math.cos(rows[i, 2]), math.sin(rows[i, 2])
+    if not (dx * c + dy * s > 0.0 and abs(c * dy - s * dx) < rows[i, 4] + rows[j, 4]):
+        return False
+    visited = np.zeros(n, dtype=np.bool_)
+    visited[i] = True
+    k = _queue_leader(i, rows, n, queue_cos)
+    while k >= 0 and not visited[k]:
+        if k == j:
+            return True
+        visited[k] = True
+        k = _queue_leader(k, rows, n, queue_cos)
+    return False
+
+
+@jit
 def _arrival_floor(i: int, cx: float, cy: float, rows: np.ndarray, n: int, v_floor: float,
                    queue_cos: float) -> float:
     """:func:`mpc_smg.model.liveness.arrival_floor` of ``rows[i]`` at ``(cx, cy)``."""
@@ -163,7 +183,11 @@ def decide_order(rows: np.ndarray, n: int, ie: int, io: int, v_floor: float,
     t_b = d_b / max(b[3], v_floor)
     f_a = max(t_a, _arrival_floor(ia, cx, cy, rows, n, v_floor, queue_cos))
     f_b = max(t_b, _arrival_floor(ib, cx, cy, rows, n, v_floor, queue_cos))
-    if abs(f_a - f_b) <= tie_tol:
+    behind_a = _queued_behind(ia, ib, rows, n, queue_cos)
+    behind_b = not behind_a and _queued_behind(ib, ia, rows, n, queue_cos)
+    if behind_a or behind_b:
+        a_first = behind_b
+    elif abs(f_a - f_b) <= tie_tol:
         a_first = a[1] > b[1] or (a[1] == b[1] and a[0] > b[0])
     else:
         a_first = f_a < f_b

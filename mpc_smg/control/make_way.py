@@ -21,8 +21,8 @@ The rule, decentralised (each robot applies it on what it observes; no messages)
 * **way clear**: ``k`` has passed the goal (its centre more than ``w`` beyond it along ``k``'s
   heading), or is more than :data:`REACH` from it, or :data:`PATIENCE_S` has elapsed.
 
-A robot at rest whose detour's end lies more than :data:`TURN_FIRST` off its heading turns on
-the spot first (:meth:`MakeWay.turn`).
+A robot at rest whose detour's end lies well off its heading turns on the spot first
+(:mod:`mpc_smg.control.turn_first`, on :attr:`MakeWay.target`).
 
 Assumption: the waiting robot's way goes on along its heading past this robot (its path is
 locally straight; a robot that must turn right there may still find the aside point in its way,
@@ -33,23 +33,19 @@ must keep the braking invariant.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from mpc_smg.control.safety.tolerances import HARD_MARGIN
-from mpc_smg.model.dynamics import clip_control
 from mpc_smg.model.geometry import Capsules, point_distances
-from mpc_smg.scenario import GoalTolerance, Limits
+from mpc_smg.scenario import GoalTolerance
 
 __all__ = [
     "PASSING_BUFFER",
     "PATIENCE_S",
     "REACH",
     "ROOM",
-    "TURN_FIRST",
-    "TURN_STATUS",
     "WAITING_SPEED",
     "Aside",
     "MakeWay",
@@ -68,13 +64,6 @@ PASSING_BUFFER = 0.02
 ROOM = 0.05
 """m; how much wider than the passing width the aside point leaves the way, and how clear of
 walls and robots it must be."""
-TURN_FIRST = np.pi / 4
-"""rad; a robot at rest whose detour's end lies more than this off its heading turns on the spot
-first. The experts track positions only, over a 2 s horizon: a turn they cannot finish within it
-shows them no gain, and a robot 0.29 m from its goal and 2.1 rad off it stayed there
-(``platoon`` #3)."""
-TURN_STATUS = "turn in place"
-"""The status a step records when its control is :meth:`MakeWay.turn`'s."""
 PATIENCE_S = 15.0
 """s; the longest a robot stays aside for one waiting robot."""
 
@@ -134,24 +123,6 @@ class MakeWay:
             return None
         self.target = self.goal if self.aside is None else self.aside.point
         return np.array([here, self.target])
-
-    def turn(self, state: np.ndarray, limits: Limits, accept: Callable[[np.ndarray], bool]
-             ) -> np.ndarray | None:
-        """The control ``(omega, a)`` that turns a robot at rest towards the detour's end on
-        the spot, braking (its speed stays 0), when that end lies more than :data:`TURN_FIRST`
-        off its heading and ``accept`` (the braking invariant's check face) takes it; ``None``
-        otherwise. Clipped as the simulator clips."""
-        if self.target is None or state[3] > WAITING_SPEED:
-            return None
-        gap = self.target - np.asarray(state, float)[:2]
-        if float(np.linalg.norm(gap)) < self.tolerance.position:
-            return None
-        error = float(np.angle(np.exp(1j * (np.arctan2(gap[1], gap[0]) - state[2]))))
-        if abs(error) <= TURN_FIRST:
-            return None
-        u = clip_control(np.array([error / self.dt, -limits.a_max]), float(state[3]), self.dt,
-                         limits.a_max, limits.omega_max, limits.v_max)
-        return u if accept(u) else None
 
 
 def passing_width(radius: float, other_radius: float, margin: float) -> float:

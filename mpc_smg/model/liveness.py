@@ -47,7 +47,17 @@ decides on the same numbers). Without it a fast follower "arrived" before its ow
 leader, robots of a crossing queue yielded to it, and its leader yielded to them: a cycle in
 which every yielder stays slower than the robot it waits for, and all four robots of
 ``intersection4`` crept to a stop (4 of 30 sweep episodes, each with such a cycle in its first
-roles, and none of the 26 successes; with the floors, 30 of 30).
+roles, and none of the 26 successes; with the floors, 30 of 30). The floors compare the leader's
+distance along its heading from its centre with the pair's own times, measured from the critical
+points (the leader's lies behind its centre, toward the follower), so a follower's floored time
+could still undercut its leader's by up to ``r / v``: in ``platoon`` #31 of seed 0 a follower
+was given the way before the robot 0.22 m ahead of it, which then waited for the robot behind
+it. So a robot queued behind the other (its queue leader, or that one's, ...) with the other in
+its way (ahead on its heading ray, nearer to it than their radii's sum) never goes first,
+whatever the times say. The second condition keeps the rule away from robots side by side:
+:func:`ahead_of` is a sign test, and two robots converging on a doorway from either side sit on
+its boundary (7 mm from it in ``doorway`` #1), where 1 cm of sensing noise gave each robot a
+different order, both yielded, and both crept at ``v_floor`` for 30 s.
 """
 
 from __future__ import annotations
@@ -71,10 +81,12 @@ __all__ = [
     "arrival_floor",
     "by_arrival",
     "decide_order",
+    "in_the_way",
     "kept_conflicts",
     "liveness_terms",
     "liveness_value",
     "queue_leader",
+    "queued_ahead",
     "ray_conflict",
 ]
 
@@ -173,6 +185,26 @@ def queue_leader(robot: Row, rows: Sequence[Row]) -> Row | None:
     return None if best is None else best[1]
 
 
+def in_the_way(robot: Row, other: Row) -> bool:
+    """Whether ``other`` lies ahead on ``robot``'s heading ray, its centre nearer to the ray than
+    the sum of their radii: driving straight on, ``robot`` would run into it."""
+    dx, dy = other[0] - robot[0], other[1] - robot[1]
+    c, s = math.cos(robot[2]), math.sin(robot[2])
+    return dx * c + dy * s > 0.0 and abs(c * dy - s * dx) < robot[4] + other[4]
+
+
+def queued_ahead(robot: Row, rows: Sequence[Row]) -> list[Row]:
+    """The robots ``robot`` is queued behind, nearest first: its :func:`queue_leader`, that
+    robot's, and so on (each once)."""
+    chain, seen = [], {robot}
+    k = queue_leader(robot, rows)
+    while k is not None and k not in seen:
+        chain.append(k)
+        seen.add(k)
+        k = queue_leader(k, rows)
+    return chain
+
+
 def arrival_floor(robot: Row, point: tuple[float, float], rows: Sequence[Row],
                   v_floor: float) -> float:
     """s before which ``robot`` cannot reach ``point``: the time the robots queued ahead of it
@@ -180,15 +212,17 @@ def arrival_floor(robot: Row, point: tuple[float, float], rows: Sequence[Row],
     leads its queue or they are past the point. A robot cannot pass the one it follows, so
     without this floor a fast follower "arrives" before its own stopped leader, and robots of
     other queues yield to a robot that is waiting for one that yields to them."""
-    floor, seen = 0.0, {robot}
-    k = queue_leader(robot, rows)
-    while k is not None and k not in seen:
+    return _chain_floor(queued_ahead(robot, rows), point, v_floor)
+
+
+def _chain_floor(chain: Sequence[Row], point: tuple[float, float], v_floor: float) -> float:
+    """:func:`arrival_floor` from the robots queued ahead (:func:`queued_ahead`)."""
+    floor = 0.0
+    for k in chain:
         along = (point[0] - k[0]) * math.cos(k[2]) + (point[1] - k[1]) * math.sin(k[2])
         if along <= 0.0:
             break
         floor = max(floor, along / max(k[3], v_floor))
-        seen.add(k)
-        k = queue_leader(k, rows)
     return floor
 
 
@@ -198,7 +232,9 @@ def decide_order(ego: np.ndarray | Sequence[float], other: np.ndarray | Sequence
     the heading rays do not cross ahead of both. ``rows``: every robot the pair sees (both
     included), for the queue floors of the arrival times (:func:`arrival_floor`): the order
     compares the floored times, and the conflict carries the other's floored time (what the
-    ego must wait for) and its own plain ``d / v`` (the barrier's variable)."""
+    ego must wait for) and its own plain ``d / v`` (the barrier's variable). A robot queued
+    behind the other (:func:`queued_ahead`) with the other in its way (:func:`in_the_way`)
+    never goes first, whatever the times say."""
     e, o = _row(ego), _row(other)
     ego_is_a = e <= o  # canonical order: lexicographic on (x, y, theta, v, r)
     a, b = (e, o) if ego_is_a else (o, e)
@@ -209,12 +245,19 @@ def decide_order(ego: np.ndarray | Sequence[float], other: np.ndarray | Sequence
     t_a = d_a / max(a[3], v_floor)
     t_b = d_b / max(b[3], v_floor)
     f_a, f_b = t_a, t_b
+    behind_a = behind_b = False  # a queued behind b; b behind a
     if rows:
         ordered = sorted(_row(r) for r in rows)
-        f_a = max(t_a, arrival_floor(a, point, ordered, v_floor))
-        f_b = max(t_b, arrival_floor(b, point, ordered, v_floor))
+        ahead_a, ahead_b = queued_ahead(a, ordered), queued_ahead(b, ordered)
+        f_a = max(t_a, _chain_floor(ahead_a, point, v_floor))
+        f_b = max(t_b, _chain_floor(ahead_b, point, v_floor))
+        behind_a = b in ahead_a and in_the_way(a, b)
+        behind_b = not behind_a and a in ahead_b and in_the_way(b, a)
     tie = abs(f_a - f_b) <= TIE_TOLERANCE
-    a_first = (a[1], a[0]) > (b[1], b[0]) if tie else f_a < f_b
+    if behind_a or behind_b:
+        a_first = behind_b
+    else:
+        a_first = (a[1], a[0]) > (b[1], b[0]) if tie else f_a < f_b
     if ego_is_a:
         return Conflict(np.array(point), d_a, d_b, t_a, f_b, a_first)
     return Conflict(np.array(point), d_b, d_a, t_b, f_a, not a_first)

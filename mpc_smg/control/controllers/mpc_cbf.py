@@ -73,6 +73,12 @@ class PathReference:
         self.polyline = Polyline(self.path)
         self.length = self.polyline.length
 
+    @property
+    def arrived(self) -> bool:
+        """Whether the robot's projection has reached the path's end (the reference stays
+        there)."""
+        return self.progress >= self.length
+
     def points(self, position: np.ndarray, speed: float, horizon: int, dt: float,
                v_max: float, a_max: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Reference positions (N, 2), speeds (N,) and the unit directions from ``position`` to
@@ -296,11 +302,16 @@ class MpcCbfController:
         return thetas
 
     def _initial_guess(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The last accepted plan shifted to now (its last stage repeated); at the start, a coast
-        at constant speed."""
+        """The last accepted plan shifted to now (its last stage repeated); at the start, and once
+        that plan is used up, a coast at constant speed from the current state.
+
+        A used-up plan would guess its last state at every stage, wherever the fallbacks have
+        since left the robot: 0.18 m away after 32 steps of the backup filter in ``doorway6``
+        #7, where both FATROP and IPOPT then reported infeasible a problem that a guess from the
+        current state solves (standing still is feasible), and the robot braked for 24 s."""
         N, nu = self.params.horizon, self.ocp.nu
-        if self.plan_x is not None and self.plan_u is not None:
-            shift = min(self._plan_age + 1, N)
+        shift = self._plan_age + 1
+        if self.plan_x is not None and self.plan_u is not None and shift < N:
             xs = np.vstack([self.plan_x[shift:], np.repeat(self.plan_x[-1:], shift, axis=0)])
             us = np.vstack([self.plan_u[shift:], np.repeat(self.plan_u[-1:], shift, axis=0)])
             xs[0] = x0

@@ -34,7 +34,9 @@ that orders kept from different steps never close a cycle
 
 A robot parked at its goal on the way of a robot that waits behind it makes way: it tracks a
 point beside that robot's way instead of its goal until the way is clear, then returns
-(:mod:`mpc_smg.control.make_way`; speed alone cannot free that pair).
+(:mod:`mpc_smg.control.make_way`; speed alone cannot free that pair). A robot at rest whose
+target (the detour's end, or its goal once the path's reference has arrived) lies well off its
+heading turns on the spot first (:mod:`mpc_smg.control.turn_first`).
 """
 
 from __future__ import annotations
@@ -48,8 +50,9 @@ from pydantic import Field
 from mpc_smg.control.controllers.base import Fallback, Observation, RobotSetup, StepInfo
 from mpc_smg.control.controllers.mpc_cbf import MpcCbfController, PathReference
 from mpc_smg.control.controllers.params import MpcCbfParams
-from mpc_smg.control.make_way import TURN_STATUS, MakeWay
+from mpc_smg.control.make_way import MakeWay
 from mpc_smg.control.ocp import ExtraRows, StageLayout
+from mpc_smg.control.turn_first import TURN_STATUS, turn_on_the_spot
 from mpc_smg.model.liveness import (
     TIME_MARGIN,
     V_FLOOR,
@@ -144,20 +147,33 @@ class SmgCbfController(MpcCbfController):
 
     # Making way -----------------------------------------------------------------------------
     def act(self, obs: Observation) -> tuple[np.ndarray, StepInfo]:
-        """Step the making-way rule, then turn on the spot (:meth:`MakeWay.turn`) if the braking
-        invariant allows, else solve as MPC-CBF does along the path of the moment."""
+        """Step the making-way rule, then turn on the spot towards the target of the moment
+        (:mod:`mpc_smg.control.turn_first`) if the braking invariant allows, else solve as
+        MPC-CBF does along the path of the moment."""
         seen = self._perceived(obs)
         state = np.asarray(seen.state, float)
         detour = self.make_way.update(state, seen.others, self._step)
         self._step += 1
         if detour is not None:
             self._detour = PathReference(detour)
-        turn = self.make_way.turn(state, self.setup.limits, lambda u: self.invariant.holds_after(
-            state, u, self._checked_view(state, seen), self._roles()))
+        setup = self.setup
+        turn = turn_on_the_spot(
+            state, self._target(), setup.goal_tolerance, setup.limits, setup.dt,
+            lambda u: self.invariant.holds_after(state, u, self._checked_view(state, seen),
+                                                 self._roles()))
         if turn is not None:
             self.u_prev, self.plan_x, self.plan_u = turn, None, None
-            return turn, StepInfo(Fallback.NONE, TURN_STATUS, 0, {"making_way": 1.0})
+            return turn, StepInfo(Fallback.NONE, TURN_STATUS, 0,
+                                  {"making_way": float(self.make_way.aside is not None)})
         return super().act(obs)
+
+    def _target(self) -> np.ndarray | None:
+        """Where the robot is going once its path gives it no way to go: the end of its detour
+        while it makes way or comes back, else its goal once the preferred path's reference
+        has arrived there (a robot stopped beside or past its goal); ``None`` on the way."""
+        if self.make_way.target is not None:
+            return self.make_way.target
+        return np.asarray(self.setup.goal, float) if self.reference.arrived else None
 
     def _path_reference(self, state: np.ndarray, obs: Observation) -> PathReference:
         """The preferred path, or the straight way to the aside point and back to the goal."""
