@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mpc_smg.control.safety.tolerances import HARD_MARGIN
-from mpc_smg.model.geometry import Capsules, point_distances
+from mpc_smg.model.geometry import Capsules, point_distances, ray_frame
 from mpc_smg.scenario import GoalTolerance
 
 __all__ = [
@@ -130,13 +130,6 @@ def passing_width(radius: float, other_radius: float, margin: float) -> float:
     return radius + other_radius + margin
 
 
-def _ray_frame(pose: np.ndarray, point: np.ndarray) -> tuple[float, float]:
-    """``point`` in the frame of ``pose``'s heading: (distance along, signed distance across)."""
-    h = np.array([np.cos(pose[2]), np.sin(pose[2])])
-    d = np.asarray(point, float)[:2] - pose[:2]
-    return float(h @ d), float(h[0] * d[1] - h[1] * d[0])
-
-
 def waiting_on(position: np.ndarray, radius: float, others: np.ndarray, margin: float
                ) -> int | None:
     """The row of the nearest observed robot that waits on a robot at ``position``, if any.
@@ -147,7 +140,7 @@ def waiting_on(position: np.ndarray, radius: float, others: np.ndarray, margin: 
     for k, row in enumerate(np.asarray(others, float).reshape(-1, 5)):
         if row[3] > WAITING_SPEED:
             continue
-        along, across = _ray_frame(row, position)
+        along, across = ray_frame(row, position)
         blocked = 0.0 < along <= REACH and abs(across) < passing_width(radius, row[4], margin)
         if blocked and (best is None or along < best[0]):
             best = (along, k)
@@ -158,9 +151,9 @@ def aside_point(goal: np.ndarray, position: np.ndarray, radius: float, waiting: 
                 others: np.ndarray, walls: Capsules, margin: float) -> np.ndarray | None:
     """Where to wait while ``waiting`` (its observed ``(x, y, theta, v, r)``) passes; ``None``
     if neither side of its way has room (see the module docstring)."""
-    _, across = _ray_frame(waiting, position)
+    _, across = ray_frame(waiting, position)
     normal = np.array([-np.sin(waiting[2]), np.cos(waiting[2])])
-    _, goal_across = _ray_frame(waiting, goal)
+    _, goal_across = ray_frame(waiting, goal)
     offset = passing_width(radius, waiting[4], margin) + ROOM
     side = 1.0 if across >= 0.0 else -1.0
     rest = np.asarray(others, float).reshape(-1, 5)
@@ -177,7 +170,7 @@ def aside_point(goal: np.ndarray, position: np.ndarray, radius: float, waiting: 
 def way_clear(goal: np.ndarray, radius: float, waiting: np.ndarray, margin: float,
               waited_s: float) -> bool:
     """Whether a robot aside for ``waiting`` (its observed state) may go back to ``goal``."""
-    along, _ = _ray_frame(waiting, goal)
+    along, _ = ray_frame(waiting, goal)
     gone = float(np.linalg.norm(np.asarray(goal, float) - waiting[:2])) > REACH
     return bool(-along > passing_width(radius, waiting[4], margin) or gone
                 or waited_s >= PATIENCE_S)

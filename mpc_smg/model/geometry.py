@@ -26,6 +26,7 @@ __all__ = [
     "closest_points",
     "merge_circle_chains",
     "point_distances",
+    "ray_frame",
     "ray_free_distance",
     "segment_contacts",
     "segment_parameter",
@@ -149,6 +150,14 @@ _SKIP_MARGIN = 1e-9
 """m; :func:`ray_free_distance` skips a capsule that this much more than its bounds says it
 cannot give the answer (wholly behind the origin, or farther than the best hit found): the
 margin is a million times the round-off of these distances, so a skip never changes it."""
+
+
+def ray_frame(pose: Sequence[float], point: Sequence[float]) -> tuple[float, float]:
+    """``point`` in the frame of ``pose`` ``(x, y, theta, ...)``: (distance along its heading,
+    signed distance across it, left positive). Plain floats: it runs per robot pair and step."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    dx, dy = float(point[0]) - float(pose[0]), float(point[1]) - float(pose[1])
+    return dx * c + dy * s, c * dy - s * dx
 
 
 def _ray_disc(ox: float, oy: float, hx: float, hy: float, cx: float, cy: float, r: float

@@ -68,6 +68,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mpc_smg.model.geometry import ray_frame
+
 __all__ = [
     "PARALLEL_TOLERANCE",
     "QUEUE_COS",
@@ -188,9 +190,8 @@ def queue_leader(robot: Row, rows: Sequence[Row]) -> Row | None:
 def in_the_way(robot: Row, other: Row) -> bool:
     """Whether ``other`` lies ahead on ``robot``'s heading ray, its centre nearer to the ray than
     the sum of their radii: driving straight on, ``robot`` would run into it."""
-    dx, dy = other[0] - robot[0], other[1] - robot[1]
-    c, s = math.cos(robot[2]), math.sin(robot[2])
-    return dx * c + dy * s > 0.0 and abs(c * dy - s * dx) < robot[4] + other[4]
+    along, across = ray_frame(robot, other)
+    return along > 0.0 and abs(across) < robot[4] + other[4]
 
 
 def queued_ahead(robot: Row, rows: Sequence[Row]) -> list[Row]:
