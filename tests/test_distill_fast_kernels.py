@@ -30,6 +30,7 @@ from mpc_smg.model.liveness import (
     TIE_TOLERANCE,
     V_FLOOR,
     RoleBook,
+    in_the_way,
     queued_ahead,
 )
 from mpc_smg.model.liveness import decide_order as reference_decide_order
@@ -96,13 +97,14 @@ def test_decide_order_agrees() -> None:
         assert got[0] == (want is not None), f"case {case}"
         if want is not None:
             found += 1
-            queued += tuple(ego) in queued_ahead(tuple(other), sorted(seen))
+            queued += (tuple(ego) in queued_ahead(tuple(other), sorted(seen))
+                       and in_the_way(tuple(other), tuple(ego)))  # the rule decides
             plain = reference_decide_order(ego, other, V_FLOOR)
             floored += plain.t_other != want.t_other
             assert got[4] == want.ego_first, case  # floats to rounding (LLVM may fuse a*b+c)
             times = (want.d_ego, want.t_ego, want.t_other)
             assert got[1:4] == pytest.approx(times, rel=1e-12), case
-    assert found > 300 and floored > 30 and queued > 50, (found, floored, queued)
+    assert found > 300 and floored > 30 and queued > 20, (found, floored, queued)
     # platoon #31 of seed 0 (tests/test_liveness.py): robot 5, queued behind robot 4, "arrives"
     # first by the times; the robot ahead goes first
     platoon = np.array([[0.0054, 0.3115, 4.6444, 0.2998], [0.0496, 1.1811, 4.7168, 0.2383],
