@@ -83,14 +83,18 @@ class Recorder:
         self.u_prev = np.zeros(2)
         self.step = 0
         self.rows = []
+        self._detour: np.ndarray | None = None
 
     def act(self, obs: Observation) -> tuple[np.ndarray, StepInfo]:
-        z, terms = self.extractor(obs, self.u_prev)
         u, info = self.expert.act(obs)
+        detour = self.expert.detour
+        if detour is not None and detour is not self._detour:
+            self.extractor.follow(detour)  # as LiveNet follows it at run time
+            self._detour = detour
+        z, terms = self.extractor(obs, self.u_prev)
         u = np.asarray(u, float)
-        if not info.extras.get("making_way"):  # a detour the features know nothing of
-            self.rows.append((self.step, z, u.copy(), pad_terms(terms, self.spec),
-                              int(info.fallback)))
+        self.rows.append((self.step, z, u.copy(), pad_terms(terms, self.spec),
+                          int(info.fallback)))
         self.u_prev = u
         self.step += 1
         return u, info

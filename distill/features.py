@@ -58,6 +58,7 @@ from mpc_smg.model.liveness import (
     liveness_terms,
 )
 from mpc_smg.model.paths import Polyline
+from mpc_smg.scenario import GoalTolerance
 
 Pair = tuple[float, float]
 
@@ -69,6 +70,7 @@ __all__ = [
     "PaddedTerms",
     "StepTerms",
     "free_distance_to_goal",
+    "held_at_goal",
     "pad_terms",
     "unpad_terms",
 ]
@@ -103,6 +105,19 @@ def free_distance_to_goal(state: np.ndarray, goal: np.ndarray, reach: float) -> 
     if lateral > reach or along < -reach:
         return math.inf
     return max(along, 0.0)
+
+
+def held_at_goal(state: np.ndarray, goal: np.ndarray | list[float],
+                 tolerance: GoalTolerance) -> bool:
+    """Whether the goal cap holds the robot short of its goal: it lets it drive less than the
+    goal tolerance on along its heading (the goal beside or behind it, or just ahead).
+
+    The distilled controllers' test that their path gives them no way on, for the turn on the
+    spot (:meth:`mpc_smg.control.make_way.MakeWay.turn`): the cap stops a robot abreast of its
+    goal, up to 7 cm short of its path's end (``intersection4``, shipped LiveNet), where the
+    experts' test (their reference has reached the path's end) never holds."""
+    reach = GOAL_CAP_REACH * tolerance.position
+    return free_distance_to_goal(state, goal, reach) < tolerance.position
 
 
 @dataclass(frozen=True)
@@ -271,6 +286,19 @@ class FeatureExtractor:
 
     def reset(self) -> None:
         self.memory = _Memory()
+
+    def follow(self, path: np.ndarray) -> None:
+        """Take ``path`` (a detour, :class:`mpc_smg.control.make_way.MakeWay`'s) as the
+        preferred path from now on, its end as the goal, its progress from 0: the network sees
+        a detour as it sees any path (the goal cap stops the robot at its end)."""
+        self.path = Polyline(path)
+        self.goal = np.asarray(path[-1], float)
+        self._goal_xy = self.goal.tolist()
+        self.memory.progress = 0.0
+
+    def held_at_goal(self, state: np.ndarray) -> bool:
+        """:func:`held_at_goal` of this robot's goal of the moment."""
+        return held_at_goal(state, self._goal_xy, self.setup.goal_tolerance)
 
     def _progress(self, px: float, py: float) -> float:
         """The projection on the preferred path with the expert's monotone progress (its

@@ -17,6 +17,10 @@ Per step and robot (:meth:`LiveNetController.act`):
    tried is skipped, and a row is dropped only by a stage that follows one the exact solver found
    infeasible or whose answer broke the invariant.
 
+LiveNet also makes way as the expert does (:class:`mpc_smg.control.make_way.MakeWay`): before
+the features, a detour that starts becomes the features' path and goal; after the shield, the
+turn on the spot replaces the answer when the rule applies and the invariant accepts it.
+
 The bare ``u_ref`` is never returned (the released code does, and loses the guarantee).
 This module imports no deep-learning framework and no CasADi (a test checks both).
 """
@@ -38,6 +42,7 @@ from distill.export import ModelFile, load_model
 from distill.features import FeatureExtractor, StepTerms
 from distill.plugin import RUNTIMES
 from mpc_smg.control.controllers.base import Fallback, Observation, RobotSetup, StepInfo
+from mpc_smg.control.make_way import MakeWay
 from mpc_smg.control.safety import (
     DEFAULT_QP_SOLVER,
     QP_SOLVERS,
@@ -58,8 +63,9 @@ from mpc_smg.control.safety import (
     step_qp,
     with_margin,
 )
+from mpc_smg.control.turn_first import TURN_STATUS
 from mpc_smg.errors import ParamsError
-from mpc_smg.model.geometry import merge_circle_chains
+from mpc_smg.model.geometry import Capsules, merge_circle_chains
 from mpc_smg.sensing import predict_forward
 
 __all__ = [
@@ -74,6 +80,7 @@ __all__ = [
     "default_model_path",
     "get_model",
     "make_distilled",
+    "making_way",
     "one_blas_thread",
 ]
 
@@ -275,6 +282,8 @@ class LiveNetController:
             self.policy.model.safety)
         self.extractor = FeatureExtractor(self.policy.model.features, setup, self.invariant)
         self.u_prev = np.zeros(2)
+        self.way = making_way(setup, self.invariant.caps, self.policy)
+        self._step = 0
 
     def act(self, obs: Observation) -> tuple[np.ndarray, StepInfo]:
         if self.extractor is None:
@@ -282,21 +291,36 @@ class LiveNetController:
         if self.setup.observation_delay:  # the others as they are now, by their velocity
             obs = Observation(obs.state, predict_forward(obs.others, self.setup.observation_delay,
                                                          self.setup.dt))
+        state, way = np.asarray(obs.state, float), self.way
+        if way is not None:
+            detour = way.update(state, obs.others, self._step)
+            if detour is not None:
+                self.extractor.follow(detour)
+        self._step += 1
         z, terms = self.extractor(obs, self.u_prev)
         u_ref, p = self.policy.outputs(z)
-        state = obs.state
         others = with_margin(obs.others, self.setup.sensing_margin, state,
                              self.setup.radius)  # the invariant's view of the others
         # roles bind only a controller with liveness rows (not BarrierNet)
         roles = self.extractor.memory.roles if self.policy.qp.liveness else {}
-        out = self.policy.shield(u_ref, p, terms,
-                                 lambda u: self.invariant.holds_after(state, u, others, roles))
-        self.u_prev = out.u
+
+        def accept(u: np.ndarray) -> bool:
+            return self.invariant.holds_after(state, u, others, roles)
+
+        out = self.policy.shield(u_ref, p, terms, accept)
+        u, code, status = out.u, out.fallback, out.status
+        turn = None if way is None else way.turn(state, self.extractor.held_at_goal(state),
+                                                 self.setup.limits, accept)
+        if turn is not None:
+            u, code, status = turn, Fallback.NONE, TURN_STATUS
+        self.u_prev = u
         extras: dict[str, float] = {"p1": float(p[0]), "p2": float(p[1]),
                                     "liveness_rows": float(len(terms.liveness)),
                                     "qp_solves": float(out.qp_solves),
-                                    "qp_solver_failures": float(out.solver_failures)}
-        return out.u, StepInfo(out.fallback, out.status, 0, extras)
+                                    "qp_solver_failures": float(out.solver_failures),
+                                    "making_way": float(way is not None
+                                                        and way.aside is not None)}
+        return u, StepInfo(code, status, 0, extras)
 
 
 class BarrierNetController(LiveNetController):
@@ -304,6 +328,16 @@ class BarrierNetController(LiveNetController):
 
     name = "barriernet"
     params_type = BarrierNetParams
+
+
+def making_way(setup: RobotSetup, walls: Capsules, policy: Policy) -> MakeWay | None:
+    """The expert's making way (:class:`mpc_smg.control.make_way.MakeWay`) for a model with
+    liveness rows: LiveNet. BarrierNet, the ablation without liveness, has none, as MPC-CBF
+    has none."""
+    if not policy.qp.liveness:
+        return None
+    return MakeWay.for_robot(setup.goal, setup.radius, setup.goal_tolerance, walls,
+                             setup.sensing_margin, setup.dt)
 
 
 KINDS: dict[str, tuple[type[LiveNetController], type[LiveNetParams]]] = {

@@ -29,6 +29,7 @@ from mpc_smg.errors import ParamsError
 from mpc_smg.metrics import compute_metrics
 from mpc_smg.scenario import Scenario
 from mpc_smg.scenarios import get_scenario, get_suite
+from mpc_smg.scenarios.families import sample
 from mpc_smg.sim import simulate
 
 TOL = 1e-6
@@ -128,7 +129,9 @@ def _check(kind: str, episodes: list[tuple[str, Scenario]], solver: str = "piqp"
 
 
 def test_fast_agrees_with_reference_on_a_few_episodes() -> None:
-    _check("livenet", _episodes(["doorway-28", "intersection-4"], per_suite=2))
+    """With ``doorway3`` #2 of seed 0, where a robot parked at its goal makes way."""
+    _check("livenet", [*_episodes(["doorway-28", "intersection-4"], per_suite=2),
+                       ("doorway3 #2", sample("doorway3", 0, 2))])
 
 
 @pytest.mark.slow

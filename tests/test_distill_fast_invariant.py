@@ -20,7 +20,8 @@ from distill.features import FeatureSpec
 from distill.qp_spec import QpSpec
 from mpc_smg.control.safety import BrakingInvariant, SafetySpec, braking_paths_clear
 from mpc_smg.control.safety.invariant import is_leader, leader_path
-from mpc_smg.model.geometry import Capsules, ray_free_distance
+from mpc_smg.control.safety.tolerances import HARD_MARGIN
+from mpc_smg.model.geometry import Capsules, point_distances, ray_free_distance
 from mpc_smg.scenarios import get_scenario
 from mpc_smg.sim import robot_setups
 
@@ -97,11 +98,19 @@ def test_free_distance_and_box_agree(name: str, stopped_speed: float) -> None:
     assert led > CASES // 40  # a leader's path decides it
 
 
+def _touched(origin: np.ndarray, radius: float, start: np.ndarray, end: np.ndarray,
+             radii: np.ndarray, n: int) -> bool:
+    """Whether the disc at ``origin`` touches one of the first ``n`` capsules already."""
+    return n > 0 and bool(np.any(point_distances(origin, Capsules(start, end, radii))[:n]
+                                 <= radius))
+
+
 def test_ray_cast_agrees_with_extra_capsules() -> None:
     """Extra obstacles (clause 2's stopped robots as discs, clause 3's leader paths as
     capsules), given to the reference as rows ``(sx, sy, ex, ey, r)`` and to the mirror in
     the map's layout."""
     rng, _, ref, cap, _, box = _world("intersection", 0.0, seed=3)
+    left = 0
     for case in range(CASES):
         origin = rng.uniform(*box)
         angle = rng.uniform(-math.pi, math.pi)
@@ -109,11 +118,22 @@ def test_ray_cast_agrees_with_extra_capsules() -> None:
         end = np.where(rng.random((3, 1)) < 0.3, start, start + rng.uniform(-1, 1, (3, 2)))
         radius = rng.uniform(0, 0.3, 3)
         n = int(rng.integers(0, 4))
+        if case % 2 and n:  # touching the first extra capsule's start disc, up to 8 cm deep
+            out = rng.uniform(-math.pi, math.pi)
+            start[0] = origin - (radius[0] + 0.1 - rng.uniform(0.0, 0.08)) * np.array(
+                [math.cos(out), math.sin(out)])
+            end[0] = start[0]
+        leave_within = (0.0, 0.05, math.inf)[case // 2 % 3]  # none, some, any touched one left
         want = ray_free_distance(origin, np.array([math.cos(angle), math.sin(angle)]), 0.1,
-                                 ref.caps, np.column_stack([start, end, radius])[:n])
+                                 ref.caps, np.column_stack([start, end, radius])[:n],
+                                 leave_within)
         got = fast.ray_free_distance(origin[0], origin[1], math.cos(angle), math.sin(angle),
-                                     0.1, cap, cap_array(Capsules(start, end, radius)), n)
+                                     0.1, cap, cap_array(Capsules(start, end, radius)), n,
+                                     leave_within)
         assert got == pytest.approx(want, rel=1e-12, abs=1e-12), f"case {case}"
+        left += 0.0 < want < math.inf and leave_within > 0.0 and _touched(origin, 0.1, start,
+                                                                            end, radius, n)
+    assert left > 10, "rays that leave a capsule they touch (and hit another) were compared"
 
 
 @pytest.mark.parametrize("name", MAPS)
@@ -138,6 +158,33 @@ def test_check_face_agrees(name: str, stopped_speed: float) -> None:
                                     mapping)
         assert fast.braking_paths_clear(*state, *u, others, len(others), roles, prm) == paths, (
             f"case {case}: braking paths")
+        verdicts[want] += 1
+    assert min(verdicts.values()) > CASES // 20, verdicts
+
+
+@pytest.mark.parametrize("name", ["doorway", "intersection-4"])
+def test_check_face_agrees_on_the_margins_edge(name: str) -> None:
+    """Pairs on, within and beyond the edge of each other's hard margin (where robots stop):
+    the rule that lets a robot leave a capsule it touches by at most the margin, in both."""
+    rng, setup, ref, cap, prm, box = _world(name, 0.05, seed=11)
+    lim = setup.limits
+    extra = np.zeros((8, CAP_COLUMNS))
+    verdicts = {True: 0, False: 0}
+    for case in range(CASES):
+        state, others = _draw(rng, box, lim.v_max, int(rng.integers(1, 4)))
+        state[3] = rng.choice([0.0, rng.uniform(0.0, 0.05)])
+        out = rng.uniform(-math.pi, math.pi)
+        inside = rng.choice([0.0, 1e-10, HARD_MARGIN / 2, HARD_MARGIN, 1.5 * HARD_MARGIN])
+        reach = setup.radius + others[0, 4] + HARD_MARGIN - inside
+        others[0, :2] = state[:2] + reach * np.array([math.cos(out), math.sin(out)])
+        others[0, 3] = rng.choice([0.0, rng.uniform(0.0, 0.05)])
+        u = np.array([rng.uniform(-lim.omega_max, lim.omega_max),
+                      rng.uniform(-lim.a_max, lim.a_max)])
+        roles = rng.choice([-1, 0, 1], len(others), p=[0.4, 0.3, 0.3]).astype(np.int8)
+        mapping = {j: bool(r == 1) for j, r in enumerate(roles.tolist()) if r >= 0}
+        want = ref.holds_after(state, u, others, mapping)
+        got = fast.holds_after(state, u[0], u[1], others, len(others), roles, cap, prm, extra)
+        assert got == want, f"case {case}: holds_after {got} != reference {want}"
         verdicts[want] += 1
     assert min(verdicts.values()) > CASES // 20, verdicts
 

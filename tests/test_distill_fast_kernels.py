@@ -31,6 +31,7 @@ from mpc_smg.model.liveness import (
     V_FLOOR,
     RoleBook,
     in_the_way,
+    queue_pairs,
     queued_ahead,
 )
 from mpc_smg.model.liveness import decide_order as reference_decide_order
@@ -42,12 +43,15 @@ def test_update_book_agrees() -> None:
     """The role book over random decisions for 2 to 7 robots and 30 steps (rows with ties in
     their first fields, so the new pairs' order falls to later fields and to the labels): the
     same kept orders as :class:`mpc_smg.model.liveness.RoleBook` at every step, many of them
-    other than the step's own decision (kept from before, or implied by a chain)."""
+    other than the step's own decision (kept from before, implied by a chain, or forced by a
+    queue: :func:`mpc_smg.model.liveness.queue_pairs`)."""
     rng = np.random.default_rng(7)
-    differ = 0
+    differ = forced = 0
     for trial in range(200):
         n = int(rng.integers(2, 8))
         rows = rng.integers(0, 3, size=(n, 5)).astype(float)
+        while len({tuple(r) for r in rows.tolist()}) < n:  # two robots in one place: none
+            rows = rng.integers(0, 3, size=(n, 5)).astype(float)
         ref, book = RoleBook(), np.full((n, n), -1, dtype=np.int8)
         labelled = {i: tuple(r) for i, r in enumerate(rows.tolist())}
         for _ in range(30):
@@ -57,13 +61,15 @@ def test_update_book_agrees() -> None:
                     if rng.random() < 0.6:
                         now[i, j] = int(rng.random() < 0.5)
             ref.update(labelled, lambda a, b, now=now: None if now[a, b] < 0 else bool(now[a, b]))
-            update_book(rows, n, now, book)
+            update_book(rows, n, now, book, QUEUE_COS)
             want = {(i, j): int(f) for (i, j), f in ref.first.items()}
             got = {(i, j): int(book[i, j]) for i in range(n) for j in range(i + 1, n)
                    if book[i, j] >= 0}
             assert got == want, trial
             differ += sum(want[ij] != now[ij] for ij in want)
-    assert differ > 100, differ
+        behind = queue_pairs([tuple(r) for r in rows.tolist()])
+        forced += sum(behind[i][j] for i in range(n) for j in range(n))
+    assert differ > 100 and forced > 50, (differ, forced)
 
 def test_decide_order_agrees() -> None:
     """The pair's order and times, with the queue floors of up to three more robots, some of

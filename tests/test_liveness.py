@@ -20,6 +20,7 @@ from mpc_smg.model.liveness import (
     liveness_terms,
     liveness_value,
     queue_leader,
+    queue_pairs,
     queued_ahead,
     ray_conflict,
 )
@@ -249,6 +250,31 @@ def test_a_new_pair_takes_the_order_the_kept_ones_imply():
     plain = RoleBook()  # with no chain, a new pair takes its own decision
     plain.update(rows, lambda a, b: {(1, 2): False}.get((a, b)))
     assert plain.goes_first(2, 1)
+
+
+def test_a_queue_forces_its_pairs_order_over_a_kept_one():
+    """``doorway3`` #16 of seed 0 (LiveNet): a robot kept going first over the one that had come
+    to stand in its way, which yielded to it, and neither ever moved. A robot queued behind
+    another with it in its way goes after it, whatever was kept."""
+    leader, follower = (0.0, 0.0, 0.0, 0.0, 0.1), (-0.25, 0.0, 0.0, 0.0, 0.1)
+    rows = {0: leader, 1: follower}
+    assert queue_pairs([leader, follower]) == [[False, False], [True, False]]
+    book = RoleBook()
+    book.first = {(0, 1): False}  # kept from before the queue formed: the follower first
+    book.update(rows, lambda a, b: False)
+    assert book.goes_first(0, 1)
+
+
+def test_a_queue_counts_in_the_chains_of_new_pairs():
+    """``intersection4`` #125 of seed 0 (expert and LiveNet): robot 2 went first over robot 0,
+    then a new pair gave robot 0's follower the way over robot 2, and all four waited. The
+    queue (0 before its follower 1) is a link of the chains, conflict or not."""
+    rows = {0: (0.0, 0.0, math.pi / 2, 0.0, 0.1), 1: (0.0, -0.3, math.pi / 2, 0.13, 0.1),
+            2: (-0.5, 0.5, 0.0, 0.0, 0.1)}
+    book = RoleBook()
+    book.update(rows, lambda a, b: {(0, 2): False}.get((a, b)))  # 2 before 0
+    book.update(rows, lambda a, b: {(0, 2): False, (1, 2): True}.get((a, b)))
+    assert book.goes_first(2, 1)  # its own decision said 1 first: a cycle through the queue
 
 
 def test_role_books_never_cycle_and_agree_under_any_labels():

@@ -19,7 +19,7 @@ from mpc_smg.control.make_way import (
 )
 from mpc_smg.metrics import compute_metrics
 from mpc_smg.model.geometry import Capsules
-from mpc_smg.scenario import Scenario
+from mpc_smg.scenario import GoalTolerance, Limits, Scenario
 from mpc_smg.sim import simulate
 
 R = 0.1
@@ -132,15 +132,50 @@ def test_without_making_way_the_pair_deadlocks(monkeypatch):
     assert m.deadlock and not m.collision
 
 
-def test_the_dataset_leaves_out_the_steps_that_make_way():
-    """Their control tracks an aside point that the distilled features do not contain."""
+def test_the_dataset_records_the_steps_that_make_way_with_the_detour_as_path():
+    """The features follow the expert's detour (its end as the goal), as LiveNet's do at run
+    time, so the steps that make way are data like any other."""
     from distill.dataset import Recorder
-    from distill.features import FeatureSpec
+    from distill.features import OWN, FeatureSpec
 
     scen = _corridor()
     recorders = [Recorder(SmgCbfController(), FeatureSpec(), i) for i in range(2)]
+    detours = []
+    act = recorders[0].act
+
+    def act_and_keep(obs):
+        out = act(obs)
+        detours.append(recorders[0].expert.detour)
+        return out
+
+    recorders[0].act = act_and_keep
     rollout = simulate(scen, recorders)
-    making_way = {t for t, step in enumerate(rollout.extras) if step[0].get("making_way")}
+    making_way = [t for t, step in enumerate(rollout.extras) if step[0].get("making_way")]
     assert making_way
-    assert {row[0] for row in recorders[0].rows} == set(range(rollout.n_steps)) - making_way
-    assert len(recorders[1].rows) == rollout.n_steps
+    assert [len(r.rows) for r in recorders] == [rollout.n_steps] * 2
+    for t in (0, making_way[0]):
+        x, y, theta, _ = rollout.states[t, 0]
+        goal = scen.goals()[0] if detours[t] is None else detours[t][-1]
+        dx, dy = goal[0] - x, goal[1] - y
+        want = [np.cos(theta) * dx + np.sin(theta) * dy, np.cos(theta) * dy - np.sin(theta) * dx]
+        z = recorders[0].rows[t][1]
+        np.testing.assert_allclose(z[len(OWN):len(OWN) + 2], want, atol=1e-12)
+    assert detours[making_way[0]] is not None
+
+
+def test_the_turns_target_is_the_detours_end_else_the_goal_once_the_path_is_done():
+    """:meth:`MakeWay.turn` picks the target; :mod:`mpc_smg.control.turn_first` turns to it."""
+    rule = make_way.MakeWay.for_robot(np.array([0.0, 1.0]), R, GoalTolerance(), NO_WALLS, 0.0,
+                                      0.1)
+    at_rest = np.array([0.0, 0.0, 0.0, 0.0])  # the goal 90 degrees to the left
+
+    def yes(u):
+        return True
+
+    assert rule.turn(at_rest, False, Limits(), yes) is None  # on the way: the path turns it
+    left = rule.turn(at_rest, True, Limits(), yes)
+    assert left is not None and left[0] > 0.0
+    rule.target = np.array([0.0, -1.0])  # a detour's end, to the right: the path test is moot
+    right = rule.turn(at_rest, False, Limits(), yes)
+    assert right is not None and right[0] < 0.0
+    assert rule.turn(at_rest, False, Limits(), lambda u: False) is None

@@ -43,32 +43,48 @@ def free_distance_ahead(state: np.ndarray, radius: float, caps: Capsules,
 
 
 def _marched(origin: np.ndarray, heading: np.ndarray, radius: float, caps: Capsules,
-             step: float) -> float:
-    """The first sample ``t`` (spacing ``step``) at which the disc touches a capsule."""
+             step: float, leave_within: float = 0.0) -> float:
+    """The first sample ``t`` (spacing ``step``) at which the disc touches a capsule; one it
+    touches at the start, by at most ``leave_within``, is no obstacle if the heading leaves it
+    (its distance does not shrink), and 0 if it enters it or touches it deeper."""
+    start = point_distances(origin, caps)
+    touched = start <= radius
+    entering = point_distances(origin + 1e-7 * heading, caps) < start
+    if np.any(touched & (entering | (start < radius - leave_within))):
+        return 0.0
     t = np.arange(0.0, 6.0, step)
-    hit = np.flatnonzero(np.min(point_distances(origin + t[:, None] * heading, caps), axis=1)
-                         <= radius)
+    hit = np.flatnonzero(np.min(point_distances(origin + t[:, None] * heading, caps)[:, ~touched],
+                                axis=1, initial=math.inf) <= radius)
     return float(t[hit[0]]) if len(hit) else math.inf
 
 
 def test_ray_free_distance_matches_a_fine_march() -> None:
     rng = np.random.default_rng(0)
-    step, hits = 5e-4, 0
+    step, hits, left = 5e-4, 0, 0
     for _ in range(300):
         n = int(rng.integers(1, 5))
         start = rng.uniform(-2.0, 2.0, (n, 2))
         end = np.where(rng.random((n, 1)) < 0.3, start, start + rng.uniform(-1.0, 1.0, (n, 2)))
-        caps = Capsules(start, end, rng.uniform(0.0, 0.2, n))
+        radii = rng.uniform(0.0, 0.2, n)
+        caps = Capsules(start, end, radii)
         origin, angle = rng.uniform(-2.0, 2.0, 2), rng.uniform(-np.pi, np.pi)
+        if _ % 2:  # touching the first capsule's start disc, up to 8 cm deep
+            out = rng.uniform(-np.pi, np.pi)
+            origin = start[0] + (radii[0] + 0.1 - rng.uniform(0.0, 0.08)) * np.array(
+                [math.cos(out), math.sin(out)])
         heading = np.array([math.cos(angle), math.sin(angle)])
-        exact = ray_free_distance(origin, heading, 0.1, caps)
-        marched = _marched(origin, heading, 0.1, caps, step)
+        leave_within = (0.0, 0.05, math.inf)[_ // 2 % 3]
+        exact = ray_free_distance(origin, heading, 0.1, caps, None, leave_within)
+        marched = _marched(origin, heading, 0.1, caps, step, leave_within)
+        left += bool(leave_within and exact > 0.0
+                     and np.any(point_distances(origin, caps) <= 0.1))
         if math.isinf(marched):
             assert exact >= 6.0 - step
             continue
         hits += 1
         assert marched - step <= exact <= marched + 1e-12
     assert hits > 50
+    assert left > 5, "rays that leave a capsule they touch"
 
 
 def test_ray_free_distance_edge_cases() -> None:
@@ -558,3 +574,32 @@ def test_a_robot_at_rest_starts_beside_another_at_rest_millimetres_away():
     # 2 cm apart, its own clause 2 lets the facing robot start towards the other
     far = np.array([-(2 * 0.1 + HARD_MARGIN + 0.02), 0.0, 0.0, 0.0])
     assert inv.holds_after(far, start, np.array([[*sideways, 0.1]]))
+
+
+@pytest.mark.parametrize("inside", [0.0, 1e-10, HARD_MARGIN / 2])
+def test_a_robot_on_the_margin_of_another_may_leave_it_but_not_approach(inside: float):
+    """Robots stop on the edge of each other's hard margin (where braking lines end, to the
+    length tolerance). From there a robot may start away from the other, not towards it; one
+    touching deeper than the margin may not move at all (``doorway3`` #2: a LiveNet robot parked
+    at its goal, with another stopped on its margin, could not make way)."""
+    lim = Limits()
+    inv = BrakingInvariant.from_spec(0.1, Capsules.empty(), 0.2, lim, SafetySpec())
+    other = np.array([[0.0, 0.0, 0.0, 0.0, 0.1]])
+    start = np.array([0.0, lim.a_max])
+    for d, may_leave in ((0.2 + HARD_MARGIN - inside, True), (0.2 - 1e-4, False)):
+        away = np.array([d, 0.0, 0.0, 0.0])
+        towards = np.array([d, 0.0, np.pi, 0.0])
+        assert inv.holds_after(away, start, other) is may_leave, d
+        assert not inv.holds_after(towards, start, other), d
+        assert (inv.free_distance(away, other, 1) == math.inf) is may_leave, d
+        assert inv.free_distance(towards, other, 1) == 0.0, d
+        assert inv.holds_after(away, np.array([0.0, -lim.a_max]), other)  # staying is clear
+
+
+def test_a_robot_on_the_margin_of_a_wall_may_leave_it():
+    wall = Capsules(np.array([[0.0, -1.0]]), np.array([[0.0, 1.0]]), np.array([0.0]))
+    inv = BrakingInvariant.from_spec(0.1, wall, 0.2, Limits(), SafetySpec())
+    edge = 0.1 + HARD_MARGIN - 1e-10
+    start = np.array([0.0, Limits().a_max])
+    assert inv.holds_after(np.array([edge, 0.0, 0.3, 0.0]), start, np.zeros((0, 5)))
+    assert not inv.holds_after(np.array([edge, 0.0, np.pi - 0.3, 0.0]), start, np.zeros((0, 5)))

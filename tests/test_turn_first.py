@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import mpc_smg.control.controllers.smg_cbf as smg_cbf
+import mpc_smg.control.make_way as make_way
 from mpc_smg.control.controllers import Observation, SmgCbfController
 from mpc_smg.control.turn_first import TURN_FIRST, TURN_STATUS, turn_on_the_spot
 from mpc_smg.model.dynamics import euler_step
@@ -92,6 +92,6 @@ def test_a_robot_stopped_near_its_goal_turns_and_reaches_it(case, monkeypatch):
     setup = robot_setups(sample(family, 0, index))[robot]
     arrived, _, turned = _drive(setup, stuck, parked)
     assert arrived and turned
-    monkeypatch.setattr(smg_cbf, "turn_on_the_spot", lambda *args: None)
+    monkeypatch.setattr(make_way, "turn_on_the_spot", lambda *args: None)
     arrived, nearest, _ = _drive(setup, stuck, parked)
     assert not arrived and nearest > setup.goal_tolerance.position  # as in the sweep

@@ -5,7 +5,10 @@ features, QP terms and boxes (:func:`distill.fast.kernels.batch_features`), one 
 per layer (:meth:`distill.runtime.Policy.outputs` on the stacked ``z``, with the weights the
 per-robot kernel uses: :func:`distill.fast.network.rounded_policy`), one compiled call for
 the shields and the simulator's clip (:func:`distill.fast.kernels.batch_shield`), and one
-vectorised Euler step (:func:`mpc_smg.model.dynamics.euler_step`). An episode stops where
+vectorised Euler step (:func:`mpc_smg.model.dynamics.euler_step`). LiveNet's making way runs in
+Python around them, for the few robots it concerns: the rule of each robot parked at its goal
+or aside (a detour rewrites its row of the path tables) before the features, the turn on the
+spot of each robot at rest after the shields (:mod:`distill.fast.ways`). An episode stops where
 :func:`mpc_smg.sim.simulate` stops it (every robot at its goal, or its duration), and its
 :class:`~mpc_smg.sim.Rollout` is what ``simulate`` with the fast controllers returns, to 1e-9
 (``tests/test_distill_fast_batch.py``).
@@ -28,15 +31,17 @@ import numpy as np
 
 from distill.export import ModelFile
 from distill.fast import layout
-from distill.fast.kernels import batch_features, batch_shield
+from distill.fast.kernels import batch_features, batch_shield, clip_control
 from distill.fast.network import rounded_policy
-from distill.fast.runtime import BRAKE_STATUS, RobotBuffers, one_blas_thread, stage_table
-from distill.runtime import Policy, default_model_path, get_model
+from distill.fast.runtime import RobotBuffers, one_blas_thread, outcomes, stage_table
+from distill.fast.ways import TURN_STAGE, compiled_check
+from distill.features import held_at_goal
+from distill.runtime import Policy, default_model_path, get_model, making_way
 from mpc_smg.control.controllers.base import RobotSetup
-from mpc_smg.control.safety import Fallback
+from mpc_smg.control.make_way import MakeWay
 from mpc_smg.metrics import EpisodeMetrics, compute_metrics
 from mpc_smg.model.dynamics import euler_step
-from mpc_smg.scenario import Scenario
+from mpc_smg.scenario import Limits, Scenario
 from mpc_smg.sim import Rollout, robot_setups
 
 __all__ = ["batch_metrics", "simulate_batch", "simulate_many"]
@@ -88,7 +93,7 @@ def simulate_batch(scenarios: Sequence[Scenario], model: ModelFile | str | Path 
     E, n = len(scenarios), scenarios[0].n_agents
     built = [_setups(s.model_dump_json()) for s in scenarios]
     setups = [b[0] for b in built]
-    _, cap = layout.merged_map(setups[0][0].obstacles)
+    walls, cap = layout.merged_map(setups[0][0].obstacles)
     paths = [[layout.PathArrays(s.preferred_path) for s in ss] for ss in setups]
     P = max(len(pa.points) for row in paths for pa in row)
     path = np.zeros((E, n, P, 2))
@@ -106,6 +111,7 @@ def simulate_batch(scenarios: Sequence[Scenario], model: ModelFile | str | Path 
             cum[e, i, :m], n_path[e, i], length[e, i] = pa.cum, m, pa.length
             goal[e, i] = su.goal
             prm[e, i] = layout.robot_params(su, mf.features, mf.qp, mf.safety)
+    tables = (path, seg, seg_len, cum, n_path, length, goal)
     look = np.array(mf.features.path_lookahead, float)
     stages = stage_table(policy)
     buf = RobotBuffers(mf.features, n - 1, lead=(E, n))
@@ -122,11 +128,21 @@ def simulate_batch(scenarios: Sequence[Scenario], model: ModelFile | str | Path 
     active = horizon > 0
     net = rounded_policy(policy)  # the per-robot kernel's network, one product per layer
     layers = net.buffers((E * n,))
+    rules = [[making_way(su, walls, policy) for su in ss] for ss in setups]
+    ways = None if any(w is None for row in rules for w in row) else rules
+    aside = np.zeros((E, n), dtype=bool)
+    """Which robots make way (or come back): their rule runs every step, not only when parked."""
     record: dict[str, list[np.ndarray]] = {k: [] for k in (
-        "states", "controls", "stage", "solves", "penalty", "live", "time")}
+        "states", "controls", "stage", "solves", "penalty", "live", "way", "time")}
     steps = np.zeros(E, dtype=np.int64)
     while active.any():
         t0 = time.perf_counter()
+        if ways is not None:
+            parked = ((np.linalg.norm(x[..., :2] - goals, axis=-1) < tol.position)
+                      & (x[..., 3] < tol.speed))
+            for e, i in zip(*np.nonzero(active[:, None] & (parked | aside)), strict=True):
+                _update_way(ways[e][i], x[e], radii[e], i, int(steps[e]), tables, e, buf.mem)
+                aside[e, i] = ways[e][i].aside is not None
         batch_features(x, radii, active, buf.u, goal, path, seg, seg_len, cum, n_path, length,
                        look, cap, prm, buf.mem, buf.roles, buf.book, buf.z, buf.ob, buf.lv,
                        buf.box, buf.counts, others)
@@ -134,12 +150,21 @@ def simulate_batch(scenarios: Sequence[Scenario], model: ModelFile | str | Path 
         batch_shield(x, radii, active, u_ref.reshape(E, n, 2), p.reshape(E, n, -1), buf.ob,
                      buf.lv, buf.box, buf.counts, buf.roles, stages, cap, prm, others, buf.u,
                      applied, stage, solves)
+        if ways is not None:
+            for e, i in zip(*np.nonzero(active[:, None] & (x[..., 3] <= tol.speed)),
+                            strict=True):
+                turn = _turn(ways[e][i], x[e], radii[e], i, held_at_goal(x[e, i], goal[e, i], tol),
+                             lim, buf.roles[e, i], cap, prm[e, i])
+                if turn is not None:
+                    buf.u[e, i] = turn
+                    clip_control(turn[0], turn[1], x[e, i, 3], prm[e, i], applied[e, i])
+                    stage[e, i] = TURN_STAGE
         x_next = euler_step(x.reshape(-1, 4), applied.reshape(-1, 2), dt).reshape(E, n, 4)
         x_next[..., 3] = np.clip(x_next[..., 3], 0.0, lim.v_max)
         x_next[~active] = x[~active]
         for key, value in (("states", x_next), ("controls", applied), ("stage", stage),
                            ("solves", solves), ("penalty", p[:, :2].reshape(E, n, 2)),
-                           ("live", buf.counts[..., 2])):
+                           ("live", buf.counts[..., 2]), ("way", aside)):
             record[key].append(value.copy())
         steps += active
         record["time"].append(np.array((time.perf_counter() - t0) / (n * int(active.sum()))))
@@ -157,11 +182,14 @@ def _rollout(scen: Scenario, rec: dict[str, np.ndarray], policy: Policy,
              setups: list[RobotSetup], setup_time: float, name: str) -> Rollout:
     """One episode's :class:`Rollout` from its rows of the batch's record (steps first)."""
     n = scen.n_agents
-    codes = np.array([int(s.code) for s in policy.stages] + [int(Fallback.BRAKE)])
-    names = np.array([s.name for s in policy.stages] + [BRAKE_STATUS], dtype=object)
+    table = outcomes(policy)
+    codes = np.array([int(code) for code, _ in table])
+    names = np.array([name for _, name in table], dtype=object)
     pen, live, solves = rec["penalty"].tolist(), rec["live"].tolist(), rec["solves"].tolist()
+    way = rec["way"].tolist()
     extras = [[{"p1": pen[t][i][0], "p2": pen[t][i][1], "liveness_rows": float(live[t][i]),
-                "qp_solves": float(solves[t][i]), "qp_solver_failures": 0.0} for i in range(n)]
+                "qp_solves": float(solves[t][i]), "qp_solver_failures": 0.0,
+                "making_way": float(way[t][i])} for i in range(n)]
               for t in range(len(pen))]
     stage = rec["stage"].reshape(-1, n)
     return Rollout(
@@ -169,9 +197,42 @@ def _rollout(scen: Scenario, rec: dict[str, np.ndarray], policy: Policy,
         states=np.concatenate([scen.initial_states()[None], rec["states"].reshape(-1, n, 4)]),
         controls=rec["controls"].reshape(-1, n, 2),
         solve_times=np.repeat(rec["time"], n).reshape(-1, n),
-        fallback=codes[stage], solver_status=names[stage],  # stage -1 (braking): the last
+        fallback=codes[stage], solver_status=names[stage],  # stages -2, -1: turn, braking
         setup_times=np.full(n, setup_time / n),
         preferred_paths=[s.preferred_path for s in setups], extras=extras)
+
+
+def _observed(states: np.ndarray, radii: np.ndarray, i: int) -> np.ndarray:
+    """Robot ``i``'s observation of the others, rows ``(x, y, theta, v, r)`` in robot order."""
+    rows = np.concatenate([states, radii[:, None]], axis=1)
+    return np.ascontiguousarray(np.delete(rows, i, axis=0))
+
+
+def _update_way(way: MakeWay, states: np.ndarray, radii: np.ndarray, i: int, step: int,
+                tables: tuple[np.ndarray, ...], e: int, mem: np.ndarray) -> None:
+    """Step robot ``i``'s making-way rule; a new detour becomes its path and goal (its row of
+    the padded path ``tables``), its progress along it 0 (as the per-robot controller)."""
+    detour = way.update(states[i], _observed(states, radii, i), step)
+    if detour is None:
+        return
+    path, seg, seg_len, cum, n_path, length, goal = tables
+    pa = layout.PathArrays(detour)
+    m = len(pa.points)
+    path[e, i, :m], seg[e, i, :m - 1], seg_len[e, i, :m - 1] = pa.points, pa.seg, pa.seg_len
+    cum[e, i, :m], n_path[e, i], length[e, i] = pa.cum, m, pa.length
+    goal[e, i], mem[e, i, 0] = detour[-1], 0.0
+
+
+def _turn(way: MakeWay, states: np.ndarray, radii: np.ndarray, i: int, path_done: bool,
+          limits: Limits, roles: np.ndarray, cap: np.ndarray, prm: np.ndarray
+          ) -> np.ndarray | None:
+    """Robot ``i``'s turn on the spot, if its rule has one the compiled invariant accepts (its
+    observation built only for a turn to check: most robots at rest are parked at their goal)."""
+
+    def accept(u: np.ndarray) -> bool:
+        return compiled_check(states[i], _observed(states, radii, i), roles, cap, prm)(u)
+
+    return way.turn(states[i], path_done, limits, accept)
 
 
 def simulate_many(scenarios: Sequence[Scenario], model: ModelFile | str | Path | None = None,

@@ -106,23 +106,42 @@ def _ray_sides(ox: float, oy: float, hx: float, hy: float, sx: float, sy: float,
 
 
 @jit
-def _touches(ox: float, oy: float, radius: float, rows: np.ndarray, n: int) -> bool:
-    """Whether the disc at ``o`` touches one of the capsules ``rows[:n]`` already."""
-    for k in range(n):
-        sx, sy, gx, gy, len2 = rows[k, 0], rows[k, 1], rows[k, 2], rows[k, 3], rows[k, 4]
-        t = _segment_parameter(ox, oy, sx, sy, gx, gy, len2)
-        cx, cy = sx + t * gx, sy + t * gy
-        if math.sqrt((ox - cx) * (ox - cx) + (oy - cy) * (oy - cy)) - rows[k, 6] <= radius:
+def _touch(ox: float, oy: float, hx: float, hy: float, radius: float, leave_within: float,
+           rows: np.ndarray, k: int) -> int:
+    """Whether the disc at ``o`` touches capsule ``rows[k]`` already: 0 no, 1 and it is blocked
+    (deeper than ``leave_within``, or the heading enters it), 2 and the heading leaves it
+    (:func:`mpc_smg.model.geometry.ray_free_distance`)."""
+    sx, sy, gx, gy, len2 = rows[k, 0], rows[k, 1], rows[k, 2], rows[k, 3], rows[k, 4]
+    t = _segment_parameter(ox, oy, sx, sy, gx, gy, len2)
+    cx, cy = sx + t * gx, sy + t * gy
+    gap = math.sqrt((ox - cx) * (ox - cx) + (oy - cy) * (oy - cy)) - rows[k, 6]
+    if gap > radius:
+        return 0
+    if (gap < radius - leave_within or (cx - ox) * hx + (cy - oy) * hy > 0.0
+            or (cx == ox and cy == oy)):
+        return 1
+    return 2
+
+
+@jit
+def _blocked(ox: float, oy: float, hx: float, hy: float, radius: float, leave_within: float,
+             rows: np.ndarray, n: int) -> bool:
+    """Whether one of the capsules ``rows[:n]`` that the disc at ``o`` touches blocks it."""
+    for k in range(n):  # noqa: SIM110 (numba compiles no generator)
+        if _touch(ox, oy, hx, hy, radius, leave_within, rows, k) == 1:
             return True
     return False
 
 
 @jit
-def _ray_capsules(ox: float, oy: float, hx: float, hy: float, radius: float, rows: np.ndarray,
-                  n: int) -> float:
-    """The first hit of the ray among the capsules ``rows[:n]``, none touched already."""
+def _ray_capsules(ox: float, oy: float, hx: float, hy: float, radius: float,
+                  leave_within: float, rows: np.ndarray, n: int) -> float:
+    """The first hit of the ray among the capsules ``rows[:n]`` (none blocks it already), those
+    touched already and left by the heading skipped."""
     best = math.inf
     for k in range(n):
+        if _touch(ox, oy, hx, hy, radius, leave_within, rows, k) == 2:
+            continue
         grown = rows[k, 6] + radius
         best = min(best, _ray_disc(ox, oy, hx, hy, rows[k, 0], rows[k, 1], grown))
         best = min(best, _ray_disc(ox, oy, hx, hy, rows[k, 7], rows[k, 8], grown))
@@ -147,16 +166,18 @@ def _set_capsule(rows: np.ndarray, k: int, sx: float, sy: float, ex: float, ey: 
 
 @jit
 def ray_free_distance(ox: float, oy: float, hx: float, hy: float, radius: float,
-                      cap: np.ndarray, extra: np.ndarray, n_extra: int) -> float:
+                      cap: np.ndarray, extra: np.ndarray, n_extra: int, leave_within: float
+                      ) -> float:
     """:func:`mpc_smg.model.geometry.ray_free_distance` (``extra[:n_extra]``: more capsules,
     rows as ``cap``'s, :func:`_set_capsule`)."""
     n_caps = cap.shape[0]
     if n_caps + n_extra == 0:
         return math.inf
-    if _touches(ox, oy, radius, cap, n_caps) or _touches(ox, oy, radius, extra, n_extra):
+    if (_blocked(ox, oy, hx, hy, radius, leave_within, cap, n_caps)
+            or _blocked(ox, oy, hx, hy, radius, leave_within, extra, n_extra)):
         return 0.0
-    return min(_ray_capsules(ox, oy, hx, hy, radius, cap, n_caps),
-               _ray_capsules(ox, oy, hx, hy, radius, extra, n_extra))
+    return min(_ray_capsules(ox, oy, hx, hy, radius, leave_within, cap, n_caps),
+               _ray_capsules(ox, oy, hx, hy, radius, leave_within, extra, n_extra))
 
 
 @jit
@@ -197,7 +218,7 @@ def free_distance_ahead(px: float, py: float, theta: float, steps: int, cap: np.
             sx, sy, ex, ey = leader_path(x, y, th, v, steps, prm)
             _set_capsule(extra, n, sx, sy, ex, ey, r)
             n += 1
-    return ray_free_distance(px, py, c, s, prm[L.REACH], cap, extra, n)
+    return ray_free_distance(px, py, c, s, prm[L.REACH], cap, extra, n, prm[L.HARD])
 
 
 @jit
@@ -259,6 +280,9 @@ def braking_paths_clear(px: float, py: float, th: float, v: float, u0: float, u1
                   + max(v_j, 0.0) * dt + braking_distance(v_j_top, dt, a_max))
         if math.hypot(x - px, y - py) >= reach + travel:
             continue
+        near = _nearest_allowed(x - px, y - py, reach, prm[L.HARD])
+        if near < 0.0:
+            return False
         jc0, js0 = math.cos(th_j), math.sin(th_j)
         leads = roles[j] == 1 and not starting  # the yielder's fallback only: braking
         both_rest = v_j <= stopped  # (this robot starts: the others at rest are skipped else)
@@ -271,8 +295,9 @@ def braking_paths_clear(px: float, py: float, th: float, v: float, u0: float, u1
                 w = 0.0 if leads else k_turn - 1.0
                 jc_next, js_next = ((jc0, js0) if leads else
                                     (math.cos(th_j + w * turn), math.sin(th_j + w * turn)))
-                if both_rest and which == 2 and not top_line <= _free_to_standing(
-                        x, y, jc_next, js_next, px, py, reach) + prm[L.LENGTH_TOL]:
+                if both_rest and which == 2 and not top_line <= (_free_to_standing(
+                        x, y, jc_next, js_next, px, py, reach, prm[L.HARD])
+                        + prm[L.LENGTH_TOL]):
                     continue  # a start its own clause 2 refuses while this robot stands
                 ex, ey, ec, es, ev = px, py, c, s, max(v, 0.0)
                 jx, jy, jc, js, jv = x, y, jc0, js0, max(v_j, 0.0)
@@ -282,7 +307,7 @@ def braking_paths_clear(px: float, py: float, th: float, v: float, u0: float, u1
                     wx, wy = jv * jc - ev * ec, jv * js - ev * es
                     w2 = wx * wx + wy * wy
                     t = min(max(-(dx * wx + dy * wy) / w2, 0.0), dt) if w2 > 0.0 else 0.0
-                    if (dx + wx * t) ** 2 + (dy + wy * t) ** 2 < reach * reach:
+                    if (dx + wx * t) ** 2 + (dy + wy * t) ** 2 < near:
                         return False
                     if k > 0 and ev <= 0.0 and jv <= 0.0:
                         break
@@ -297,13 +322,25 @@ def braking_paths_clear(px: float, py: float, th: float, v: float, u0: float, u1
 
 
 @jit
+def _nearest_allowed(dx: float, dy: float, reach: float, leave_within: float) -> float:
+    """:func:`mpc_smg.control.safety.invariant._nearest_allowed` (-1 for its ``None``)."""
+    d2 = dx ** 2 + dy ** 2
+    if d2 >= reach * reach:
+        return reach * reach
+    return d2 if math.sqrt(d2) >= reach - leave_within else -1.0
+
+
+@jit
 def _free_to_standing(x: float, y: float, hx: float, hy: float, px: float, py: float,
-                      reach: float) -> float:
+                      reach: float, leave_within: float) -> float:
     """:func:`ray_free_distance` from ``(x, y)`` along ``(hx, hy)`` with the disc at ``(px, py)``
     as its one capsule (a point, the radii in ``reach``), as
     :func:`mpc_smg.control.safety.invariant._starts_past` calls the reference."""
-    if math.sqrt((x - px) * (x - px) + (y - py) * (y - py)) <= reach:
-        return 0.0
+    d = math.sqrt((x - px) * (x - px) + (y - py) * (y - py))
+    if d <= reach:  # touching: blocked deeper than the margin or heading into it, else free
+        blocked = (d < reach - leave_within or (px - x) * hx + (py - y) * hy > 0.0
+                   or (px == x and py == y))
+        return 0.0 if blocked else math.inf
     return _ray_disc(x, y, hx, hy, px, py, reach)
 
 

@@ -230,17 +230,25 @@ def _new_pair_before(rows: np.ndarray, i: int, j: int, k: int, m: int) -> bool:
 
 
 @jit
-def update_book(rows: np.ndarray, n: int, now: np.ndarray, book: np.ndarray) -> None:
+def update_book(rows: np.ndarray, n: int, now: np.ndarray, book: np.ndarray, queue_cos: float
+                ) -> None:
     """:meth:`mpc_smg.model.liveness.RoleBook.update`: ``now[i, j]`` (``i < j``) this step's
     decisions (1 robot ``i`` goes first, 0 ``j``, -1 no conflict) into the kept ``book``
-    (the same coding), a new pair taking the order the kept ones imply."""
+    (the same coding), a queued pair's order forced, a new pair taking the order the kept
+    ones and the queues imply."""
     before = np.zeros((n, n), dtype=np.bool_)
+    for i in range(n):  # the queues' orders (:func:`mpc_smg.model.liveness.queue_pairs`)
+        for j in range(n):
+            if i != j and _queued_behind(i, j, rows, n, queue_cos):
+                before[j, i] = True
     new = np.empty((n * n, 2), dtype=np.int64)
     n_new = 0
     for i in range(n):
         for j in range(i + 1, n):
             if now[i, j] < 0:
                 book[i, j] = -1
+            elif before[i, j] or before[j, i]:
+                book[i, j] = 1 if before[i, j] else 0  # forced
             elif book[i, j] >= 0:
                 before[i, j], before[j, i] = book[i, j] == 1, book[i, j] == 0
             else:
@@ -378,7 +386,7 @@ def robot_features(state: np.ndarray, others: np.ndarray, n_others: int, u_prev:
                 now[i, j] = 1 if first else 0
                 if i == 0:
                     ego[j - 1, 0], ego[j - 1, 1], ego[j - 1, 2] = d_ego, t_ego, t_other
-    update_book(seen_rows, n_seen, now, book)
+    update_book(seen_rows, n_seen, now, book, prm[L.QUEUE])
     roles[:n_others] = -1
     n_live = 0
     for slot in range(n_rob):

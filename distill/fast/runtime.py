@@ -6,6 +6,8 @@ terms and the box; the forward pass (:func:`distill.fast.network.forward`: the r
 :meth:`distill.runtime.Policy.outputs` with float32 weights and float64 sums); the shield's
 stages, their exact QPs and the invariant's check face. The QPs are solved exactly (the
 reference path's ``exact`` solver); PIQP and Clarabel agree with it to 1e-6 (docs/safety.md).
+LiveNet's making way and turn on the spot are the reference's (:class:`MakeWay`, in Python),
+the turn checked by the compiled invariant (:mod:`distill.fast.ways`).
 """
 
 from __future__ import annotations
@@ -18,13 +20,21 @@ from distill.export import ModelFile
 from distill.fast import layout
 from distill.fast.kernels import BOX_MODES, LIVENESS_MODES, robot_step
 from distill.fast.network import NetArrays
-from distill.features import FeatureSpec
-from distill.runtime import BarrierNetController, LiveNetController, Policy, one_blas_thread
+from distill.fast.ways import TURN_STAGE, compiled_check
+from distill.features import FeatureSpec, held_at_goal
+from distill.runtime import (
+    BarrierNetController,
+    LiveNetController,
+    Policy,
+    making_way,
+    one_blas_thread,
+)
 from mpc_smg.control.controllers.base import Fallback, Observation, RobotSetup, StepInfo
+from mpc_smg.control.turn_first import TURN_STATUS
 from mpc_smg.errors import ParamsError
 
 __all__ = ["FastBarrierNetController", "FastLiveNetController", "RobotBuffers", "net_arrays",
-           "one_blas_thread", "stage_table"]
+           "one_blas_thread", "outcomes", "stage_table"]
 
 BRAKE_STATUS = "no stage kept the braking invariant"
 """The status of a step that brakes (:func:`mpc_smg.control.safety.first_safe`'s)."""
@@ -76,9 +86,7 @@ class FastLiveNetController(LiveNetController):
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self.net = net_arrays(self.policy)
-        self._outcomes = [*((st.code, st.name) for st in self.policy.stages),
-                          (Fallback.BRAKE, BRAKE_STATUS)]
-        """Per stage the kernel returns, its code and status; the last (index -1): braking."""
+        self._outcomes = outcomes(self.policy)
         self._ready = False
 
     def reset(self, setup: RobotSetup) -> None:
@@ -90,7 +98,7 @@ class FastLiveNetController(LiveNetController):
         one_blas_thread()
         model = self.policy.model
         self.setup = setup
-        _, self.cap = layout.merged_map(setup.obstacles)
+        walls, self.cap = layout.merged_map(setup.obstacles)
         self.prm = layout.robot_params(setup, model.features, model.qp, model.safety)
         self.path = layout.PathArrays(setup.preferred_path)
         self.goal = np.asarray(setup.goal, float).copy()
@@ -100,6 +108,8 @@ class FastLiveNetController(LiveNetController):
                                 n_penalties=self.net.n_penalties)
         self.u_prev = np.zeros(2)
         self.extractor = None
+        self.way = making_way(setup, walls, self.policy)
+        self._step = 0
         self._ready = True
 
     def act(self, obs: Observation) -> tuple[np.ndarray, StepInfo]:
@@ -110,16 +120,40 @@ class FastLiveNetController(LiveNetController):
         if others.shape[0] > b.roles.shape[0]:
             raise ValueError(f"{self.name}: {others.shape[0]} other robots, set up for "
                              f"{b.roles.shape[0]}")
+        state = np.ascontiguousarray(obs.state, dtype=float)
+        way = self.way
+        if way is not None:
+            detour = way.update(state, others, self._step)
+            if detour is not None:  # the features' path and goal become the detour's
+                self.path = path = layout.PathArrays(detour)
+                self.goal, b.mem[0] = detour[-1].copy(), 0.0
+        self._step += 1
         stage, solves, n_live = robot_step(
-            np.ascontiguousarray(obs.state, dtype=float), others, self.u_prev, self.goal,
-            path.points, path.seg, path.seg_len, path.cum, self.look, self.cap, self.prm, b.mem,
-            b.roles, b.book, net.w, net.b, net.dims, self.stage_rows, b.out)
+            state, others, self.u_prev, self.goal, path.points, path.seg, path.seg_len,
+            path.cum, self.look, self.cap, self.prm, b.mem, b.roles, b.book, net.w, net.b,
+            net.dims, self.stage_rows, b.out)
         u0, u1, p1, p2 = b.out[:4].tolist()
-        u = self.u_prev = np.array([u0, u1])
+        u = np.array([u0, u1])
+        if way is not None:
+            turn = way.turn(state, held_at_goal(state, self.goal, self.setup.goal_tolerance),
+                            self.setup.limits,
+                            compiled_check(state, others, b.roles, self.cap, self.prm))
+            if turn is not None:
+                u, stage = turn, TURN_STAGE
+        self.u_prev = u
         code, status = self._outcomes[stage]
         extras = {"p1": p1, "p2": p2, "liveness_rows": float(n_live),
-                  "qp_solves": float(solves), "qp_solver_failures": 0.0}
+                  "qp_solves": float(solves), "qp_solver_failures": 0.0,
+                  "making_way": float(way is not None and way.aside is not None)}
         return u, StepInfo(code, status, 0, extras)
+
+
+def outcomes(policy: Policy) -> list[tuple[Fallback, str]]:
+    """Per stage index the kernels and the turn return, its code and status: the model's
+    stages, then the turn on the spot (:data:`~distill.fast.ways.TURN_STAGE`, -2), then braking
+    (-1)."""
+    return [*((st.code, st.name) for st in policy.stages), (Fallback.NONE, TURN_STATUS),
+            (Fallback.BRAKE, BRAKE_STATUS)]
 
 
 class FastBarrierNetController(FastLiveNetController, BarrierNetController):

@@ -33,13 +33,15 @@ must keep the braking invariant.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from mpc_smg.control.safety.tolerances import HARD_MARGIN
+from mpc_smg.control.turn_first import turn_on_the_spot
 from mpc_smg.model.geometry import Capsules, point_distances, ray_frame
-from mpc_smg.scenario import GoalTolerance
+from mpc_smg.scenario import GoalTolerance, Limits
 
 __all__ = [
     "PASSING_BUFFER",
@@ -123,6 +125,17 @@ class MakeWay:
             return None
         self.target = self.goal if self.aside is None else self.aside.point
         return np.array([here, self.target])
+
+    def turn(self, state: np.ndarray, path_done: bool, limits: Limits,
+             accept: Callable[[np.ndarray], bool]) -> np.ndarray | None:
+        """The turn on the spot of :func:`mpc_smg.control.turn_first.turn_on_the_spot` towards
+        where the robot goes once its path gives it no way to go: the end of its detour while it
+        makes way or comes back, else its goal once ``path_done`` (the controller's own test: the
+        expert's path reference has arrived at the path's end, the distilled controller's goal
+        cap holds it; a robot stopped beside or past its goal); ``None`` on the way, or when the
+        rule does not apply or ``accept`` (the braking invariant's check) refuses."""
+        target = self.target if self.target is not None else (self.goal if path_done else None)
+        return turn_on_the_spot(state, target, self.tolerance, limits, self.dt, accept)
 
 
 def passing_width(radius: float, other_radius: float, margin: float) -> float:

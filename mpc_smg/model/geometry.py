@@ -174,11 +174,21 @@ def _ray_disc(ox: float, oy: float, hx: float, hy: float, cx: float, cy: float, 
 def ray_free_distance(origin: Sequence[float], heading: Sequence[float], radius: float,
                       caps: Capsules,
                       extra: np.ndarray | Sequence[tuple[float, float, float, float, float]]
-                      | None = None) -> float:
+                      | None = None, leave_within: float = 0.0) -> float:
     """How far a disc of ``radius`` at ``origin`` can move along the unit ``heading`` before it
-    touches a capsule: 0 if it touches one already, ``inf`` if it never does. ``extra``: more
-    capsules, rows ``(sx, sy, ex, ey, r)`` (a disc: start = end), appended to ``caps`` (the
-    map's table of :attr:`Capsules.segments` is reused rather than rebuilt with them).
+    touches a capsule: 0 if it touches one already and the heading points into it, ``inf`` if it
+    never does. ``extra``: more capsules, rows ``(sx, sy, ex, ey, r)`` (a disc: start = end),
+    appended to ``caps`` (the map's table of :attr:`Capsules.segments` is reused rather than
+    rebuilt with them).
+
+    A capsule the disc touches already, by at most ``leave_within`` (its surface between
+    ``radius - leave_within`` and ``radius`` from the origin), while the heading leaves it
+    (points away from its nearest core point, or along its tangent) is no obstacle on this ray:
+    the distance to a segment is convex along a ray, so one that does not decrease at the start
+    never does. The braking invariant passes its hard margin: without this, a robot that had
+    stopped exactly at the hard margin of another (where braking lines end) could move in no
+    direction at all, away from it included (a LiveNet robot parked at its goal that had to make
+    way, ``doorway3``); a disc touched deeper than that stays blocked in every direction.
 
     Exact: the disc touches capsule ``k`` when its centre enters the capsule grown by
     ``radius``, whose boundary is two discs (the end points) and two segments (the core
@@ -199,17 +209,19 @@ def ray_free_distance(origin: Sequence[float], heading: Sequence[float], radius:
         return float("inf")
     ox, oy = float(origin[0]), float(origin[1])
     hx, hy = float(heading[0]), float(heading[1])
-    surface = []  # distance from the origin to each capsule's surface
+    surface = []  # distance from the origin to each capsule's surface; inf: one it leaves
     for (_, cx, cy), seg in zip(segment_contacts(ox, oy, segs), segs, strict=True):
         gap = math.sqrt((ox - cx) * (ox - cx) + (oy - cy) * (oy - cy)) - seg.radius
         if gap <= radius:
-            return 0.0
+            if gap < radius - leave_within or _enters(ox, oy, hx, hy, cx, cy):
+                return 0.0
+            gap = math.inf
         surface.append(gap)
     best = math.inf
     for k in sorted(range(len(segs)), key=surface.__getitem__):
         # nearest first: a capsule whose surface is farther than the best hit plus the disc's
         # radius cannot be hit sooner (a hit at t needs t >= surface - radius), nor any after it
-        if surface[k] - radius - _SKIP_MARGIN > best:
+        if surface[k] == math.inf or surface[k] - radius - _SKIP_MARGIN > best:
             break
         (sx, sy, gx, gy, _, length, r), (ex, ey) = segs[k], ends[k]
         grown = r + radius
@@ -222,6 +234,12 @@ def ray_free_distance(origin: Sequence[float], heading: Sequence[float], radius:
             best = min(best, _ray_sides(ox, oy, hx, hy, sx, sy, gx / length, gy / length,
                                         length, grown))
     return best
+
+
+def _enters(ox: float, oy: float, hx: float, hy: float, cx: float, cy: float) -> bool:
+    """Whether the heading ``h`` from ``o`` points into the capsule whose nearest core point is
+    ``c`` (strictly towards it; a centre on the core itself counts as inside)."""
+    return (cx - ox) * hx + (cy - oy) * hy > 0.0 or (cx == ox and cy == oy)
 
 
 def _ray_sides(ox: float, oy: float, hx: float, hy: float, sx: float, sy: float, ux: float,

@@ -88,6 +88,7 @@ __all__ = [
     "liveness_terms",
     "liveness_value",
     "queue_leader",
+    "queue_pairs",
     "queued_ahead",
     "ray_conflict",
 ]
@@ -333,6 +334,14 @@ class RoleBook:
     its own decision only when they imply none; the kept orders then never form a cycle (a
     new order follows every chain, and dropping an order closes none).
 
+    A robot queued behind another with it in its way (:func:`queued_ahead`, :func:`in_the_way`)
+    cannot go before it, whatever was kept: such a pair's order is forced, and the chains
+    count it whether or not the pair has a conflict. A kept order against it deadlocked for sure
+    (``doorway3`` #16 of seed 0, LiveNet: a robot kept going first over the one that had come
+    to stand in its way, which yielded to it), and a queue left out of the chains closed a
+    cycle through it (``intersection4`` #125, expert and LiveNet alike: a follower went first
+    over a robot its stopped leader yielded to).
+
     A robot sees such a chain only if it keeps the orders of the pairs it is not in as well,
     hence the book of every pair. Every robot keeps the same book from the same observations
     with the same rule (new pairs in the order of their rows, never of labels), so all reach
@@ -356,7 +365,8 @@ class RoleBook:
         (the labels must sort)."""
         labels = sorted(rows)
         n = len(labels)
-        before = [[False] * n for _ in range(n)]
+        behind = queue_pairs([rows[label] for label in labels])
+        before = [[behind[j][i] for j in range(n)] for i in range(n)]  # the queues' orders
         kept: dict[tuple[int, int], bool] = {}
         new: list[tuple[tuple[Row, Row], int, int, bool]] = []
         for i in range(n):
@@ -365,7 +375,9 @@ class RoleBook:
                 if f is None:
                     continue
                 old = self.first.get((labels[i], labels[j]))
-                if old is None:
+                if behind[i][j] or behind[j][i]:
+                    kept[(i, j)] = behind[j][i]  # forced: i goes first iff j queues behind it
+                elif old is None:
                     a, b = rows[labels[i]], rows[labels[j]]
                     new.append(((min(a, b), max(a, b)), i, j, f))
                 else:
@@ -377,6 +389,15 @@ class RoleBook:
             kept[(i, j)] = first
             before[i][j], before[j][i] = first, not first
         self.first = {(labels[i], labels[j]): f for (i, j), f in kept.items()}
+
+
+def queue_pairs(rows: Sequence[Row]) -> list[list[bool]]:
+    """``behind[i][j]``: robot ``rows[i]`` is queued behind ``rows[j]`` (:func:`queued_ahead`
+    among ``rows``) with it in its way (:func:`in_the_way`), so ``j`` goes before ``i``."""
+    ordered = sorted(rows)
+    chains = [queued_ahead(r, ordered) for r in rows]
+    return [[j != i and rows[j] in chains[i] and in_the_way(rows[i], rows[j])
+             for j in range(len(rows))] for i in range(len(rows))]
 
 
 def by_arrival(a: Row, b: Row, conflict: Conflict) -> bool | None:

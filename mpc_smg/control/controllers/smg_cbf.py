@@ -52,7 +52,7 @@ from mpc_smg.control.controllers.mpc_cbf import MpcCbfController, PathReference
 from mpc_smg.control.controllers.params import MpcCbfParams
 from mpc_smg.control.make_way import MakeWay
 from mpc_smg.control.ocp import ExtraRows, StageLayout
-from mpc_smg.control.turn_first import TURN_STATUS, turn_on_the_spot
+from mpc_smg.control.turn_first import TURN_STATUS
 from mpc_smg.model.liveness import (
     TIME_MARGIN,
     V_FLOOR,
@@ -156,9 +156,8 @@ class SmgCbfController(MpcCbfController):
         self._step += 1
         if detour is not None:
             self._detour = PathReference(detour)
-        setup = self.setup
-        turn = turn_on_the_spot(
-            state, self._target(), setup.goal_tolerance, setup.limits, setup.dt,
+        turn = self.make_way.turn(
+            state, self.reference.arrived, self.setup.limits,
             lambda u: self.invariant.holds_after(state, u, self._checked_view(state, seen),
                                                  self._roles()))
         if turn is not None:
@@ -167,13 +166,11 @@ class SmgCbfController(MpcCbfController):
                                   {"making_way": float(self.make_way.aside is not None)})
         return super().act(obs)
 
-    def _target(self) -> np.ndarray | None:
-        """Where the robot is going once its path gives it no way to go: the end of its detour
-        while it makes way or comes back, else its goal once the preferred path's reference
-        has arrived there (a robot stopped beside or past its goal); ``None`` on the way."""
-        if self.make_way.target is not None:
-            return self.make_way.target
-        return np.asarray(self.setup.goal, float) if self.reference.arrived else None
+    @property
+    def detour(self) -> np.ndarray | None:
+        """The path of the detour being driven (to the aside point, then back to the goal), or
+        ``None`` on the preferred path: what the distilled features follow instead."""
+        return None if self._detour is None else self._detour.path
 
     def _path_reference(self, state: np.ndarray, obs: Observation) -> PathReference:
         """The preferred path, or the straight way to the aside point and back to the goal."""

@@ -38,6 +38,14 @@ the invariant). Without that exception two robots that came to rest a few millim
 sampled the other driving into it (a LiveNet robot waiting 1 mm behind one parked at its goal,
 ``doorway3``).
 
+*On the margin's edge*, where braking lines end (to :data:`LENGTH_TOL`), "clear" is read as "not
+nearer": a disc that touches a capsule by at most :data:`HARD_MARGIN` is clear of it along a
+heading that leaves it (:func:`mpc_smg.model.geometry.ray_free_distance`'s ``leave_within``), and
+clause 4 asks a pair within each other's margin never to come nearer than it is
+(:func:`_nearest_allowed`); touching deeper than the margin is never clear. Without this, a robot
+stopped on another's margin edge could move in no direction, away included (a LiveNet robot
+parked at its goal could not make way, ``doorway3`` #2).
+
 **Two faces.** :meth:`BrakingInvariant.bounds` is the box face: it caps the next speed so that
 the next state, if the robot holds its heading, is brake-safe against 1-3 (:func:`control_bounds`
 with :meth:`BrakingInvariant.free_distance`). :meth:`BrakingInvariant.holds_after` is the check
@@ -181,7 +189,7 @@ def free_distance_ahead(state: np.ndarray | Sequence[float], radius: float, caps
             extra.append((x, y, x, y, r))
         elif is_leader(x - px, y - py, c, s, th, follow_cos):
             extra.append((*leader_path(x, y, th, v, steps, dt, limits), r))
-    return ray_free_distance((px, py), (c, s), radius, caps, extra)
+    return ray_free_distance((px, py), (c, s), radius, caps, extra, HARD_MARGIN)
 
 
 def is_leader(dx: float, dy: float, c: float, s: float, theta: float, follow_cos: float,
@@ -265,11 +273,26 @@ def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others:
                            ([v_j_top], _starts_past(x, y, turns, px, py, reach, line))]
             else:
                 samples = [(sorted({max(v_j - step, 0.0), v_j, v_j_top}), turns)]
+        near = _nearest_allowed(x - px, y - py, reach)
+        if near is None:
+            return False
         for speeds, headings in samples:
             if headings and _paths_meet(track, (x, y, max(v_j, 0.0), jc0, js0), speeds,
-                                        headings, reach * reach, dt, step):
+                                        headings, near, dt, step):
                 return False
     return True
+
+
+def _nearest_allowed(dx: float, dy: float, reach: float) -> float | None:
+    """The squared distance that a pair ``(dx, dy)`` apart must not come nearer than: ``reach``
+    (the radii and the hard margin), or where they are now if they are within the margin of
+    each other already (robots stop on the margin's edge, to the length tolerance; the rule of
+    :func:`mpc_smg.model.geometry.ray_free_distance`'s ``leave_within``); ``None``, touching
+    deeper than the margin."""
+    d2 = dx ** 2 + dy ** 2
+    if d2 >= reach * reach:
+        return reach * reach
+    return d2 if math.sqrt(d2) >= reach - HARD_MARGIN else None
 
 
 def _starts_past(x: float, y: float, headings: list[tuple[float, float]], px: float,
@@ -279,7 +302,8 @@ def _starts_past(x: float, y: float, headings: list[tuple[float, float]], px: fl
     radii and the hard margin): the starts it can make while that robot is still at rest."""
     stand = [(px, py, px, py, 0.0)]
     return [h for h in headings
-            if line <= ray_free_distance((x, y), h, reach, _NO_WALLS, stand) + LENGTH_TOL]
+            if line <= ray_free_distance((x, y), h, reach, _NO_WALLS, stand, HARD_MARGIN)
+            + LENGTH_TOL]
 
 
 def _braking_track(px: float, py: float, c: float, s: float, v: float, c_next: float,
