@@ -136,6 +136,22 @@ def test_ray_cast_agrees_with_extra_capsules() -> None:
     assert left > 10, "rays that leave a capsule they touch (and hit another) were compared"
 
 
+def _check_both(rng: np.random.Generator, state: np.ndarray, others: np.ndarray,
+                ref: BrakingInvariant, cap: np.ndarray, prm: np.ndarray, extra: np.ndarray,
+                case: int) -> tuple[bool, np.ndarray, np.ndarray, dict[int, bool]]:
+    """``holds_after`` of a random control and random liveness roles (none, goes first,
+    yields), reference against mirror; returns the verdict, the control and the roles (as an
+    array and as the reference's mapping)."""
+    lim = ref.limits
+    u = np.array([rng.uniform(-lim.omega_max, lim.omega_max), rng.uniform(-lim.a_max, lim.a_max)])
+    roles = rng.choice([-1, 0, 1], len(others), p=[0.4, 0.3, 0.3]).astype(np.int8)
+    mapping = {j: bool(r == 1) for j, r in enumerate(roles.tolist()) if r >= 0}
+    want = ref.holds_after(state, u, others, mapping)
+    got = fast.holds_after(state, u[0], u[1], others, len(others), roles, cap, prm, extra)
+    assert got == want, f"case {case}: holds_after {got} != reference {want}"
+    return want, u, roles, mapping
+
+
 @pytest.mark.parametrize("name", MAPS)
 @pytest.mark.parametrize("stopped_speed", [0.0, 0.05])
 def test_check_face_agrees(name: str, stopped_speed: float) -> None:
@@ -147,13 +163,7 @@ def test_check_face_agrees(name: str, stopped_speed: float) -> None:
     verdicts = {True: 0, False: 0}
     for case in range(CASES):
         state, others = _draw(rng, box, lim.v_max, int(rng.integers(0, 4)))
-        u = np.array([rng.uniform(-lim.omega_max, lim.omega_max),
-                      rng.uniform(-lim.a_max, lim.a_max)])
-        roles = rng.choice([-1, 0, 1], len(others), p=[0.4, 0.3, 0.3]).astype(np.int8)
-        mapping = {j: bool(r == 1) for j, r in enumerate(roles.tolist()) if r >= 0}
-        want = ref.holds_after(state, u, others, mapping)
-        got = fast.holds_after(state, u[0], u[1], others, len(others), roles, cap, prm, extra)
-        assert got == want, f"case {case}: holds_after {got} != reference {want}"
+        want, u, roles, mapping = _check_both(rng, state, others, ref, cap, prm, extra, case)
         paths = braking_paths_clear(state, u, ref.reach, others, ref.dt, lim, stopped_speed,
                                     mapping)
         assert fast.braking_paths_clear(*state, *u, others, len(others), roles, prm) == paths, (
@@ -178,14 +188,7 @@ def test_check_face_agrees_on_the_margins_edge(name: str) -> None:
         reach = setup.radius + others[0, 4] + HARD_MARGIN - inside
         others[0, :2] = state[:2] + reach * np.array([math.cos(out), math.sin(out)])
         others[0, 3] = rng.choice([0.0, rng.uniform(0.0, 0.05)])
-        u = np.array([rng.uniform(-lim.omega_max, lim.omega_max),
-                      rng.uniform(-lim.a_max, lim.a_max)])
-        roles = rng.choice([-1, 0, 1], len(others), p=[0.4, 0.3, 0.3]).astype(np.int8)
-        mapping = {j: bool(r == 1) for j, r in enumerate(roles.tolist()) if r >= 0}
-        want = ref.holds_after(state, u, others, mapping)
-        got = fast.holds_after(state, u[0], u[1], others, len(others), roles, cap, prm, extra)
-        assert got == want, f"case {case}: holds_after {got} != reference {want}"
-        verdicts[want] += 1
+        verdicts[_check_both(rng, state, others, ref, cap, prm, extra, case)[0]] += 1
     assert min(verdicts.values()) > CASES // 20, verdicts
 
 
