@@ -340,7 +340,8 @@ class RoleBook:
     (``doorway3`` #16 of seed 0, LiveNet: a robot kept going first over the one that had come
     to stand in its way, which yielded to it), and a queue left out of the chains closed a
     cycle through it (``intersection4`` #125, expert and LiveNet alike: a follower went first
-    over a robot its stopped leader yielded to).
+    over a robot its stopped leader yielded to). A queue that forms later can still close a
+    cycle with kept orders through a longer chain; those orders are not revisited.
 
     A robot sees such a chain only if it keeps the orders of the pairs it is not in as well,
     hence the book of every pair. Every robot keeps the same book from the same observations
