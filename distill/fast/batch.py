@@ -150,9 +150,10 @@ def simulate_batch(scenarios: Sequence[Scenario], model: ModelFile | str | Path 
         batch_shield(x, radii, active, u_ref.reshape(E, n, 2), p.reshape(E, n, -1), buf.ob,
                      buf.lv, buf.box, buf.counts, buf.roles, stages, cap, prm, others, buf.u,
                      applied, stage, solves)
-        if ways is not None:
-            for e, i in zip(*np.nonzero(active[:, None] & (x[..., 3] <= tol.speed)),
-                            strict=True):
+        if ways is not None:  # the turn's target, if any, is the features' goal: parked skip
+            turning = (active[:, None] & (x[..., 3] <= tol.speed)
+                       & (np.linalg.norm(x[..., :2] - goal, axis=-1) >= tol.position))
+            for e, i in zip(*np.nonzero(turning), strict=True):
                 turn = _turn(ways[e][i], x[e], radii[e], i, held_at_goal(x[e, i], goal[e, i], tol),
                              lim, buf.roles[e, i], cap, prm[e, i])
                 if turn is not None:
