@@ -309,8 +309,9 @@ class LiveNetController:
 
         out = self.policy.shield(u_ref, p, terms, accept)
         u, code, status = out.u, out.fallback, out.status
-        turn = None if way is None else way.turn(state, self.extractor.held_at_goal(state),
-                                                 self.setup.limits, accept)
+        turn = None  # only a robot at rest turns on the spot
+        if way is not None and state[3] <= self.setup.goal_tolerance.speed:
+            turn = way.turn(state, self.extractor.held_at_goal(state), self.setup.limits, accept)
         if turn is not None:
             u, code, status = turn, Fallback.NONE, TURN_STATUS
         self.u_prev = u

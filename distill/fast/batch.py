@@ -38,7 +38,7 @@ from distill.fast.ways import TURN_STAGE, compiled_check
 from distill.features import held_at_goal
 from distill.runtime import Policy, default_model_path, get_model, making_way
 from mpc_smg.control.controllers.base import RobotSetup
-from mpc_smg.control.make_way import MakeWay
+from mpc_smg.control.make_way import WAITING_SPEED, MakeWay
 from mpc_smg.metrics import EpisodeMetrics, compute_metrics
 from mpc_smg.model.dynamics import euler_step
 from mpc_smg.scenario import Limits, Scenario
@@ -138,8 +138,12 @@ def simulate_batch(scenarios: Sequence[Scenario], model: ModelFile | str | Path 
     while active.any():
         t0 = time.perf_counter()
         if ways is not None:
-            parked = ((np.linalg.norm(x[..., :2] - goals, axis=-1) < tol.position)
-                      & (x[..., 3] < tol.speed))
+            # a robot's rule can act only while it is aside, or parked with another robot slow
+            # enough to wait on it (MakeWay.update returns at once otherwise)
+            slow = x[..., 3] <= WAITING_SPEED
+            waited = (slow.sum(axis=1, keepdims=True) - slow) > 0
+            parked = ((x[..., 3] < tol.speed) & waited
+                      & (_distance(x, goals) < tol.position + MASK_SLACK))
             for e, i in zip(*np.nonzero(active[:, None] & (parked | aside)), strict=True):
                 _update_way(ways[e][i], x[e], radii[e], i, int(steps[e]), tables, e, buf.mem)
                 aside[e, i] = ways[e][i].aside is not None
@@ -152,7 +156,7 @@ def simulate_batch(scenarios: Sequence[Scenario], model: ModelFile | str | Path 
                      applied, stage, solves)
         if ways is not None:  # the turn's target, if any, is the features' goal: parked skip
             turning = (active[:, None] & (x[..., 3] <= tol.speed)
-                       & (np.linalg.norm(x[..., :2] - goal, axis=-1) >= tol.position))
+                       & (_distance(x, goal) >= tol.position - MASK_SLACK))
             for e, i in zip(*np.nonzero(turning), strict=True):
                 turn = _turn(ways[e][i], x[e], radii[e], i, held_at_goal(x[e, i], goal[e, i], tol),
                              lim, buf.roles[e, i], cap, prm[e, i])
@@ -201,6 +205,18 @@ def _rollout(scen: Scenario, rec: dict[str, np.ndarray], policy: Policy,
         fallback=codes[stage], solver_status=names[stage],  # stages -2, -1: turn, braking
         setup_times=np.full(n, setup_time / n),
         preferred_paths=[s.preferred_path for s in setups], extras=extras)
+
+
+MASK_SLACK = 1e-9
+"""m; the masks that pick the robots whose making-way rule or turn can act are looser than the
+rule's own tests by this much, so a round-off between numpy's and the rule's distance never
+skips one."""
+
+
+def _distance(states: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Each robot's distance to its point (``(E, n, 2)``), the cheap way (no ``linalg.norm``)."""
+    d = states[..., :2] - points
+    return np.hypot(d[..., 0], d[..., 1])
 
 
 def _observed(states: np.ndarray, radii: np.ndarray, i: int) -> np.ndarray:

@@ -134,9 +134,9 @@ class FastLiveNetController(LiveNetController):
             net.dims, self.stage_rows, b.out)
         u0, u1, p1, p2 = b.out[:4].tolist()
         u = np.array([u0, u1])
-        if way is not None:
-            turn = way.turn(state, held_at_goal(state, self.goal, self.setup.goal_tolerance),
-                            self.setup.limits,
+        tol = self.setup.goal_tolerance
+        if way is not None and state[3] <= tol.speed:  # only a robot at rest turns on the spot
+            turn = way.turn(state, held_at_goal(state, self.goal, tol), self.setup.limits,
                             compiled_check(state, others, b.roles, self.cap, self.prm))
             if turn is not None:
                 u, stage = turn, TURN_STAGE

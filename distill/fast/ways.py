@@ -24,9 +24,14 @@ def compiled_check(state: np.ndarray, others: np.ndarray, roles: np.ndarray, cap
                    prm: np.ndarray) -> Callable[[np.ndarray], bool]:
     """:meth:`mpc_smg.control.safety.BrakingInvariant.holds_after` of one robot at ``state``
     (the compiled one, ``roles`` as the kernels hold them) as the ``accept`` of
-    :meth:`~mpc_smg.control.make_way.MakeWay.turn`."""
-    n = others.shape[0]
-    binding = roles[:n] if prm[L.LIVENESS] > 0.0 else np.full(n, -1, np.int8)
-    extra = np.empty((max(n, 1), L.CAP_COLUMNS))
-    return lambda u: bool(invariant.holds_after(state, float(u[0]), float(u[1]), others, n,
-                                                binding, cap, prm, extra))
+    :meth:`~mpc_smg.control.make_way.MakeWay.turn`; its arrays are made only if a turn is
+    checked (most steps have none: this is on the fast path's per-step budget)."""
+
+    def accept(u: np.ndarray) -> bool:
+        n = others.shape[0]
+        binding = roles[:n] if prm[L.LIVENESS] > 0.0 else np.full(n, -1, np.int8)
+        extra = np.empty((max(n, 1), L.CAP_COLUMNS))
+        return bool(invariant.holds_after(state, float(u[0]), float(u[1]), others, n, binding,
+                                          cap, prm, extra))
+
+    return accept

@@ -106,10 +106,11 @@ class MakeWay:
     def update(self, state: np.ndarray, others: np.ndarray, step: int) -> np.ndarray | None:
         """A new detour ``(2, 2)``, from here to the aside point or back to the goal, when one
         starts at control step ``step``; ``None`` otherwise. ``others``: (k, 5) observed."""
+        if self.aside is None and state[3] >= self.tolerance.speed:
+            return None  # not parked: the test of most steps, before any array work
         here = np.asarray(state, float)[:2]
         if self.aside is None:
-            if (float(np.linalg.norm(here - self.goal)) >= self.tolerance.position
-                    or state[3] >= self.tolerance.speed):
+            if float(np.linalg.norm(here - self.goal)) >= self.tolerance.position:
                 return None  # not parked
             others = np.asarray(others, float).reshape(-1, 5)
             k = waiting_on(here, self.radius, others, self.margin)
