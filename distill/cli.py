@@ -171,6 +171,11 @@ def register(app: typer.Typer) -> None:
             min=1, help="2-robot perturbations recorded.")] = _RECIPE.main_episodes,
         multi_episodes: Annotated[int, typer.Option(
             min=0, help="3- and 4-robot perturbations recorded.")] = _RECIPE.multi_episodes,
+        crowd_episodes: Annotated[int, typer.Option(
+            min=0, help="Crowd perturbations (2-6 robots) recorded.")] = _RECIPE.crowd_episodes,
+        kinds: Annotated[str, typer.Option(
+            help="Comma-separated model kinds to retrain (the others' files are left as they "
+                 "are).")] = ",".join(_RECIPE.kinds),
         epochs: Annotated[int, typer.Option(
             min=1, help="At most this many epochs.")] = _RECIPE.epochs,
         validation: Annotated[int, typer.Option(
@@ -203,9 +208,13 @@ def register(app: typer.Typer) -> None:
                                 f"integers") from None
         if not seed_list:
             raise TrainingError("--seeds: give at least one seed")
-        recipe = Recipe(main_episodes=main_episodes, multi_episodes=multi_episodes,
-                        seeds=seed_list, epochs=epochs, validation=validation,
-                        workers=workers, jobs=jobs)
+        kind_list = tuple(k.strip() for k in kinds.split(",") if k.strip())
+        try:
+            recipe = Recipe(main_episodes=main_episodes, multi_episodes=multi_episodes,
+                            crowd_episodes=crowd_episodes, seeds=seed_list, kinds=kind_list,
+                            epochs=epochs, validation=validation, workers=workers, jobs=jobs)
+        except ValueError as exc:
+            raise TrainingError(f"--{exc}") from None
         t0 = time.perf_counter()
 
         def log(line: str) -> None:

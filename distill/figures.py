@@ -22,7 +22,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from distill.export import ModelFile, load_model
-from distill.perturb import Perturbation, draw
+from distill.perturb import FAMILIES, Perturbation, draw
 from distill.runtime import BarrierNetController, LiveNetController
 from distill.selection import ValidationEpisode, outcome_counts, score
 from mpc_smg.control.safety import brake_safe_start
@@ -125,15 +125,16 @@ def evaluate(model_path: Path) -> str:
 
 
 def validation_perturbations(n: int, seed: int = VALIDATION_SEED) -> list[Perturbation]:
-    """The first ``n`` perturbations of ``seed`` (all four families in turn, doorway-28's
-    neighbourhood excluded as in the data) whose start keeps the braking invariant
+    """The first ``n`` perturbations of ``seed`` (every family in turn, the paper's four and the
+    crowds, doorway-28's neighbourhood excluded as in the data) whose start keeps the braking
+    invariant
     (:func:`~mpc_smg.control.safety.brake_safe_start`): from any other start a contact may be
     unavoidable, and it would say nothing of the model."""
     held_out = [scen for _, scen in get_suite("doorway-28")]
     perts: list[Perturbation] = []
     index = 0
     while len(perts) < n:
-        pert = draw(index, seed, exclude=held_out)
+        pert = draw(index, seed, FAMILIES, exclude=held_out)
         index += 1
         if brake_safe_start(pert.scenario):
             perts.append(pert)

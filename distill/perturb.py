@@ -1,8 +1,9 @@
-r"""Seeded perturbations of the doorway and the intersection: the expert's training episodes.
+r"""Seeded perturbations of the scenario families: the expert's training episodes.
 
-The families and their ranges are :mod:`mpc_smg.scenarios.families` (the training ones,
-:data:`~mpc_smg.scenarios.families.TRAINING_FAMILIES`, drawn unturned); this module numbers
-the draws and keeps the hold-out.
+The families and their ranges are :mod:`mpc_smg.scenarios.families` (any of them, drawn
+unturned; by default the paper's scenes,
+:data:`~mpc_smg.scenarios.families.TRAINING_FAMILIES`); this module numbers the draws and keeps
+the hold-out.
 
 Perturbation ``i`` of seed ``s`` uses ``numpy.random.default_rng([s, i])``: the same ``(s, i)``
 gives the same scenario on every machine, which is what makes the dataset resumable.
@@ -23,6 +24,7 @@ from itertools import permutations
 import numpy as np
 
 from mpc_smg.scenario import Scenario
+from mpc_smg.scenarios.families import FAMILIES as _ALL
 from mpc_smg.scenarios.families import TRAINING_FAMILIES, build
 
 __all__ = [
@@ -33,7 +35,8 @@ __all__ = [
     "near_configuration",
 ]
 
-FAMILIES = TRAINING_FAMILIES
+FAMILIES = tuple(_ALL)
+"""Every family a perturbation may be drawn from."""
 HOLDOUT_RADIUS = {"position_m": 0.1, "heading_rad": 0.2, "speed_mps": 0.1}
 """How close (every robot) a perturbation must be to a held-out configuration to be redrawn."""
 _MAX_REDRAWS = 1000
@@ -75,7 +78,7 @@ def near_configuration(scenario: Scenario, configs: list[Scenario]) -> bool:
     return False
 
 
-def draw(index: int, seed: int, families: tuple[str, ...] = FAMILIES,
+def draw(index: int, seed: int, families: tuple[str, ...] = TRAINING_FAMILIES,
          exclude: list[Scenario] | None = None) -> Perturbation:
     """Perturbation ``index`` of ``seed``: family ``families[index % len(families)]``.
 

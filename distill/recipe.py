@@ -17,11 +17,14 @@ class Recipe:
 
     main_episodes: int = 690
     multi_episodes: int = 120
+    crowd_episodes: int = 150
+    """Crowd perturbations (:data:`~mpc_smg.scenarios.families.CROWD_FAMILIES`, in turn)."""
     seeds: tuple[int, ...] = (0, 1)
     kinds: tuple[str, ...] = KINDS
     epochs: int = 30
     batch_size: int = 256
-    validation: int = 200
+    validation: int = 270
+    """30 per family (:func:`distill.figures.validation_perturbations`)."""
     tie_margin: float = 0.01
     """Solved counts this close to the best (a fraction of the validation episodes) tie, and
     speed decides (:mod:`distill.selection`): 1 %, 2 of 200, is well inside the sampling noise
@@ -33,11 +36,14 @@ class Recipe:
 
     def __post_init__(self) -> None:
         bad = [k for k in self.kinds if k not in KINDS]
-        if bad:
-            raise ValueError(f"kinds: unknown {bad}; choose from {', '.join(KINDS)}")
+        if bad or not self.kinds:
+            raise ValueError(f"kinds: {f'unknown {bad}' if bad else 'none given'}; choose from "
+                             f"{', '.join(KINDS)}")
         if not self.seeds:
             raise ValueError("seeds: give at least one seed")
-        if self.main_episodes < 1 or self.multi_episodes < 0 or self.validation < 1:
-            raise ValueError("main_episodes and validation must be >= 1, multi_episodes >= 0")
+        if (self.main_episodes < 1 or self.validation < 1
+                or min(self.multi_episodes, self.crowd_episodes) < 0):
+            raise ValueError("main_episodes and validation must be >= 1, multi_episodes and "
+                             "crowd_episodes >= 0")
         if not 0 <= self.tie_margin < 1:
             raise ValueError(f"tie_margin: {self.tie_margin} is not a fraction in [0, 1)")

@@ -3,12 +3,15 @@
 The recipe (docs/distillation.md, "Retrain the shipped models"):
 
 1. **data**: the expert over ``main_episodes`` random 2-robot perturbations (seed 0, the
-   ``doorway-28`` neighbourhood excluded, so that suite stays a hold-out) and ``multi_episodes``
-   3- and 4-robot ones (seed 1), on Dask (:func:`distill.dataset.generate`);
+   ``doorway-28`` neighbourhood excluded, so that suite stays a hold-out), ``multi_episodes``
+   3- and 4-robot ones (seed 1) and ``crowd_episodes`` crowds of 2-6 robots (seed 2, the
+   :data:`~mpc_smg.scenarios.families.CROWD_FAMILIES` in turn), on Dask
+   (:func:`distill.dataset.generate`);
 2. **training**: each model kind with each seed (:func:`distill.train.train`), ``jobs`` trainings
    at once in separate processes with one torch thread each;
 3. **selection**: every candidate's closed-loop episodes on ``validation`` fresh perturbations
-   (:func:`distill.figures.closed_loop_validation`, neither training data nor a test suite:
+   (:func:`distill.figures.closed_loop_validation`, every family in turn, neither training data
+   nor a test suite:
    each episode's outcome and makespan over its solo bound); the best of each kind is copied
    atomically to ``out/<kind>.npz``. Best (:mod:`distill.selection`): fewest collisions (a
    safety failure outranks any success); then the candidates whose solved count is within
@@ -45,6 +48,7 @@ from distill.export import load_model
 from distill.features import FeatureSpec
 from distill.recipe import Recipe
 from distill.selection import ValidationEpisode, outcome_counts, score, select
+from mpc_smg.scenarios.families import CROWD_FAMILIES
 
 __all__ = ["VALIDATION_FORMAT", "Recipe", "candidate_paths", "retrain", "select_models",
            "stale_validations", "validate_candidates", "validation_stamp"]
@@ -54,12 +58,15 @@ Log = Callable[[str], None]
 
 def record_data(work: Path, recipe: Recipe, scheduler: str | None, log: Log
                 ) -> list[Path]:
-    """Step 1: the two datasets (a finished folder is only re-checked)."""
+    """Step 1: the datasets (a finished folder is only re-checked)."""
     plan: list[tuple[str, dict[str, Any]]] = [
         ("main", {"seed": 0, "random": recipe.main_episodes, "exclude_suite": "doorway-28"})]
     if recipe.multi_episodes:
         plan.append(("multi", {"seed": 1, "random": recipe.multi_episodes,
                                "families": ("doorway3", "intersection4")}))
+    if recipe.crowd_episodes:
+        plan.append(("crowd", {"seed": 2, "random": recipe.crowd_episodes,
+                               "families": CROWD_FAMILIES}))
     folders = []
     for name, kwargs in plan:
         folder = work / "data" / name

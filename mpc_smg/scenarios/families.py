@@ -37,8 +37,9 @@ Intersection (two robots, 0.4 m corridors, walls from 0.3 to 1.0 m):
   follower's ``U(0.7, 1.0)`` m (the leader does not block its follower), lateral offsets
   ``U(-0.05, 0.05)`` m.
 
-Crowds (``smg sweep`` only; the doorway map, or the intersection map whose walls end 1.0 m from
-the centre, so that goals can lie in the open beyond the corridors):
+Crowds (:data:`CROWD_FAMILIES`: ``smg sweep`` and the crowd dataset of ``smg retrain``; the
+doorway map, or the intersection map whose walls end 1.0 m from the centre, so that goals can
+lie in the open beyond the corridors):
 
 * ``doorway4``, ``doorway5``, ``doorway6``: 4, 5 or 6 robots from one side through the door.
   Starts ``x`` ``U(-2.0, -0.4)``, ``y`` ``U(-0.8, 0.8)``, at least 0.35 m apart (centres);
@@ -103,6 +104,7 @@ from mpc_smg.scenario import Scenario
 from mpc_smg.scenarios import doorway, doorway_3, intersection, intersection_4
 
 __all__ = [
+    "CROWD_FAMILIES",
     "FAMILIES",
     "FAMILIES_VERSION",
     "TRAINING_FAMILIES",
@@ -304,7 +306,12 @@ FAMILIES: dict[str, Family] = {f.name: f for f in (
 """Every family by name (the module docstring gives the ranges)."""
 
 TRAINING_FAMILIES = ("doorway", "intersection", "doorway3", "intersection4")
-"""The families ``smg dataset`` and ``smg retrain`` record (unturned, :func:`draw`)."""
+"""The paper's scenes, perturbed: the families of ``smg dataset``'s default and of the first
+two datasets of ``smg retrain`` (unturned, :func:`distill.perturb.draw`)."""
+
+CROWD_FAMILIES = ("doorway4", "doorway5", "doorway6", "platoon", "merge")
+"""The crowds: ``smg retrain`` records them too (its third dataset), so the student sees
+4-6 robots, queues that leave in any order and merging flows."""
 
 
 def check_families(names: tuple[str, ...] | list[str], option: str = "--family") -> None:
