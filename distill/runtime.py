@@ -279,7 +279,7 @@ class LiveNetController:
         self.setup = setup
         self.invariant = BrakingInvariant.from_spec(
             setup.radius, merge_circle_chains(setup.obstacles), setup.dt, setup.limits,
-            self.policy.model.safety)
+            self.policy.model.safety, setup.sensing_spread)
         self.extractor = FeatureExtractor(self.policy.model.features, setup, self.invariant)
         self.u_prev = np.zeros(2)
         self.way = making_way(setup, self.invariant.caps, self.policy)

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mpc_smg.control.controllers.base import Controller, Observation, RobotSetup, StepInfo
-from mpc_smg.control.safety.sensing import sensing_margin
+from mpc_smg.control.safety.sensing import EXACT, observation_spread, sensing_margin
 from mpc_smg.model.dynamics import clip_control, euler_step
 from mpc_smg.scenario import Scenario
 from mpc_smg.sensing import Sensing, perceive
@@ -61,6 +61,8 @@ def robot_setups(scenario: Scenario, sensing: Sensing | None = None) -> list[Rob
     margin = 0.0 if sensing is None else sensing_margin(
         sensing.position, sensing.heading, sensing.speed, sensing.delay, scenario.dt, lim.v_max,
         lim.a_max, lim.omega_max)
+    spread = EXACT if sensing is None else observation_spread(
+        sensing.heading, sensing.speed, sensing.delay, scenario.dt, lim.a_max)
     caps = scenario.capsules()
     setups = []
     for agent, path in zip(scenario.agents, scenario.preferred_paths(), strict=True):
@@ -69,6 +71,7 @@ def robot_setups(scenario: Scenario, sensing: Sensing | None = None) -> list[Rob
                                  goal=np.array(agent.goal, dtype=float), radius=agent.radius,
                                  obstacles=caps, preferred_path=path,
                                  n_robots=scenario.n_agents, sensing_margin=margin,
+                                 sensing_spread=spread,
                                  observation_delay=0 if sensing is None else sensing.delay))
     return setups
 

@@ -14,12 +14,18 @@ from distill.features import free_distance_to_goal
 from mpc_smg.control.safety import (
     BrakingInvariant,
     SafetySpec,
+    Spread,
     braking_paths_clear,
     control_bounds,
     is_leader,
+    leader_capsule,
     leader_path,
+    observation_spread,
+    sensing_margin,
+    with_margin,
 )
 from mpc_smg.control.safety import free_distance_ahead as _free_distance_ahead
+from mpc_smg.control.safety.sensing import EXACT
 from mpc_smg.control.safety.tolerances import HARD_MARGIN
 from mpc_smg.model.dynamics import (
     braking_control,
@@ -603,3 +609,79 @@ def test_a_robot_on_the_margin_of_a_wall_may_leave_it():
     start = np.array([0.0, Limits().a_max])
     assert inv.holds_after(np.array([edge, 0.0, 0.3, 0.0]), start, np.zeros((0, 5)))
     assert not inv.holds_after(np.array([edge, 0.0, np.pi - 0.3, 0.0]), start, np.zeros((0, 5)))
+
+
+# Observation spread (speed and heading noise, delay) -------------------------------------------
+def test_the_observation_spread_by_hand() -> None:
+    assert observation_spread(0.0, 0.0, 0, 0.2, 0.1) == EXACT
+    spread = observation_spread(0.01, 0.01, 1, 0.2, 0.1)
+    assert spread.speed == pytest.approx(3 * 0.01 + 0.1 * 0.2)
+    assert spread.heading == pytest.approx(3 * 0.01)
+
+
+def test_a_leaders_capsule_holds_its_true_path_anywhere_within_the_spread() -> None:
+    """Clause 3 of a leader seen at ``(theta, v)`` whose true heading and speed lie anywhere
+    within the spread: every point of the true path lies inside the capsule (the radius's
+    growth covers the heading, the ends the speed); without the spread it does not."""
+    rng = np.random.default_rng(11)
+    spread, outside_exact = Spread(speed=0.05, heading=0.13), 0
+    for _ in range(400):
+        x, y, th = rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(-math.pi, math.pi)
+        v, steps = rng.uniform(0.0, LIMITS.v_max), int(rng.integers(0, 20))
+        v_true = float(np.clip(v + rng.uniform(-1, 1) * spread.speed, 0.0, LIMITS.v_max))
+        th_true = th + rng.uniform(-1, 1) * spread.heading
+        true = np.array(leader_path(x, y, th_true, v_true, steps, 0.2, LIMITS))
+        points = true[:2] + np.linspace(0.0, 1.0, 21)[:, None] * (true[2:] - true[:2])
+        for cap, grown in ((leader_capsule(x, y, th, v, 0.1, steps, 0.2, LIMITS, spread), True),
+                           (leader_capsule(x, y, th, v, 0.1, steps, 0.2, LIMITS), False)):
+            core = Capsules(np.array([cap[:2]]), np.array([cap[2:4]]), np.array([cap[4] - 0.1]))
+            inside = bool(np.all(point_distances(points, core) <= 1e-9))  # the centres' path
+            if grown:
+                assert inside
+            else:
+                outside_exact += not inside
+    assert outside_exact > 100
+
+
+def test_a_pair_that_keeps_its_roles_with_noisy_speeds_and_headings_never_collides() -> None:
+    """The four-case test above, each robot seeing the other with speed and heading noise
+    (truncated at the ``SENSING_Z`` standard deviations the spread covers) and checking with
+    the controllers' margin and spread: no contact. With the radius margin alone (no spread)
+    the same draws touch (the leader, seeing its yielder slower than it is, cuts in front of a
+    braking path longer than it samples)."""
+    rng = np.random.default_rng(5)
+    dt, r, sigma_v, sigma_th = 0.2, 0.1, 0.02, 0.02
+    margin = sensing_margin(0.0, sigma_th, sigma_v, 0, dt, LIMITS.v_max, LIMITS.a_max,
+                            LIMITS.omega_max)
+    spread = observation_spread(sigma_th, sigma_v, 0, dt, LIMITS.a_max)
+    inv = BrakingInvariant.from_spec(r, Capsules.empty(), dt, LIMITS, SafetySpec(), spread)
+    roles = ({0: True}, {0: False})
+
+    def seen(x: np.ndarray, i: int) -> np.ndarray:
+        other = x[1 - i].copy()
+        other[2] += np.clip(rng.normal(0.0, sigma_th), -3 * sigma_th, 3 * sigma_th)
+        other[3] = max(other[3] + np.clip(rng.normal(0.0, sigma_v), -3 * sigma_v, 3 * sigma_v),
+                       0.0)
+        return with_margin(np.array([[*other, r]]), margin, x[i], r)
+
+    tried = 0
+    while tried < 300:
+        x = np.array([[-rng.uniform(0.2, 1.2), rng.normal(0.0, 0.1), rng.normal(0.0, 0.3),
+                       rng.uniform(0.0, LIMITS.v_max)],
+                      [rng.normal(0.0, 0.2), -rng.uniform(0.2, 1.2),
+                       math.pi / 2 + rng.normal(0.0, 0.5), rng.uniform(0.0, LIMITS.v_max)]])
+        if not all(inv.holds_after(x[i], braking_control(float(x[i, 3]), dt, LIMITS.a_max),
+                                   np.array([[*x[1 - i], r + 2 * margin]]), roles[i])
+                   for i in range(2)):
+            continue  # already too late to brake
+        tried += 1
+        for _ in range(40):
+            u = []
+            for i in range(2):
+                pick = np.array([rng.uniform(-LIMITS.omega_max, LIMITS.omega_max),
+                                 rng.uniform(-LIMITS.a_max, LIMITS.a_max)])
+                ok = inv.holds_after(x[i], pick, seen(x, i), roles[i])
+                u.append(pick if ok else braking_control(float(x[i, 3]), dt, LIMITS.a_max))
+            x = euler_step(x, np.array(u), dt)
+            x[:, 3] = np.clip(x[:, 3], 0.0, LIMITS.v_max)
+            assert np.linalg.norm(x[0, :2] - x[1, :2]) >= 2 * r

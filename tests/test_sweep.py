@@ -10,7 +10,13 @@ import numpy as np
 import pytest
 
 from mpc_smg.control.controllers.base import Observation, RobotSetup, StepInfo
-from mpc_smg.control.safety import brake_safe_start, sensing_margin, with_margin
+from mpc_smg.control.safety import (
+    brake_safe_start,
+    observation_spread,
+    sensing_margin,
+    with_margin,
+)
+from mpc_smg.control.safety.sensing import EXACT
 from mpc_smg.errors import ScenarioError
 from mpc_smg.scenarios import doorway
 from mpc_smg.scenarios.families import (
@@ -142,7 +148,25 @@ def test_sensing_margin_by_hand_and_only_on_robot_radii():
     assert setups[0].sensing_margin == pytest.approx(
         sensing_margin(0.01, 0, 0, 1, 0.2, 0.3, 0.1, 0.5))
     assert setups[0].observation_delay == 1
+    assert setups[0].sensing_spread == observation_spread(0.0, 0.0, 1, 0.2, 0.1)  # 0.02 m/s
     assert robot_setups(doorway())[0].sensing_margin == 0.0
+    assert robot_setups(doorway())[0].sensing_spread == EXACT
+
+
+def test_speed_noise_alone_no_longer_brings_livenet_robots_into_contact():
+    """``intersection4`` #3 of seed 0 with 1 cm/s of speed noise: two robots crossing, each
+    seeing the other slower than it was, braked too late (-7.3 mm) while the checks took the
+    observed speeds for true; with the observation spread they do not touch."""
+    from distill.runtime import LiveNetController
+    from mpc_smg.metrics import compute_metrics
+
+    task = EpisodeTask("intersection4", 0, 3, "livenet", sensing={"speed": 0.01})
+    scen = task.scenario()
+    rollout = simulate(scen, [LiveNetController() for _ in scen.agents],
+                       sensing=Sensing(speed=0.01), sensing_seed=task.sensing_seed)
+    metrics = compute_metrics(rollout, None)
+    assert not metrics.collision
+    assert min(a.min_clearance for a in metrics.per_agent) >= 0.0
 
 
 def test_a_delayed_observation_is_moved_on_by_its_observed_velocity():

@@ -8,6 +8,7 @@ from typing import Protocol
 
 import numpy as np
 
+from mpc_smg.control.safety.sensing import EXACT, Spread
 from mpc_smg.control.safety.shield import Fallback
 from mpc_smg.model.geometry import Capsules
 from mpc_smg.scenario import GoalTolerance, Limits
@@ -35,6 +36,9 @@ class RobotSetup:
     sensing_margin: float = 0.0
     """m by which the safety checks grow every other robot's radius, for the noise and delay of
     the observations (:func:`mpc_smg.control.safety.sensing_margin`; 0 when they are exact)."""
+    sensing_spread: Spread = EXACT
+    """How far the others' true speeds and headings may lie from the observed ones, which the
+    braking invariant widens its samples by (:func:`mpc_smg.control.safety.observation_spread`)."""
 
 
 @dataclass(frozen=True)

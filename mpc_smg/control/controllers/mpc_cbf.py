@@ -154,7 +154,8 @@ class MpcCbfController:
         self.backend: NlpBackend = make_backend(self.backend_name, self.ocp, self.max_iter)
         self.reference = PathReference(np.asarray(setup.preferred_path, float))
         self.invariant = BrakingInvariant.from_spec(setup.radius, self.caps, setup.dt,
-                                                    setup.limits, SafetySpec())
+                                                    setup.limits, SafetySpec(),
+                                                    setup.sensing_spread)
         self.u_prev = np.zeros(2)
         self.plan_x: np.ndarray | None = None
         self.plan_u: np.ndarray | None = None

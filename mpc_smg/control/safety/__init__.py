@@ -23,6 +23,7 @@ from mpc_smg.control.safety.invariant import (
     control_bounds,
     free_distance_ahead,
     is_leader,
+    leader_capsule,
     leader_path,
 )
 from mpc_smg.control.safety.qp import (
@@ -37,7 +38,13 @@ from mpc_smg.control.safety.qp import (
     step_qp,
 )
 from mpc_smg.control.safety.rows import hocbf_rows, liveness_rows, penalty, saturate_rows
-from mpc_smg.control.safety.sensing import SENSING_Z, sensing_margin, with_margin
+from mpc_smg.control.safety.sensing import (
+    SENSING_Z,
+    Spread,
+    observation_spread,
+    sensing_margin,
+    with_margin,
+)
 from mpc_smg.control.safety.shield import (
     DEFAULT_STAGES,
     STAGES,
@@ -73,6 +80,7 @@ __all__ = [
     "Fallback",
     "QpAnswer",
     "SafetySpec",
+    "Spread",
     "Stage",
     "StepQp",
     "brake_safe_start",
@@ -84,8 +92,10 @@ __all__ = [
     "free_distance_ahead",
     "hocbf_rows",
     "is_leader",
+    "leader_capsule",
     "leader_path",
     "liveness_rows",
+    "observation_spread",
     "penalty",
     "row_violation",
     "same_numbers",

@@ -110,8 +110,15 @@ acceptable control can always brake, and:
   BarrierNet, whose roles bind no one, pass no roles.
 
 Robots behind this one are not its concern (for a leader, braking only makes a follower's task
-harder; the follower keeps the leader clear). Observation noise or delay is outside the
-statement. ``tests/test_safety_invariant.py`` tests each clause as written.
+harder; the follower keeps the leader clear). With noisy or delayed observations the others
+are grown by the sensing margin (where they are) and every clause takes their true speeds and
+headings anywhere within the observation :class:`~mpc_smg.control.safety.sensing.Spread`
+(where they stop, which way they turn): clause 3's segment from the slowest speed's near end
+to the fastest's far end, its radius grown for the heading's spread (:func:`leader_capsule`),
+and clause 4's samples widened at both ends, the exact ones kept. Noise beyond the
+``SENSING_Z`` standard deviations of the bounds, and two robots whose noisy views order a pair
+each its own way, are outside the statement. ``tests/test_safety_invariant.py`` tests each
+clause as written.
 """
 
 from __future__ import annotations
@@ -124,6 +131,7 @@ from types import MappingProxyType
 
 import numpy as np
 
+from mpc_smg.control.safety.sensing import EXACT, Spread
 from mpc_smg.control.safety.shield import SafetySpec
 from mpc_smg.control.safety.tolerances import HARD_MARGIN, LENGTH_TOL, SPEED_TOL
 from mpc_smg.model.dynamics import (
@@ -144,6 +152,7 @@ __all__ = [
     "control_bounds",
     "free_distance_ahead",
     "is_leader",
+    "leader_capsule",
     "leader_path",
 ]
 
@@ -169,13 +178,14 @@ def control_bounds(v: float, dt: float, limits: Limits, free_distance: float = m
 
 def free_distance_ahead(state: np.ndarray | Sequence[float], radius: float, caps: Capsules,
                         others: np.ndarray, stopped_speed: float, follow_cos: float, dt: float,
-                        limits: Limits, steps: int) -> float:
+                        limits: Limits, steps: int, spread: Spread = EXACT) -> float:
     """How far the robot can drive along its heading before it touches a static capsule, a
     stopped robot or the path of a leader (clauses 1-3 of the module docstring): the segment
     along the leader's heading from its nearest stopping point to the farthest point at which
     it can be at rest if it drives on for ``steps`` steps (those in which this robot may still
     move, counted from the observation) and brakes from then on. ``others``: rows
-    ``(x, y, theta, v, r)``.
+    ``(x, y, theta, v, r)``; ``spread``: how far a leader's true speed and heading may lie from
+    its row's (:func:`leader_capsule`).
 
     Other moving robots (crossing, oncoming) are not obstacles on the ray: counting them made a
     robot keep a braking distance to robots that would be gone by the time it got there, and
@@ -188,7 +198,7 @@ def free_distance_ahead(state: np.ndarray | Sequence[float], radius: float, caps
         if v <= stopped_speed + SPEED_TOL:
             extra.append((x, y, x, y, r))
         elif is_leader(x - px, y - py, c, s, th, follow_cos):
-            extra.append((*leader_path(x, y, th, v, steps, dt, limits), r))
+            extra.append(leader_capsule(x, y, th, v, r, steps, dt, limits, spread))
     return ray_free_distance((px, py), (c, s), radius, caps, extra, HARD_MARGIN)
 
 
@@ -201,24 +211,40 @@ def is_leader(dx: float, dy: float, c: float, s: float, theta: float, follow_cos
 
 
 def leader_path(x: float, y: float, theta: float, v: float, steps: int, dt: float,
-                limits: Limits) -> tuple[float, float, float, float]:
+                limits: Limits, speed_spread: float = 0.0) -> tuple[float, float, float, float]:
     """Clause 3's segment of a leader at ``(x, y)`` heading ``theta`` at speed ``v``,
     ``(sx, sy, ex, ey)`` along its heading: from its nearest stopping point
     (:func:`~mpc_smg.model.dynamics.braking_distance_min`) to the farthest point at which it
     can be at rest if it drives on at full throttle for ``steps`` steps and brakes from then on
     (:func:`~mpc_smg.model.dynamics.full_throttle_travel` plus
-    :func:`~mpc_smg.model.dynamics.braking_distance` of its speed then)."""
+    :func:`~mpc_smg.model.dynamics.braking_distance` of its speed then), for a true speed
+    anywhere within ``speed_spread`` of ``v``: the near end from the slowest, the far end from
+    the fastest."""
     a_max = limits.a_max
-    near = braking_distance_min(v, dt, a_max)
-    travel, top = full_throttle_travel(v, steps, dt, a_max, limits.v_max)
+    near = braking_distance_min(max(v - speed_spread, 0.0), dt, a_max)
+    travel, top = full_throttle_travel(min(v + speed_spread, limits.v_max), steps, dt, a_max,
+                                       limits.v_max)
     far = travel + braking_distance(top, dt, a_max)
     c, s = math.cos(theta), math.sin(theta)
     return x + near * c, y + near * s, x + far * c, y + far * s
 
 
+def leader_capsule(x: float, y: float, theta: float, v: float, r: float, steps: int,
+                   dt: float, limits: Limits, spread: Spread = EXACT
+                   ) -> tuple[float, float, float, float, float]:
+    """Clause 3's capsule ``(sx, sy, ex, ey, r)`` of a leader of radius ``r``: its
+    :func:`leader_path` for a true speed within ``spread.speed`` of ``v``, the radius grown by
+    the far end's distance times ``spread.heading``: a point ``s`` along a heading within
+    ``spread.heading`` of ``theta`` lies within ``s * spread.heading`` of the point ``s`` along
+    ``theta`` (the chord ``2 s sin(delta / 2)``), so the capsule holds the true path."""
+    sx, sy, ex, ey = leader_path(x, y, theta, v, steps, dt, limits, spread.speed)
+    return sx, sy, ex, ey, r + spread.heading * math.hypot(ex - x, ey - y)
+
+
 def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others: np.ndarray,
                         dt: float, limits: Limits, stopped_speed: float,
-                        roles: Mapping[int, bool] = MappingProxyType({})) -> bool:
+                        roles: Mapping[int, bool] = MappingProxyType({}),
+                        spread: Spread = EXACT) -> bool:
     """Clause 4 of the module docstring: this robot, applying ``u`` now and braking fully from
     the next step, stays clear of every other moving robot ahead of it (speed above
     ``stopped_speed``; clause 2 covers the others) that does the same after its own control this
@@ -232,7 +258,11 @@ def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others:
     checks every other robot, stopped ones included (they may start too), with all nine
     samples: the others took it for an obstacle that stays, so none of them covered its start;
     another robot at rest is sampled with only the starts its own clause 2 allows against this
-    robot standing (:func:`_starts_past`).
+    robot standing (:func:`_starts_past`). ``spread``: the others' true speeds and headings may
+    lie that far from their rows', so every sampled range gains its widened ends (next speeds
+    ``v -+ (a_max dt + spread.speed)``, turns ``+-(omega_max dt + spread.heading)``; a yielder's
+    braking from both ends of its speed's spread too, along both ends of its heading's) and
+    keeps the exact samples: the check with a spread refuses whatever the exact one refuses.
 
     Within a step every robot moves along a straight line at a constant speed (forward Euler),
     so a pair's closest approach in each step is exact.
@@ -243,6 +273,7 @@ def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others:
     c_next, s_next = math.cos(th + u0 * dt), math.sin(th + u0 * dt)
     v_next = min(max(v + u1 * dt, 0.0), limits.v_max)
     step, turn = limits.a_max * dt, limits.omega_max * dt
+    dv, dth = spread.speed, spread.heading
     at_rest = v <= stopped_speed + SPEED_TOL
     starting = at_rest and v_next > stopped_speed + SPEED_TOL
     if at_rest and not starting:
@@ -254,25 +285,27 @@ def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others:
                 row not in roles and (x - px) * c + (y - py) * s <= 0.0)):
             continue
         reach = radius + r_j
-        v_j_top = min(v_j + step, limits.v_max)
+        top, top_wide = min(v_j + step, limits.v_max), min(v_j + step + dv, limits.v_max)
+        low, low_wide = max(v_j - step, 0.0), max(v_j - step - dv, 0.0)
         travel = (max(v, 0.0) * dt + braking_distance(v_next, dt, limits.a_max)
-                  + max(v_j, 0.0) * dt + braking_distance(v_j_top, dt, limits.a_max))
+                  + max(v_j + dv, 0.0) * dt + braking_distance(top_wide, dt, limits.a_max))
         if math.hypot(x - px, y - py) >= reach + travel:
             continue  # too far apart to meet before both have stopped
         if track is None:
             track = _braking_track(px, py, c, s, max(v, 0.0), c_next, s_next, v_next, dt, step)
         jc0, js0 = math.cos(th_j), math.sin(th_j)
         if roles.get(row, False) and not starting:
-            samples = [([max(v_j - step, 0.0)], [(jc0, js0)])]
+            brakes = sorted({low_wide, low, max(v_j - step + dv, 0.0)})
+            samples = [(brakes, _fan(th_j, 0.0, dth))]
         else:
-            turns = [(math.cos(th_j + w * turn), math.sin(th_j + w * turn))
-                     for w in (-1.0, 0.0, 1.0)]
+            turns = _fan(th_j, turn, dth)
             if v_j <= stopped_speed + SPEED_TOL:  # both at rest
-                line = braking_distance(v_j_top, dt, limits.a_max)
+                line = braking_distance(top, dt, limits.a_max)
                 samples = [([0.0], [(jc0, js0)]),
-                           ([v_j_top], _starts_past(x, y, turns, px, py, reach, line))]
+                           (sorted({top, top_wide}), _starts_past(x, y, turns, px, py, reach,
+                                                                  line))]
             else:
-                samples = [(sorted({max(v_j - step, 0.0), v_j, v_j_top}), turns)]
+                samples = [(sorted({low_wide, low, v_j, top, top_wide}), turns)]
         near = _nearest_allowed(x - px, y - py, reach)
         if near is None:
             return False
@@ -281,6 +314,13 @@ def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others:
                                         headings, near, dt, step):
                 return False
     return True
+
+
+def _fan(theta: float, half: float, spread: float) -> list[tuple[float, float]]:
+    """Unit vectors of ``theta``, ``theta +- half`` and, with a ``spread``, ``theta +- (half +
+    spread)``: the sampled headings, widened and never fewer."""
+    offsets = sorted({-half - spread, -half, 0.0, half, half + spread})
+    return [(math.cos(theta + w), math.sin(theta + w)) for w in offsets]
 
 
 def _nearest_allowed(dx: float, dy: float, reach: float) -> float | None:
@@ -381,12 +421,15 @@ class BrakingInvariant:
     """m/s; robots at or below it count as stopped (clause 2)."""
     follow_cos: float
     """Cosine of the largest heading difference of a leader (clause 3)."""
+    spread: Spread = EXACT
+    """How far the others' true speeds and headings may lie from what this robot sees
+    (:func:`mpc_smg.control.safety.sensing.observation_spread`; zero for exact sensing)."""
 
     @classmethod
     def from_spec(cls, radius: float, caps: Capsules, dt: float, limits: Limits,
-                  spec: SafetySpec) -> BrakingInvariant:
+                  spec: SafetySpec, spread: Spread = EXACT) -> BrakingInvariant:
         """The invariant of a robot of ``radius`` on the (merged) map ``caps``, under ``spec``."""
-        return cls(radius, caps, dt, limits, spec.stopped_speed, spec.follow_cos)
+        return cls(radius, caps, dt, limits, spec.stopped_speed, spec.follow_cos, spread)
 
     @property
     def reach(self) -> float:
@@ -397,7 +440,7 @@ class BrakingInvariant:
         """:func:`free_distance_ahead` for this robot, which may still move for ``steps``
         steps."""
         return free_distance_ahead(state, self.reach, self.caps, others, self.stopped_speed,
-                                   self.follow_cos, self.dt, self.limits, steps)
+                                   self.follow_cos, self.dt, self.limits, steps, self.spread)
 
     def bounds(self, state: np.ndarray, others: np.ndarray, free: float = math.inf
                ) -> tuple[np.ndarray, np.ndarray]:
@@ -459,7 +502,8 @@ class BrakingInvariant:
             if v_j > self.stopped_speed + SPEED_TOL and is_leader(
                     dx, dy, c, s, th, wide_cos, math.hypot(dx, dy) * math.sin(turn)):
                 for k, n in enumerate(steps):
-                    out[k, j] = (*leader_path(x, y, th, v_j, n, dt, lim), r, 1.0)
+                    out[k, j] = (*leader_capsule(x, y, th, v_j, r, n, dt, lim, self.spread),
+                                 1.0)
         return out
 
     def holds_after(self, state: np.ndarray, u: np.ndarray, others: np.ndarray,
@@ -476,7 +520,7 @@ class BrakingInvariant:
         return (braking_distance(v_next, dt, a_max)
                 <= self.free_distance(after, others, self.moving_steps(v_next)) + LENGTH_TOL
                 and braking_paths_clear(state, u, self.reach, others, dt, self.limits,
-                                        self.stopped_speed, roles))
+                                        self.stopped_speed, roles, self.spread))
 
 
 def brake_safe_start(scenario: Scenario, spec: SafetySpec | None = None) -> bool:

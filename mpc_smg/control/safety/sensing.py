@@ -29,15 +29,23 @@ delay: 8 of 10 deadlocked, braking on a third of their steps). Such a pair may s
 keep its gap, but not close in. Static obstacles are known exactly and
 get no margin. The liveness decisions keep the observed radii: both robots of a pair must feed
 :func:`mpc_smg.model.liveness.decide_order` the same kind of numbers.
+
+The margin bounds where another robot *is*; the braking invariant also reasons about where it
+*stops* and which way it may turn, which a speed or heading error moves much farther (about
+``v / a_max + dt`` times the speed error: 9.6 cm at 0.3 m/s for a 3-sigma error of 0.03 m/s).
+That part is :class:`Spread` (:func:`observation_spread`), by which the invariant widens what
+it samples of the others (clauses 3 and 4 of :mod:`mpc_smg.control.safety.invariant`).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
 from mpc_smg.control.safety.tolerances import HARD_MARGIN
 
-__all__ = ["SENSING_Z", "sensing_margin", "with_margin"]
+__all__ = ["EXACT", "SENSING_Z", "Spread", "observation_spread", "sensing_margin", "with_margin"]
 
 SENSING_Z = 3.0
 """Standard deviations of noise the margin covers."""
@@ -49,6 +57,42 @@ def sensing_margin(position: float, heading: float, speed: float, delay: int, dt
     lag = delay * dt
     return float(SENSING_Z * (position + (lag + dt) * (speed + v_max * heading))
                  + 0.5 * (a_max + v_max * omega_max) * lag * lag)
+
+
+@dataclass(frozen=True)
+class Spread:
+    """How far another robot's true speed (m/s) and heading (rad) may lie from the ones a
+    robot takes it to have (observed, then moved on by the delay): the braking invariant's
+    clauses 3 and 4 widen what they assume of that robot by as much
+    (:mod:`mpc_smg.control.safety.invariant`). Zero for exact observations."""
+
+    speed: float = 0.0
+    heading: float = 0.0
+
+
+EXACT = Spread()
+"""The spread of exact, undelayed observations: nothing widens."""
+
+
+def observation_spread(heading: float, speed: float, delay: int, dt: float, a_max: float
+                       ) -> Spread:
+    """``z sigma_v + a_max d dt`` and ``z sigma_theta``: the noise (``z =`` :data:`SENSING_Z`
+    standard deviations) and, for the speed, what the robot can have changed since the observed
+    state (the prediction keeps the observed speed).
+
+    Why the radius margin does not cover it: the margin bounds where the other robot *is*; the
+    invariant also reasons about where it *stops*, and a speed error moves that point by about
+    ``(v / a_max + dt)`` times the error. At 0.3 m/s with the built-in limits (``a_max = 0.1``)
+    a 3-sigma error of 0.03 m/s moves it by 9.6 cm, twice the margin of 1 cm, 0.01 rad, 0.01
+    m/s and a one-step delay (5.06 cm). With speed noise alone (no delay: a margin of 6 mm)
+    LiveNet and SMG-CBF robots touched (``intersection4`` #3 and #5 of seed 0), and with the
+    noise's spread but not the delay's, LiveNet touched a wall after a robot came on faster
+    than its observation said (``intersection4`` #81, the issue's noise and delay).
+
+    The turn a robot may have made since the observed state (``omega_max d dt``, 0.1 rad for
+    one step) is left out, as clause 3 leaves out a leader's turn: with it, LiveNet's doorway
+    with the issue's noise and delay fell from 99 to 78 of 100 (21 timeouts; docs/safety.md)."""
+    return Spread(SENSING_Z * speed + a_max * delay * dt, SENSING_Z * heading)
 
 
 def with_margin(others: np.ndarray, margin: float, state: np.ndarray, radius: float
