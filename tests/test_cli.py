@@ -113,6 +113,14 @@ def test_retrain_with_bad_seeds_exits_2_with_one_line_and_writes_nothing(tmp_pat
     assert list(tmp_path.iterdir()) == []
 
 
+def test_retrain_with_an_unknown_kind_exits_2_with_one_line_and_writes_nothing(tmp_path):
+    res = smg("retrain", "--kinds", "livenet,foo", "--work", str(tmp_path / "work"),
+              "--out", str(tmp_path / "out"))
+    assert res.exit_code == 2
+    assert _one_error_line(res.stderr).startswith("error: --kinds: unknown ['foo']")
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_every_plugin_command_is_listed():
     """The commands of ``mpc_smg.commands`` entry points (ours, tuning's, distill's) are there."""
     res = smg("--help")

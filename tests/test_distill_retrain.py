@@ -16,10 +16,14 @@ from distill.retrain import Recipe, retrain
 
 
 def test_retrain_chooses_by_validation_and_resumes(tmp_path: Path) -> None:
-    recipe = Recipe(main_episodes=3, multi_episodes=0, seeds=(0, 1), kinds=("barriernet",),
-                    epochs=1, batch_size=64, validation=1, workers=1, jobs=2)
+    recipe = Recipe(main_episodes=3, multi_episodes=0, crowd_episodes=1, seeds=(0, 1),
+                    kinds=("barriernet",), epochs=1, batch_size=64, validation=1, workers=1,
+                    jobs=2)
     lines: list[str] = []
     summary = retrain(tmp_path / "work", tmp_path / "out", recipe, log=lines.append)
+    crowd = json.loads((tmp_path / "work" / "data" / "crowd" / "manifest.json").read_text())
+    assert crowd["perturbations"] == 1  # the first crowd family, doorway4, of seed 2
+    assert summary["data"] == [str(tmp_path / "work" / "data" / d) for d in ("main", "crowd")]
     assert any(line.startswith("barriernet seed 1: epoch 1/1") for line in lines)  # progress
     chosen = summary["chosen"]["barriernet"]
     model = load_model(tmp_path / "out" / "barriernet.npz")

@@ -148,3 +148,14 @@ def test_the_validation_command_prints_counts_and_the_mean_ratio(monkeypatch, ca
     assert s.solved >= 1
     assert all(e.makespan_ratio is not None and e.makespan_ratio >= 1.0
                for e in episodes if e.outcome == "success")
+
+
+def test_the_validation_draws_every_family_in_turn() -> None:
+    """The closed-loop validation that chooses the shipped seed covers the crowds too (they
+    are in the data since ``smg retrain`` records them)."""
+    from distill.figures import validation_perturbations
+    from distill.perturb import FAMILIES
+
+    perts = validation_perturbations(27)
+    assert {p.family for p in perts} == set(FAMILIES)
+    assert [p.family for p in perts[:2]] == ["doorway", "intersection"]

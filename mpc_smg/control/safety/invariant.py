@@ -116,8 +116,9 @@ headings anywhere within the observation :class:`~mpc_smg.control.safety.sensing
 (where they stop, which way they turn): clause 3's segment from the slowest speed's near end
 to the fastest's far end, its radius grown for the heading's spread (:func:`leader_capsule`),
 and clause 4's samples widened at both ends, the exact ones kept. Noise beyond the
-``SENSING_Z`` standard deviations of the bounds, and two robots whose noisy views order a pair
-each its own way, are outside the statement. ``tests/test_safety_invariant.py`` tests each
+``SENSING_Z`` standard deviations of the bounds, the turn a robot may have made during the
+delay, and two robots whose noisy views order a pair each its own way, are outside the
+statement. ``tests/test_safety_invariant.py`` tests each
 clause as written.
 """
 
