@@ -338,7 +338,10 @@ def test_a_reckless_follower_stops_behind_a_braking_leader(
         assert gap.min() < 0.0
         return
     assert gap.min() > 0.0
-    assert r.states[-1, 1, 3] == 0.0 and r.states[-1, 0, 3] < 1e-6  # both stopped
+    assert r.states[-1, 1, 3] == 0.0  # the leader stopped
+    stopped = np.nonzero(r.states[:, 0, 3] < 1e-6)[0]
+    assert len(stopped) and gap[stopped[0]] < 0.01  # and the follower at its hard margin
+    # then, blocked there, it turned on the spot and drove round (turn_first, "Blocked")
 
 
 class _Recording(LiveNetController):

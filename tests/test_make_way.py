@@ -172,10 +172,13 @@ def test_the_turns_target_is_the_detours_end_else_the_goal_once_the_path_is_done
     def yes(u):
         return True
 
-    assert rule.turn(at_rest, False, Limits(), yes) is None  # on the way: the path turns it
-    left = rule.turn(at_rest, True, Limits(), yes)
+    nobody = np.zeros((0, 5))
+    assert rule.turn(at_rest, nobody, False, Limits(), yes) is None  # on the way: path turns it
+    blocked = np.array([[2 * R + 1e-3, 0.0, 0.0, 0.0, R]])  # unless one at rest touches it
+    assert rule.turn(at_rest, blocked, False, Limits(), yes) is not None
+    left = rule.turn(at_rest, nobody, True, Limits(), yes)
     assert left is not None and left[0] > 0.0
     rule.target = np.array([0.0, -1.0])  # a detour's end, to the right: the path test is moot
-    right = rule.turn(at_rest, False, Limits(), yes)
+    right = rule.turn(at_rest, nobody, False, Limits(), yes)
     assert right is not None and right[0] < 0.0
-    assert rule.turn(at_rest, False, Limits(), lambda u: False) is None
+    assert rule.turn(at_rest, nobody, False, Limits(), lambda u: False) is None

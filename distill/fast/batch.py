@@ -246,10 +246,12 @@ def _turn(way: MakeWay, states: np.ndarray, radii: np.ndarray, i: int, path_done
     """Robot ``i``'s turn on the spot, if its rule has one the compiled invariant accepts (its
     observation built only for a turn to check: most robots at rest are parked at their goal)."""
 
-    def accept(u: np.ndarray) -> bool:
-        return compiled_check(states[i], _observed(states, radii, i), roles, cap, prm)(u)
+    others = _observed(states, radii, i)
 
-    return way.turn(states[i], path_done, limits, accept)
+    def accept(u: np.ndarray) -> bool:
+        return compiled_check(states[i], others, roles, cap, prm)(u)
+
+    return way.turn(states[i], others, path_done, limits, accept)
 
 
 def simulate_many(scenarios: Sequence[Scenario], model: ModelFile | str | Path | None = None,

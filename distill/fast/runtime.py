@@ -136,7 +136,7 @@ class FastLiveNetController(LiveNetController):
         u = np.array([u0, u1])
         tol = self.setup.goal_tolerance
         if way is not None and state[3] <= tol.speed:  # only a robot at rest turns on the spot
-            turn = way.turn(state, held_at_goal(state, self.goal, tol), self.setup.limits,
+            turn = way.turn(state, others, held_at_goal(state, self.goal, tol), self.setup.limits,
                             compiled_check(state, others, b.roles, self.cap, self.prm))
             if turn is not None:
                 u, stage = turn, TURN_STAGE

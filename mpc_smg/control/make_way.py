@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mpc_smg.control.safety.tolerances import HARD_MARGIN
-from mpc_smg.control.turn_first import turn_on_the_spot
+from mpc_smg.control.turn_first import turn_on_the_spot, turn_when_blocked
 from mpc_smg.model.geometry import Capsules, point_distances, ray_frame
 from mpc_smg.scenario import GoalTolerance, Limits
 
@@ -127,15 +127,20 @@ class MakeWay:
         self.target = self.goal if self.aside is None else self.aside.point
         return np.array([here, self.target])
 
-    def turn(self, state: np.ndarray, path_done: bool, limits: Limits,
+    def turn(self, state: np.ndarray, others: np.ndarray, path_done: bool, limits: Limits,
              accept: Callable[[np.ndarray], bool]) -> np.ndarray | None:
         """The turn on the spot of :func:`mpc_smg.control.turn_first.turn_on_the_spot` towards
         where the robot goes once its path gives it no way to go: the end of its detour while it
         makes way or comes back, else its goal once ``path_done`` (the controller's own test: the
         expert's path reference has arrived at the path's end, the distilled controller's goal
-        cap holds it; a robot stopped beside or past its goal); ``None`` on the way, or when the
-        rule does not apply or ``accept`` (the braking invariant's check) refuses."""
+        cap holds it; a robot stopped beside or past its goal); on the way, away from a wall
+        or robot at rest just ahead (:func:`~mpc_smg.control.turn_first.turn_when_blocked`;
+        ``others``: the observed rows); ``None`` when no rule applies or ``accept`` (the
+        braking invariant's check) refuses."""
         target = self.target if self.target is not None else (self.goal if path_done else None)
+        if target is None:  # on the way: only a blocked heading turns it
+            return turn_when_blocked(state, self.goal, self.radius, self.walls, others,
+                                     self.tolerance, limits, self.dt, accept)
         return turn_on_the_spot(state, target, self.tolerance, limits, self.dt, accept)
 
 

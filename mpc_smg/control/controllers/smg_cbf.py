@@ -157,7 +157,7 @@ class SmgCbfController(MpcCbfController):
         if detour is not None:
             self._detour = PathReference(detour)
         turn = self.make_way.turn(
-            state, self.reference.arrived, self.setup.limits,
+            state, seen.others, self.reference.arrived, self.setup.limits,
             lambda u: self.invariant.holds_after(state, u, self._checked_view(state, seen),
                                                  self._roles()))
         if turn is not None:
