@@ -11,6 +11,7 @@ import pytest
 
 from distill.fast import FastLiveNetController
 from distill.plugin import LIVENET
+from mpc_smg.control.safety import Spread
 from mpc_smg.errors import ParamsError
 from mpc_smg.scenarios.families import sample
 from mpc_smg.sensing import Sensing
@@ -68,7 +69,8 @@ def test_an_episode_that_raises_in_a_batch_loses_only_itself():
 def test_the_fast_path_refuses_a_sensing_model_it_does_not_have():
     setup = robot_setups(sample("doorway", 0, 0))[0]
     ctrl = FastLiveNetController()
-    for change in ({"observation_delay": 1}, {"sensing_margin": 0.05}):
+    for change in ({"observation_delay": 1}, {"sensing_margin": 0.05},
+                   {"sensing_spread": Spread(speed=0.03)}):
         with pytest.raises(ParamsError, match="runtime fast has no sensing model"):
             ctrl.reset(dataclasses.replace(setup, **change))
 

@@ -30,6 +30,7 @@ from distill.runtime import (
     one_blas_thread,
 )
 from mpc_smg.control.controllers.base import Fallback, Observation, RobotSetup, StepInfo
+from mpc_smg.control.safety.sensing import EXACT
 from mpc_smg.control.turn_first import TURN_STATUS
 from mpc_smg.errors import ParamsError
 
@@ -90,11 +91,12 @@ class FastLiveNetController(LiveNetController):
         self._ready = False
 
     def reset(self, setup: RobotSetup) -> None:
-        if setup.observation_delay or setup.sensing_margin:
+        if setup.observation_delay or setup.sensing_margin or setup.sensing_spread != EXACT:
             raise ParamsError(
                 f"{self.name}: runtime fast has no sensing model (observation delay "
-                f"{setup.observation_delay}, margin {setup.sensing_margin:g} m); use the "
-                f"reference runtime with noisy or delayed observations")
+                f"{setup.observation_delay}, margin {setup.sensing_margin:g} m, spread "
+                f"{setup.sensing_spread}); use the reference runtime with noisy or delayed "
+                f"observations")
         one_blas_thread()
         model = self.policy.model
         self.setup = setup
