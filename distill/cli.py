@@ -60,10 +60,15 @@ def register(app: typer.Typer) -> None:
         workers: Annotated[int, typer.Option(min=1, help="Local cluster workers.")] = 2,
         exclude_suite: Annotated[str | None, typer.Option(
             help="Redraw perturbations near this suite's configurations (hold-out).")] = None,
+        student: Annotated[Path | None, typer.Option(
+            help="A distilled model file that drives while the expert labels every step "
+                 "(DAgger); every episode is recorded, whatever the student's outcome.")
+                           ] = None,
     ) -> None:
         """Run the expert over perturbations; one Parquet shard per successful episode."""
         from distill.dataset import generate, make_tasks
         from distill.errors import DatasetError
+        from distill.export import load_model
         from distill.features import FeatureSpec
 
         fams = tuple(f.strip() for f in families.split(",") if f.strip())
@@ -73,10 +78,13 @@ def register(app: typer.Typer) -> None:
         bad = [f for f in fams if f not in FAMILIES]
         if bad:
             raise DatasetError(f"--families: unknown {bad}; choose from {', '.join(FAMILIES)}")
+        if student is not None:
+            load_model(student)  # a bad file is refused here, before anything is written
         out = out or default_out("dataset", suite or f"random{random}", stamped=False)
         check_folder(out)
         tasks = make_tasks(out, FeatureSpec(), seed, suite=suite, random=random, families=fams,
-                           params_dir=params, exclude_suite=exclude_suite)
+                           params_dir=params, exclude_suite=exclude_suite,
+                           student=None if student is None else student.read_bytes())
         defaults = [t.label for t in tasks if params is not None and not t.params_source]
         if defaults:
             err_console.print(f"warning: --params: no file for {len(defaults)} of {len(tasks)} "
@@ -96,7 +104,8 @@ def register(app: typer.Typer) -> None:
 
             manifest = generate(tasks, out, scheduler=scheduler, workers=workers,
                                 progress=progress, command=_command_line())
-        console.print(f"{manifest['succeeded']}/{manifest['perturbations']} episodes succeeded, "
+        console.print(f"{manifest['succeeded']}/{manifest['perturbations']} episodes succeeded"
+                      f"{' (the student driving; all recorded)' if student else ''}, "
                       f"{manifest['failed']} failed {manifest['failures_by_outcome'] or ''}; "
                       f"{manifest['samples']} samples; "
                       f"{manifest['wall_seconds_this_run']:.0f} s this run")
@@ -173,6 +182,12 @@ def register(app: typer.Typer) -> None:
             min=0, help="3- and 4-robot perturbations recorded.")] = _RECIPE.multi_episodes,
         crowd_episodes: Annotated[int, typer.Option(
             min=0, help="Crowd perturbations (2-6 robots) recorded.")] = _RECIPE.crowd_episodes,
+        dagger_rounds: Annotated[int, typer.Option(
+            min=0, help="Rounds in which the chosen model drives and the expert labels "
+                        "(DAgger; 0: expert-driven data only).")] = _RECIPE.dagger_rounds,
+        dagger_episodes: Annotated[int, typer.Option(
+            min=1, help="Crowd perturbations each DAgger round records.")
+                                   ] = _RECIPE.dagger_episodes,
         kinds: Annotated[str, typer.Option(
             help="Comma-separated model kinds to retrain (the others' files are left as they "
                  "are).")] = ",".join(_RECIPE.kinds),
@@ -211,7 +226,8 @@ def register(app: typer.Typer) -> None:
         kind_list = tuple(k.strip() for k in kinds.split(",") if k.strip())
         try:
             recipe = Recipe(main_episodes=main_episodes, multi_episodes=multi_episodes,
-                            crowd_episodes=crowd_episodes, seeds=seed_list, kinds=kind_list,
+                            crowd_episodes=crowd_episodes, dagger_rounds=dagger_rounds,
+                            dagger_episodes=dagger_episodes, seeds=seed_list, kinds=kind_list,
                             epochs=epochs, validation=validation, workers=workers, jobs=jobs)
         except ValueError as exc:
             raise TrainingError(f"--{exc}") from None

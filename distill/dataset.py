@@ -19,8 +19,18 @@ applied ``u*``), ``fallback`` (the expert's fallback code), and the QP terms of
 :class:`distill.features.PaddedTerms`: ``obs_b, obs_lf, obs_lf2`` (K+M), ``obs_lglf`` (2(K+M),
 row-major), ``obs_mask``, ``live_b, live_lf, live_delta, live_mask`` (M), ``live_lg`` (2M),
 ``lb, ub`` (2). Only successful episodes (every robot at its goal, no collision) are written.
-Steps where the expert makes way for a waiting robot (:mod:`mpc_smg.control.make_way`) are left
-out: its control then tracks an aside point that the features do not contain.
+Where the expert makes way for a waiting robot (:mod:`mpc_smg.control.make_way`), its detour
+becomes the features' path and goal, as it does for LiveNet at run time.
+
+**Student-driven episodes (DAgger).** A task with a ``student`` (a distilled model file) is
+driven by that model, robot by robot, while the expert, fed the same observations, labels every
+step: ``u`` is the expert's answer at the state the *student* reached, ``z`` and the terms are
+the features there (the previous control in ``z`` is the student's, the one applied). This
+records the states the student drifts into and the expert never visits (a robot stopped short
+of its goal, two robots waiting on each other), which expert-driven data cannot contain
+(Ross, Gordon and Bagnell, 2011). Every such episode is written whatever the student's outcome
+(its failures are what it must learn from); the shard's metadata names the student's digest and
+its outcome.
 
 Parallelism: one Dask task per perturbation, on a local cluster (2 single-threaded worker
 processes by default) or an existing one (``--scheduler ADDRESS``). A task carries everything it
@@ -30,8 +40,10 @@ submitting process writes every file, so workers on other machines need only the
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+import tempfile
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -41,10 +53,11 @@ from typing import Any
 import numpy as np
 
 from distill.errors import DatasetError
+from distill.export import ModelFile
 from distill.features import FeatureExtractor, FeatureSpec, PaddedTerms, pad_terms
 from mpc_smg import __version__
 from mpc_smg.control.controllers import SmgCbfController, SmgCbfParams, read_params_for
-from mpc_smg.control.controllers.base import Observation, RobotSetup, StepInfo
+from mpc_smg.control.controllers.base import Controller, Observation, RobotSetup, StepInfo
 from mpc_smg.metrics import compute_metrics
 from mpc_smg.scenario import Scenario, scenario_from_dict
 from mpc_smg.sim import simulate
@@ -56,10 +69,14 @@ __all__ = [
     "Task",
     "generate",
     "load_dataset",
+    "make_student",
     "make_tasks",
     "record_task",
+    "recorded_student",
     "run_task",
     "save_result",
+    "student_digest",
+    "student_model",
 ]
 
 TERM_COLUMNS = ("obs_b", "obs_lf", "obs_lf2", "obs_lglf", "obs_mask", "live_b", "live_lf",
@@ -68,17 +85,22 @@ _META_KEY = b"distill"
 
 
 class Recorder:
-    """Wraps the expert: records ``z``, the QP terms and the expert's ``u*`` at every step."""
+    """Wraps the expert: records ``z``, the QP terms and the expert's ``u*`` at every step.
+    With a ``student``, the student's control is the one applied and returned (DAgger)."""
 
-    def __init__(self, expert: SmgCbfController, spec: FeatureSpec, robot: int) -> None:
+    def __init__(self, expert: SmgCbfController, spec: FeatureSpec, robot: int,
+                 student: Controller | None = None) -> None:
         self.expert = expert
         self.spec = spec
         self.robot = robot
-        self.name = expert.name
+        self.student = student
+        self.name = expert.name if student is None else student.name
         self.rows: list[tuple[int, np.ndarray, np.ndarray, PaddedTerms, int]] = []
 
     def reset(self, setup: RobotSetup) -> None:
         self.expert.reset(setup)
+        if self.student is not None:
+            self.student.reset(setup)
         self.extractor = FeatureExtractor(self.spec, setup, self.expert.invariant)
         self.u_prev = np.zeros(2)
         self.step = 0
@@ -95,7 +117,10 @@ class Recorder:
         u = np.asarray(u, float)
         self.rows.append((self.step, z, u.copy(), pad_terms(terms, self.spec),
                           int(info.fallback)))
-        self.u_prev = u
+        if self.student is not None:
+            u, info = self.student.act(obs)
+            u = np.asarray(u, float)
+        self.u_prev = u  # the control applied: the student's when it drives
         self.step += 1
         return u, info
 
@@ -114,6 +139,36 @@ class Task:
     spec: dict[str, Any]
     out: str
     """The dataset folder, where :func:`run_task` writes; a Dask worker never reads it."""
+    student: bytes | None = None
+    """A distilled model file's bytes: that model drives and the expert labels (DAgger, module
+    docstring). The bytes travel with the task, so a worker on another machine needs no file."""
+
+
+def student_digest(data: bytes) -> str:
+    """A student model's identity in a shard's metadata: the SHA-256 of its file."""
+    return hashlib.sha256(data).hexdigest()
+
+
+def student_model(data: bytes) -> ModelFile:
+    """The model file of ``data``, read once per process: written under its digest in the
+    temporary folder (atomically, so concurrent workers never read half a file) and loaded with
+    the format's checks."""
+    from distill.runtime import get_model
+
+    path = Path(tempfile.gettempdir()) / f"distill-student-{student_digest(data)}.npz"
+    if not path.is_file():
+        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+        tmp.write_bytes(data)
+        os.replace(tmp, path)
+    return get_model(path)
+
+
+def make_student(model: ModelFile) -> Controller:
+    """One robot's distilled controller for ``model`` (the reference runtime: it runs beside
+    the expert on any set-up)."""
+    from distill.runtime import BarrierNetController, LiveNetController
+
+    return (LiveNetController if model.kind == "livenet" else BarrierNetController)(model=model)
 
 
 def _shard(out: Path, label: str) -> Path:
@@ -160,7 +215,10 @@ def record_task(task: Task) -> tuple[dict[str, Any], bytes | None]:
     scenario = scenario_from_dict(task.scenario, source=task.label)
     params = SmgCbfParams.model_validate(task.params) if task.params else None
     spec = FeatureSpec(**{**task.spec, "path_lookahead": tuple(task.spec["path_lookahead"])})
-    recorders = [Recorder(SmgCbfController(params), spec, i) for i in range(scenario.n_agents)]
+    student = None if task.student is None else student_model(task.student)
+    recorders = [Recorder(SmgCbfController(params), spec, i,
+                          None if student is None else make_student(student))
+                 for i in range(scenario.n_agents)]
     summary: dict[str, Any] = {"index": task.index, "label": task.label, "family": task.family}
     try:
         rollout = simulate(scenario, recorders)
@@ -172,7 +230,7 @@ def record_task(task: Task) -> tuple[dict[str, Any], bytes | None]:
     outcome = next(k for k in ("success", "collision", "deadlock", "timeout") if getattr(m, k))
     summary.update(success=m.success, outcome=outcome, makespan=m.makespan,
                    fallback_steps=m.fallback_steps, seconds=time.perf_counter() - t0)
-    if not m.success:
+    if not m.success and student is None:
         summary["rows"] = 0
         return summary, None
     cols: dict[str, list[Any]] = {k: [] for k in ("episode", "robot", "step", "z", "u",
@@ -200,6 +258,7 @@ def record_task(task: Task) -> tuple[dict[str, Any], bytes | None]:
     meta = {"label": task.label, "family": task.family, "index": task.index, "seed": task.seed,
             "scenario": task.scenario, "params": task.params, "params_source": task.params_source,
             "expert": "smg-cbf", "package_version": __version__, "feature_spec": task.spec,
+            "student": None if student is None else student_digest(task.student),
             "metrics": m.to_json_dict(), "seconds": time.perf_counter() - t0}
     table = pa.table(arrays).replace_schema_metadata({_META_KEY: json.dumps(meta).encode()})
     sink = pa.BufferOutputStream()
@@ -229,8 +288,10 @@ def _params_lookup(params_dir: Path | None) -> Callable[[str], tuple[dict[str, A
 
 def make_tasks(out: Path, spec: FeatureSpec, seed: int, suite: str | None = None,
                random: int | None = None, families: tuple[str, ...] = ("doorway", "intersection"),
-               params_dir: Path | None = None, exclude_suite: str | None = None) -> list[Task]:
-    """The perturbations of a suite, or ``random`` seeded draws (:mod:`distill.perturb`)."""
+               params_dir: Path | None = None, exclude_suite: str | None = None,
+               student: bytes | None = None) -> list[Task]:
+    """The perturbations of a suite, or ``random`` seeded draws (:mod:`distill.perturb`);
+    ``student``: a model file's bytes that drive them while the expert labels (DAgger)."""
     from distill.perturb import draw
     from mpc_smg.scenarios import get_suite
 
@@ -255,7 +316,7 @@ def make_tasks(out: Path, spec: FeatureSpec, seed: int, suite: str | None = None
     for index, label, family, scen in items:
         params, source = lookup(label.removeprefix(f"{suite}_") if suite else label)
         tasks.append(Task(index, label, family, scen.model_dump(mode="json"), params, source,
-                          seed, spec.to_dict(), str(out)))
+                          seed, spec.to_dict(), str(out), student))
     if params_dir is not None and not any(t.params_source for t in tasks):
         first = items[0][1].removeprefix(f"{suite}_") if suite else items[0][1]
         raise DatasetError(f"--params: {params_dir} has no parameter file for any of the "
@@ -274,9 +335,11 @@ def _done(out: Path, label: str) -> dict[str, Any] | None:
 
         meta = json.loads(pq.read_schema(shard).metadata[_META_KEY])
         rows = pq.read_metadata(shard).num_rows
+        m = meta["metrics"]  # a student's shard may hold a failed episode
+        outcome = next(k for k in ("success", "collision", "deadlock", "timeout") if m[k])
         return {"index": meta["index"], "label": label, "family": meta["family"],
-                "success": True, "outcome": "success", "rows": rows,
-                "makespan": meta["metrics"]["makespan"], "seconds": meta.get("seconds", 0.0),
+                "success": m["success"], "outcome": outcome, "rows": rows,
+                "makespan": m["makespan"], "seconds": meta.get("seconds", 0.0),
                 "resumed": True}
     return None
 
@@ -289,7 +352,7 @@ def generate(tasks: list[Task], out: Path, scheduler: str | None = None, workers
     for stale in out.glob(".ep-*.tmp-*"):
         stale.unlink(missing_ok=True)  # a half shard of an interrupted run is never kept
     if tasks:
-        _check_spec(out, tasks[0].spec)
+        _check_recorded(out, tasks[0])
     summaries: dict[str, dict[str, Any]] = {}
     todo = []
     for t in tasks:
@@ -315,19 +378,38 @@ def generate(tasks: list[Task], out: Path, scheduler: str | None = None, workers
     return manifest
 
 
-def _check_spec(out: Path, spec: dict[str, Any]) -> None:
-    """Refuse to resume into a folder recorded with another feature spec: its shards would be
-    kept as finished, and training would meet the mixture only at load time."""
-    shard = next(out.glob("ep-*.parquet"), None)
+def _first_meta(out: Path) -> dict[str, Any] | None:
+    """The metadata of a folder's first shard, or None for a folder without shards."""
+    shard = next(iter(sorted(out.glob("ep-*.parquet"))), None)
     if shard is None:
-        return
+        return None
     import pyarrow.parquet as pq
 
-    recorded = json.loads(pq.read_schema(shard).metadata[_META_KEY])["feature_spec"]
+    return dict(json.loads(pq.read_schema(shard).metadata[_META_KEY]))
+
+
+def recorded_student(out: Path) -> str | None:
+    """The digest of the student that drove a folder's shards (None: the expert, or no shard)."""
+    meta = _first_meta(out)
+    return None if meta is None else meta.get("student")
+
+
+def _check_recorded(out: Path, task: Task) -> None:
+    """Refuse to resume into a folder recorded with another feature spec or another driver:
+    its shards would be kept as finished, and training would meet the mixture only at load
+    time."""
+    meta = _first_meta(out)
+    if meta is None:
+        return
+    recorded, spec = meta["feature_spec"], task.spec
     changed = sorted(k for k in set(recorded) | set(spec) if recorded.get(k) != spec.get(k))
     if changed:
         raise DatasetError(f"{out}: recorded with another feature spec (differs in "
                            f"{', '.join(changed)}); record into a new folder")
+    student = None if task.student is None else student_digest(task.student)
+    if meta.get("student") != student:
+        raise DatasetError(f"{out}: recorded with another driver (student "
+                           f"{meta.get('student')}, not {student}); record into a new folder")
 
 
 def _run_on_dask(todo: list[Task], scheduler: str | None, workers: int
@@ -359,7 +441,7 @@ def _manifest(tasks: list[Task], summaries: dict[str, dict[str, Any]], wall: flo
         "failures_by_outcome": by_outcome,
         "failures": [{"label": s["label"], "outcome": s.get("outcome"),
                       "reason": s.get("reason")} for s in failed],
-        "samples": int(sum(s.get("rows", 0) for s in ok)),
+        "samples": int(sum(s.get("rows", 0) for s in done)),
         "families": sorted({t.family for t in tasks}),
         "tuned_params": sum(1 for t in tasks if t.params_source),
         "feature_spec": tasks[0].spec if tasks else None,

@@ -19,6 +19,12 @@ class Recipe:
     multi_episodes: int = 120
     crowd_episodes: int = 150
     """Crowd perturbations (:data:`~mpc_smg.scenarios.families.CROWD_FAMILIES`, in turn)."""
+    dagger_rounds: int = 0
+    """Rounds in which the chosen model drives and the expert labels (:mod:`distill.retrain`,
+    step 4); 0, the shipped models' recipe: the expert's own episodes only (one round's file
+    gained in the crowds but lost ``doorway3``: docs/distillation.md, "A round of DAgger")."""
+    dagger_episodes: int = 150
+    """Crowd perturbations each round records (seed ``2 + round``)."""
     seeds: tuple[int, ...] = (0, 1)
     kinds: tuple[str, ...] = KINDS
     epochs: int = 30
@@ -45,5 +51,9 @@ class Recipe:
                 or min(self.multi_episodes, self.crowd_episodes) < 0):
             raise ValueError("main_episodes and validation must be >= 1, multi_episodes and "
                              "crowd_episodes >= 0")
+        if self.dagger_rounds < 0 or (self.dagger_rounds and self.dagger_episodes < 1):
+            raise ValueError(f"dagger-rounds {self.dagger_rounds}, dagger-episodes "
+                             f"{self.dagger_episodes}: rounds must be >= 0, and a round needs "
+                             f"at least one episode")
         if not 0 <= self.tie_margin < 1:
             raise ValueError(f"tie_margin: {self.tie_margin} is not a fraction in [0, 1)")

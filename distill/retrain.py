@@ -18,7 +18,18 @@ The recipe (docs/distillation.md, "Retrain the shipped models"):
    ``tie_margin`` (1 % of the episodes by default) of the best; among those, the lowest mean
    makespan ratio over the validation episodes that all of them solve; then the lowest seed.
    ``WORK/retrain.json`` records each candidate's solved count, collisions and mean ratio, and
-   why the chosen one was chosen.
+   why the chosen one was chosen;
+4. **rounds of DAgger** (``dagger_rounds``, none by default): the chosen model of each kind
+   drives ``dagger_episodes`` crowd perturbations (seed ``2 + round``) while the expert labels
+   every step (:mod:`distill.dataset`, "student-driven episodes"); every seed of that kind is
+   trained again from scratch on all its data so far and chosen as in step 3. Only the last
+   round's choice goes to ``out``; an earlier round's goes to ``WORK/rounds/r<k>/``.
+
+Why DAgger: trained on the expert's own states only, LiveNet met states the expert never stood
+in, and did nothing there: in the crowds, robots stopped 5-8 cm short of a goal straight ahead
+with a reference of no acceleration (``doorway4`` #20 of the sweep's seed 0), two robots a few
+millimetres apart each waited on the other. The expert's answer at the student's states is
+the data that teaches them (Ross, Gordon and Bagnell, 2011).
 
 Why several seeds: with the same data, two seeds of LiveNet solved 28/28 and 16/28 of doorway-28.
 The choice is made on other episodes, so the reported suite results stay a fair test. Why speed
@@ -43,15 +54,15 @@ from multiprocessing.managers import SyncManager
 from pathlib import Path
 from typing import Any
 
-from distill.dataset import generate, make_tasks
+from distill.dataset import Task, generate, make_tasks, recorded_student, student_digest
 from distill.export import load_model
 from distill.features import FeatureSpec
 from distill.recipe import Recipe
 from distill.selection import ValidationEpisode, outcome_counts, score, select
 from mpc_smg.scenarios.families import CROWD_FAMILIES
 
-__all__ = ["VALIDATION_FORMAT", "Recipe", "candidate_paths", "retrain", "select_models",
-           "stale_validations", "validate_candidates", "validation_stamp"]
+__all__ = ["VALIDATION_FORMAT", "Recipe", "candidate_paths", "record_student_data", "retrain",
+           "select_models", "stale_validations", "validate_candidates", "validation_stamp"]
 
 Log = Callable[[str], None]
 
@@ -70,18 +81,25 @@ def record_data(work: Path, recipe: Recipe, scheduler: str | None, log: Log
     folders = []
     for name, kwargs in plan:
         folder = work / "data" / name
-        tasks = make_tasks(folder, FeatureSpec(), **kwargs)
-
-        def progress(done: int, total: int, _: dict[str, Any], name: str = name) -> None:
-            if done == total or done % 20 == 0:
-                log(f"data/{name}: {done}/{total} perturbations")
-
-        manifest = generate(tasks, folder, scheduler=scheduler, workers=recipe.workers,
-                            progress=progress, command=f"smg retrain (data/{name})")
+        manifest = _record(make_tasks(folder, FeatureSpec(), **kwargs), folder, recipe,
+                           scheduler, log, "perturbations")
         log(f"data/{name}: {manifest['succeeded']}/{manifest['perturbations']} expert episodes "
             f"succeeded, {manifest['samples']} samples")
         folders.append(folder)
     return folders
+
+
+def _record(tasks: list[Task], folder: Path, recipe: Recipe, scheduler: str | None, log: Log,
+            what: str) -> dict[str, Any]:
+    """Record ``tasks`` into ``folder`` (:func:`distill.dataset.generate`), logging every 20
+    episodes; the manifest."""
+
+    def progress(done: int, total: int, _: dict[str, Any]) -> None:
+        if done == total or done % 20 == 0:
+            log(f"data/{folder.name}: {done}/{total} {what}")
+
+    return generate(tasks, folder, scheduler=scheduler, workers=recipe.workers,
+                    progress=progress, command=f"smg retrain (data/{folder.name})")
 
 
 def _ignore_sigint() -> None:
@@ -144,21 +162,22 @@ def _made_by(path: Path, data: list[Path], kind: str, seed: int, recipe: Recipe)
             and training.get("dataset") == [str(d) for d in data])
 
 
-def candidate_paths(work: Path, recipe: Recipe) -> dict[tuple[str, int], Path]:
-    """Where each (kind, seed) candidate's model file goes."""
-    return {(k, s): work / "models" / f"{k}-s{s}.npz" for k in recipe.kinds for s in recipe.seeds}
+def candidate_paths(work: Path, recipe: Recipe, round_: int = 0) -> dict[tuple[str, int], Path]:
+    """Where each (kind, seed) candidate's model file of a round goes."""
+    folder = work / "models" / f"r{round_}"
+    return {(k, s): folder / f"{k}-s{s}.npz" for k in recipe.kinds for s in recipe.seeds}
 
 
-def train_candidates(data: list[Path], work: Path, recipe: Recipe, log: Log
-                     ) -> dict[tuple[str, int], Path]:
-    """Step 2: one model file per (kind, seed); finished files are kept, and an interrupted
-    training resumes from its checkpoint."""
-    candidates = candidate_paths(work, recipe)
+def train_candidates(data: dict[str, list[Path]], work: Path, recipe: Recipe, log: Log,
+                     round_: int = 0) -> dict[tuple[str, int], Path]:
+    """Step 2: one model file per (kind, seed), each kind on its data folders; finished files
+    are kept, and an interrupted training resumes from its checkpoint."""
+    candidates = candidate_paths(work, recipe, round_)
     todo = {}
     for (kind, seed), path in candidates.items():
         if not path.is_file():
             todo[(kind, seed)] = path
-        elif _made_by(path, data, kind, seed, recipe):
+        elif _made_by(path, data[kind], kind, seed, recipe):
             log(f"{kind} seed {seed}: {path} exists, kept")
         else:
             log(f"{kind} seed {seed}: {path} was trained otherwise (data or settings), retrained")
@@ -170,7 +189,9 @@ def train_candidates(data: list[Path], work: Path, recipe: Recipe, log: Log
             f"{r['val_mse']:.4g}, {r['seconds']:.0f} s")
 
     if todo:
-        _in_processes(recipe.jobs, {(kind, seed): (_train_one, (data, path, kind, seed,
+        for path in todo.values():
+            path.parent.mkdir(parents=True, exist_ok=True)
+        _in_processes(recipe.jobs, {(kind, seed): (_train_one, (data[kind], path, kind, seed,
                                                                 recipe.epochs, recipe.batch_size))
                                     for (kind, seed), path in todo.items()}, done, log)
     return candidates
@@ -229,10 +250,11 @@ def _atomic_write(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def select_models(work: Path, out: Path, recipe: Recipe, data: list[Path],
-                  candidates: dict[tuple[str, int], Path], log: Log) -> dict[str, Any]:
+def select_models(work: Path, out: Path, recipe: Recipe, data: dict[str, list[Path]],
+                  candidates: dict[tuple[str, int], Path], log: Log,
+                  summary_name: str = "retrain.json") -> dict[str, Any]:
     """Step 3: validate the candidates, choose one per kind (:func:`distill.selection.select`),
-    copy it atomically to ``out/<kind>.npz``, and write ``WORK/retrain.json``; return it."""
+    copy it atomically to ``out/<kind>.npz``, and write ``WORK/<summary_name>``; return it."""
     results = validate_candidates(candidates, work, recipe, log)
     out.mkdir(parents=True, exist_ok=True)
     chosen: dict[str, Any] = {}
@@ -252,17 +274,46 @@ def select_models(work: Path, out: Path, recipe: Recipe, data: list[Path],
         validation[f"{kind}-s{seed}"] = {
             "solved": s.solved, "collisions": s.collisions, "mean_ratio": s.mean_ratio,
             "counts": {f"{f}/{o}": v for (f, o), v in sorted(outcome_counts(results[p]).items())}}
-    summary = {"recipe": asdict(recipe), "data": [str(d) for d in data],
+    summary = {"recipe": asdict(recipe), "data": {k: [str(d) for d in v] for k, v in data.items()},
                "validation": validation, "chosen": chosen}
-    _atomic_write(work / "retrain.json", json.dumps(summary, indent=2, sort_keys=True))
+    _atomic_write(work / summary_name, json.dumps(summary, indent=2, sort_keys=True))
     return summary
+
+
+def record_student_data(work: Path, recipe: Recipe, kind: str, round_: int, student: Path,
+                        scheduler: str | None, log: Log) -> Path:
+    """Step 4's data: ``student`` (a model of ``kind``) drives the crowd perturbations of seed
+    ``2 + round_`` while the expert labels (:mod:`distill.dataset`). A folder driven by
+    another student (an earlier round chose otherwise) is recorded again."""
+    folder = work / "data" / f"dagger-{kind}-r{round_}"
+    model = student.read_bytes()
+    if folder.is_dir() and recorded_student(folder) not in (None, student_digest(model)):
+        log(f"data/{folder.name}: driven by another {kind} file, recorded again")
+        shutil.rmtree(folder)
+    tasks = make_tasks(folder, FeatureSpec(), seed=2 + round_, random=recipe.dagger_episodes,
+                       families=CROWD_FAMILIES, student=model)
+    manifest = _record(tasks, folder, recipe, scheduler, log, "student-driven perturbations")
+    log(f"data/{folder.name}: the student solved {manifest['succeeded']}/"
+        f"{manifest['perturbations']}, {manifest['samples']} expert-labelled samples")
+    return folder
 
 
 def retrain(work: Path, out: Path, recipe: Recipe | None = None, scheduler: str | None = None,
             log: Log = print) -> dict[str, Any]:
-    """Run the three steps; write ``out/<kind>.npz`` and ``WORK/retrain.json``; return it."""
+    """Run the four steps; write ``out/<kind>.npz`` and ``WORK/retrain.json``; return it."""
     recipe = recipe if recipe is not None else Recipe()
     work.mkdir(parents=True, exist_ok=True)
-    data = record_data(work, recipe, scheduler, log)
-    candidates = train_candidates(data, work, recipe, log)
+    expert_data = record_data(work, recipe, scheduler, log)
+    data = {kind: list(expert_data) for kind in recipe.kinds}
+    for round_ in range(recipe.dagger_rounds):
+        log(f"round {round_}: training on the data so far")
+        candidates = train_candidates(data, work, recipe, log, round_)
+        summary = select_models(work, work / "rounds" / f"r{round_}", recipe, data, candidates,
+                                log, f"retrain-r{round_}.json")
+        for kind in recipe.kinds:
+            data[kind].append(record_student_data(work, recipe, kind, round_ + 1,
+                                                  Path(summary["chosen"][kind]["file"]),
+                                                  scheduler, log))
+    log(f"round {recipe.dagger_rounds} (the last): training on all the data")
+    candidates = train_candidates(data, work, recipe, log, recipe.dagger_rounds)
     return select_models(work, out, recipe, data, candidates, log)

@@ -277,6 +277,29 @@ def test_a_queue_counts_in_the_chains_of_new_pairs():
     assert book.goes_first(2, 1)  # its own decision said 1 first: a cycle through the queue
 
 
+def test_a_queue_that_closes_a_cycle_with_kept_orders_turns_one_of_them():
+    """``doorway3`` #870 of seed 0 (SMG-CBF): 0 before 1 and 2 before 0 were kept when robot 1
+    came to queue ahead of robot 2 (forced: 1 before 2), and the three crept through the door
+    for 16 s into a timeout. The kept orders are taken after the queue, each as kept unless
+    the orders before it imply the other, and those the step's decision still supports first:
+    the one it contests turns, and the book holds no cycle (``doorway5`` #9, LiveNet: turning
+    the order the times still supported deadlocked all five)."""
+    rows = {0: (0.4, 0.5, -math.pi / 2, 0.05, 0.1), 1: (0.0, 0.0, 0.0, 0.05, 0.1),
+            2: (-0.25, 0.0, 0.0, 0.05, 0.1)}
+    assert queue_pairs(list(rows.values()))[2][1]  # 2 queues behind 1, which is in its way
+    kept = {(0, 1): True, (0, 2): False}
+    for contested in kept:
+        now = {pair: f != (pair == contested) for pair, f in kept.items()}
+        book = RoleBook()
+        book.first = dict(kept)
+        book.update(rows, lambda a, b, now=now: now.get((a, b), True))
+        assert book.goes_first(1, 2) and not _has_cycle(book, rows)
+        assert {pair for pair, f in kept.items() if book.first[pair] != f} == {contested}
+        again = dict(book.first)
+        book.update(rows, lambda a, b: True)  # then kept, whatever the step decides
+        assert book.first == again
+
+
 def test_role_books_never_cycle_and_agree_under_any_labels():
     """Random decisions over 40 steps for 3 to 6 robots: no book ever holds a cycle, and books
     kept under different labels of the same robots (each robot labels the others its own way)

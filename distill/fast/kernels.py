@@ -230,37 +230,52 @@ def _new_pair_before(rows: np.ndarray, i: int, j: int, k: int, m: int) -> bool:
 
 
 @jit
+def _insert_pair(pairs: np.ndarray, count: int, rows: np.ndarray, i: int, j: int) -> int:
+    """Insert ``(i, j)`` into the first ``count`` rows of ``pairs``, kept in the book's order
+    (:func:`_new_pair_before`; an insertion sort: a handful of pairs); the new count."""
+    k = count
+    while k > 0 and _new_pair_before(rows, i, j, pairs[k - 1, 0], pairs[k - 1, 1]):
+        pairs[k] = pairs[k - 1]
+        k -= 1
+    pairs[k, 0], pairs[k, 1] = i, j
+    return count + 1
+
+
+@jit
 def update_book(rows: np.ndarray, n: int, now: np.ndarray, book: np.ndarray, queue_cos: float
                 ) -> None:
     """:meth:`mpc_smg.model.liveness.RoleBook.update`: ``now[i, j]`` (``i < j``) this step's
     decisions (1 robot ``i`` goes first, 0 ``j``, -1 no conflict) into the kept ``book``
-    (the same coding), a queued pair's order forced, a new pair taking the order the kept
-    ones and the queues imply."""
+    (the same coding), a queued pair's order forced, then each kept pair (those this step
+    agrees with first) and each new pair, in the book's order, taking the order the queues and
+    the pairs before it imply (a kept one its own where they imply none, a new one this step's
+    decision)."""
     before = np.zeros((n, n), dtype=np.bool_)
     for i in range(n):  # the queues' orders (:func:`mpc_smg.model.liveness.queue_pairs`)
         for j in range(n):
             if i != j and _queued_behind(i, j, rows, n, queue_cos):
                 before[j, i] = True
+    supported = np.empty((n * n, 2), dtype=np.int64)  # kept, and this step agrees
+    contested = np.empty((n * n, 2), dtype=np.int64)  # kept, and this step decides otherwise
     new = np.empty((n * n, 2), dtype=np.int64)
-    n_new = 0
+    n_sup, n_con, n_new = 0, 0, 0
     for i in range(n):
         for j in range(i + 1, n):
             if now[i, j] < 0:
                 book[i, j] = -1
             elif before[i, j] or before[j, i]:
                 book[i, j] = 1 if before[i, j] else 0  # forced
+            elif book[i, j] == now[i, j]:
+                n_sup = _insert_pair(supported, n_sup, rows, i, j)
             elif book[i, j] >= 0:
-                before[i, j], before[j, i] = book[i, j] == 1, book[i, j] == 0
+                n_con = _insert_pair(contested, n_con, rows, i, j)
             else:
-                k = n_new  # insertion sort: a handful of pairs
-                while k > 0 and _new_pair_before(rows, i, j, new[k - 1, 0], new[k - 1, 1]):
-                    new[k] = new[k - 1]
-                    k -= 1
-                new[k, 0], new[k, 1] = i, j
-                n_new += 1
-    for k in range(n_new):
-        i, j = new[k, 0], new[k, 1]
-        f = now[i, j]
+                book[i, j] = now[i, j]
+                n_new = _insert_pair(new, n_new, rows, i, j)
+    order = np.concatenate((supported[:n_sup], contested[:n_con], new[:n_new]))
+    for k in range(order.shape[0]):
+        i, j = order[k, 0], order[k, 1]
+        f = book[i, j]
         if _reaches(before, n, j, i):
             f = 0
         elif _reaches(before, n, i, j):

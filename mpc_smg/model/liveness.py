@@ -340,8 +340,17 @@ class RoleBook:
     (``doorway3`` #16 of seed 0, LiveNet: a robot kept going first over the one that had come
     to stand in its way, which yielded to it), and a queue left out of the chains closed a
     cycle through it (``intersection4`` #125, expert and LiveNet alike: a follower went first
-    over a robot its stopped leader yielded to). A queue that forms later can still close a
-    cycle with kept orders through a longer chain; those orders are not revisited.
+    over a robot its stopped leader yielded to). A queue that forms later can close a cycle
+    with orders kept before it: in ``doorway3`` #870 (SMG-CBF) robot 1 came to queue ahead of
+    2 (forced: 1 before 2) while 0 before 1 and 2 before 0 were kept, and the three crept
+    through the door at 0.05 m/s for 16 s into a timeout. So the kept orders are taken after
+    the queues, one by one, each as kept unless the queues and the orders taken before it
+    imply the other order, which it then takes: the book never holds a cycle, and an order
+    changes only where keeping it would close one. Those that this step's decision still
+    supports are taken first (then the others; each group in the order of their rows, as new
+    pairs), so the order that gives way in a cycle is one the robots' times no longer support
+    (``doorway5`` #9, LiveNet: with the rows' order alone robot 1 took the way over robot 2,
+    nearer the door, rather than robot 3, far behind, and all five deadlocked).
 
     A robot sees such a chain only if it keeps the orders of the pairs it is not in as well,
     hence the book of every pair. Every robot keeps the same book from the same observations
@@ -361,30 +370,31 @@ class RoleBook:
         return None if f is None else not f
 
     def update(self, rows: Mapping[Hashable, Row], decide: Decide) -> None:
-        """Decide this step's pairs, keep the orders of the pairs seen before, and give each new
-        pair the order the kept ones imply. ``rows``: label -> robot row of every robot seen
-        (the labels must sort)."""
+        """Decide this step's pairs: force the queued ones, keep the orders of the pairs seen
+        before unless the queues and the kept orders before them imply the other (a cycle),
+        and give each new pair the order all of those imply. ``rows``: label -> robot row of
+        every robot seen (the labels must sort)."""
         labels = sorted(rows)
         n = len(labels)
         behind = queue_pairs([rows[label] for label in labels])
         before = [[behind[j][i] for j in range(n)] for i in range(n)]  # the queues' orders
         kept: dict[tuple[int, int], bool] = {}
-        new: list[tuple[tuple[Row, Row], int, int, bool]] = []
+        old_pairs: list[tuple[bool, tuple[Row, Row], int, int, bool]] = []
+        new: list[tuple[bool, tuple[Row, Row], int, int, bool]] = []
         for i in range(n):
             for j in range(i + 1, n):
                 f = decide(labels[i], labels[j])
                 if f is None:
                     continue
                 old = self.first.get((labels[i], labels[j]))
+                a, b = rows[labels[i]], rows[labels[j]]
                 if behind[i][j] or behind[j][i]:
                     kept[(i, j)] = behind[j][i]  # forced: i goes first iff j queues behind it
                 elif old is None:
-                    a, b = rows[labels[i]], rows[labels[j]]
-                    new.append(((min(a, b), max(a, b)), i, j, f))
-                else:
-                    kept[(i, j)] = old
-                    before[i][j], before[j][i] = old, not old
-        for _, i, j, f in sorted(new):
+                    new.append((False, (min(a, b), max(a, b)), i, j, f))
+                else:  # the orders this step's decision still supports are taken first
+                    old_pairs.append((old != f, (min(a, b), max(a, b)), i, j, old))
+        for _, _, i, j, f in [*sorted(old_pairs), *sorted(new)]:  # kept ones first
             reach = _closure(n, before)
             first = False if reach[j][i] else True if reach[i][j] else f
             kept[(i, j)] = first
