@@ -186,7 +186,7 @@ def register(app: typer.Typer) -> None:
             min=0, help="Rounds in which the chosen model drives and the expert labels "
                         "(DAgger; 0: expert-driven data only).")] = _RECIPE.dagger_rounds,
         dagger_episodes: Annotated[int, typer.Option(
-            min=1, help="Crowd perturbations each DAgger round records.")
+            min=1, help="Perturbations (every family in turn) each DAgger round records.")
                                    ] = _RECIPE.dagger_episodes,
         kinds: Annotated[str, typer.Option(
             help="Comma-separated model kinds to retrain (the others' files are left as they "

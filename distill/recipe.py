@@ -23,8 +23,9 @@ class Recipe:
     """Rounds in which the chosen model drives and the expert labels (:mod:`distill.retrain`,
     step 4); 0, the shipped models' recipe: the expert's own episodes only (one round's file
     gained in the crowds but lost ``doorway3``: docs/distillation.md, "A round of DAgger")."""
-    dagger_episodes: int = 150
-    """Crowd perturbations each round records (seed ``2 + round``)."""
+    dagger_episodes: int = 270
+    """Perturbations each round records, 30 per family of
+    :data:`distill.retrain.DAGGER_FAMILIES` (seed ``2 + round``)."""
     seeds: tuple[int, ...] = (0, 1)
     kinds: tuple[str, ...] = KINDS
     epochs: int = 30

@@ -20,7 +20,8 @@ The recipe (docs/distillation.md, "Retrain the shipped models"):
    ``WORK/retrain.json`` records each candidate's solved count, collisions and mean ratio, and
    why the chosen one was chosen;
 4. **rounds of DAgger** (``dagger_rounds``, none by default): the chosen model of each kind
-   drives ``dagger_episodes`` crowd perturbations (seed ``2 + round``) while the expert labels
+   drives ``dagger_episodes`` perturbations of every family the data holds (the paper's and
+   the crowds, :data:`DAGGER_FAMILIES`; seed ``2 + round``) while the expert labels
    every step (:mod:`distill.dataset`, "student-driven episodes"); every seed of that kind is
    trained again from scratch on all its data so far and chosen as in step 3. Only the last
    round's choice goes to ``out``; an earlier round's goes to ``WORK/rounds/r<k>/``.
@@ -59,12 +60,18 @@ from distill.export import load_model
 from distill.features import FeatureSpec
 from distill.recipe import Recipe
 from distill.selection import ValidationEpisode, outcome_counts, score, select
-from mpc_smg.scenarios.families import CROWD_FAMILIES
+from mpc_smg.scenarios.families import CROWD_FAMILIES, TRAINING_FAMILIES
 
-__all__ = ["VALIDATION_FORMAT", "Recipe", "candidate_paths", "record_student_data", "retrain",
-           "select_models", "stale_validations", "validate_candidates", "validation_stamp"]
+__all__ = ["DAGGER_FAMILIES", "VALIDATION_FORMAT", "Recipe", "candidate_paths",
+           "record_student_data", "retrain", "select_models", "stale_validations",
+           "validate_candidates", "validation_stamp"]
 
 Log = Callable[[str], None]
+
+DAGGER_FAMILIES = TRAINING_FAMILIES + CROWD_FAMILIES
+"""The families a DAgger round's student drives: every family of the expert's data. A round
+that drove the crowds only gained there and lost ``doorway3`` (99.9 -> 89.7 %): the student
+was never corrected where it had been good."""
 
 
 def record_data(work: Path, recipe: Recipe, scheduler: str | None, log: Log
@@ -282,16 +289,17 @@ def select_models(work: Path, out: Path, recipe: Recipe, data: dict[str, list[Pa
 
 def record_student_data(work: Path, recipe: Recipe, kind: str, round_: int, student: Path,
                         scheduler: str | None, log: Log) -> Path:
-    """Step 4's data: ``student`` (a model of ``kind``) drives the crowd perturbations of seed
-    ``2 + round_`` while the expert labels (:mod:`distill.dataset`). A folder driven by
-    another student (an earlier round chose otherwise) is recorded again."""
+    """Step 4's data: ``student`` (a model of ``kind``) drives perturbations of
+    :data:`DAGGER_FAMILIES` of seed ``2 + round_`` while the expert labels
+    (:mod:`distill.dataset`). A folder driven by another student (an earlier round chose
+    otherwise) is recorded again."""
     folder = work / "data" / f"dagger-{kind}-r{round_}"
     model = student.read_bytes()
     if folder.is_dir() and recorded_student(folder) not in (None, student_digest(model)):
         log(f"data/{folder.name}: driven by another {kind} file, recorded again")
         shutil.rmtree(folder)
     tasks = make_tasks(folder, FeatureSpec(), seed=2 + round_, random=recipe.dagger_episodes,
-                       families=CROWD_FAMILIES, student=model)
+                       families=DAGGER_FAMILIES, student=model)
     manifest = _record(tasks, folder, recipe, scheduler, log, "student-driven perturbations")
     log(f"data/{folder.name}: the student solved {manifest['succeeded']}/"
         f"{manifest['perturbations']}, {manifest['samples']} expert-labelled samples")

@@ -230,3 +230,47 @@ def test_starts_of_two_robots_at_rest_agree(name: str) -> None:
         assert got == want, f"case {case}"
         verdicts.add(want)
     assert verdicts == {True, False}
+
+
+@pytest.mark.parametrize("name", ["doorway", "intersection-4"])
+def test_a_robot_ahead_of_one_that_cannot_stop_behind_it_agrees(name: str) -> None:
+    """Clause 4 against a robot behind that would meet this one even if both braked (beyond
+    the premise, as under an observation spread): only controls that bring this robot nearer
+    to its braking than braking would are refused. Random followers close behind and fast,
+    heading at or across this robot; the draws above seldom make such pairs."""
+    rng, setup, ref, _, prm, box = _world(name, 0.0, seed=13)
+    lim, dt = setup.limits, setup.dt
+    verdicts, beyond = set(), 0
+    for case in range(CASES):
+        state = np.array([*rng.uniform(*box), rng.uniform(-math.pi, math.pi),
+                          rng.uniform(0.0, lim.v_max)])
+        back = state[2] + math.pi + rng.uniform(-0.8, 0.8)
+        gap = ref.reach + 0.15 + rng.uniform(0.0, 0.3)
+        row = np.array([[state[0] + gap * math.cos(back), state[1] + gap * math.sin(back),
+                         back + math.pi + rng.uniform(-0.5, 0.5), rng.uniform(0.05, lim.v_max),
+                         0.15]])
+        u = np.array([rng.uniform(-lim.omega_max, lim.omega_max),
+                      rng.uniform(-lim.a_max, lim.a_max)])
+        want = braking_paths_clear(state, u, ref.reach, row, dt, lim, 0.0)
+        got = fast.braking_paths_clear(*state, *u, row, 1, np.array([-1.0]), prm)
+        assert got == want, f"case {case}"
+        verdicts.add(want)
+        beyond += _both_braking_meet(state, row[0], ref.reach + 0.15, dt, lim.a_max)
+    assert verdicts == {True, False}
+    assert beyond > CASES // 10, beyond
+
+
+def _both_braking_meet(state: np.ndarray, row: np.ndarray, reach: float, dt: float,
+                       a_max: float) -> bool:
+    """Whether the two robots, both braking along their headings from now, come within
+    ``reach`` at the start of some step (a coarse test, for counting)."""
+    p, q = state[:2].copy(), row[:2].copy()
+    v, w = float(state[3]), float(row[3])
+    hp = np.array([math.cos(state[2]), math.sin(state[2])])
+    hq = np.array([math.cos(row[2]), math.sin(row[2])])
+    while v > 0.0 or w > 0.0:
+        p, q = p + v * dt * hp, q + w * dt * hq
+        v, w = max(v - a_max * dt, 0.0), max(w - a_max * dt, 0.0)
+        if np.linalg.norm(p - q) < reach:
+            return True
+    return False

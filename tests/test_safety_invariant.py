@@ -228,8 +228,16 @@ def test_braking_paths_clear_cases() -> None:
     # both stop far apart
     assert braking_paths_clear(ego, coast, r, crossing_near, dt, lim, STOPPED)
     behind = np.array([_robot(-1.3, 0.0, 0.0, 0.3)])
-    # a follower is its own task
+    # a follower is checked by its braking only, which this robot drives away from
     assert braking_paths_clear(ego, coast, r, behind, dt, lim, STOPPED)
+    # a robot ahead that would speed across the braking line of one behind it may brake only
+    cutting_in = np.array([0.0, 0.25, -0.6, 0.1])
+    follower = np.array([_robot(-0.35, 0.0, 0.0, 0.3)])
+    assert (follower[0, :2] - cutting_in[:2]) @ [math.cos(-0.6), math.sin(-0.6)] < 0.0
+    assert not braking_paths_clear(cutting_in, np.array([0.0, lim.a_max]), r, follower, dt,
+                                   lim, STOPPED)
+    assert braking_paths_clear(cutting_in, np.array([0.0, -lim.a_max]), r, follower, dt, lim,
+                               STOPPED)
     slow = np.array([_robot(-0.5, 0.0, 0.0, 0.06)])  # 0.3 m ahead; braking takes 0.51 m
     assert not braking_paths_clear(ego, coast, r, slow, dt, lim, STOPPED)
     assert braking_paths_clear(np.array([-1.0, 0.0, 0.0, 0.0]), coast, r, slow, dt, lim,
@@ -373,6 +381,73 @@ def test_a_pair_that_keeps_its_roles_never_collides_whatever_the_leader_does() -
             x[:, 3] = np.clip(x[:, 3], 0.0, LIMITS.v_max)
             assert np.linalg.norm(x[0, :2] - x[1, :2]) >= 2 * r
     assert from_behind > 10
+
+
+def test_a_leader_that_turns_across_its_follower_never_touches_it() -> None:
+    """Clause 4 against a robot behind: a leader that brakes and turns at the full rate
+    towards the line of a fast follower behind it, whenever its check face lets it (braking
+    otherwise), never touches the follower, which drives on at full throttle whenever its own
+    check face lets it; no liveness roles. Without the robot ahead checking the braking of
+    the one behind, 16 of these 300 draws touched (up to -9.4 cm): the follower relied on
+    clause 3, a leader that keeps its heading, and no one answered for the turn (LiveNet of a
+    DAgger round, ``doorway3`` #800, ``tests/test_leader_turn_replay.py``)."""
+    rng = np.random.default_rng(0)
+    dt, r, tried = 0.2, 0.1, 0
+    inv = BrakingInvariant.from_spec(r, Capsules.empty(), dt, LIMITS, SafetySpec())
+    a, w = LIMITS.a_max, LIMITS.omega_max
+    while tried < 300:
+        side = rng.choice([-1.0, 1.0]) * rng.uniform(0.0, 0.3)
+        x = np.array([[0.0, 0.0, 0.0, rng.uniform(0.1, LIMITS.v_max)],
+                      [rng.uniform(0.25, 0.9), side, rng.normal(0.0, 0.3),
+                       rng.uniform(0.0, LIMITS.v_max)]])
+        others = [np.array([[*x[1 - i], r]]) for i in range(2)]
+        if np.hypot(*x[1, :2]) < 2 * r + HARD_MARGIN or not all(
+                inv.holds_after(x[i], braking_control(float(x[i, 3]), dt, a), others[i])
+                for i in range(2)):
+            continue  # touching, or already too late to brake
+        tried += 1
+        for _ in range(50):
+            toward = -math.copysign(1.0, x[1, 1] - x[0, 1])  # across the follower's line
+            turn = math.remainder(toward * math.pi / 2 - x[1, 2], 2 * math.pi) / dt
+            picks = (np.array([rng.uniform(-0.1, 0.1),
+                               a if rng.random() < 0.7 else rng.uniform(-a, a)]),
+                     np.array([np.clip(turn, -w, w),
+                               -a if rng.random() < 0.6 else rng.uniform(-a, a)]))
+            u = [pick if inv.holds_after(x[i], pick, np.array([[*x[1 - i], r]]))
+                 else braking_control(float(x[i, 3]), dt, a) for i, pick in enumerate(picks)]
+            x = euler_step(x, np.array(u), dt)
+            x[:, 3] = np.clip(x[:, 3], 0.0, LIMITS.v_max)
+            assert np.linalg.norm(x[0, :2] - x[1, :2]) >= 2 * r
+
+
+def test_a_robot_ahead_is_held_to_no_nearer_than_braking_beyond_the_premise() -> None:
+    """A follower that would meet this robot even if both braked (beyond the four cases'
+    premise; under an observation spread a follower may be faster than it is seen) binds this
+    robot only to come no nearer to it than braking would: it may brake or drive away, but not
+    speed or turn into the follower's braking path. Refusing every control there made robots
+    ahead brake for followers that were in truth safe: the issue's noise and delay cost
+    LiveNet's ``doorway3`` 84 -> 69 of 100 and ``intersection`` 96 -> 88."""
+    lim, dt, r = LIMITS, 0.2, 0.1
+    ahead, behind = np.array([0.0, 0.0, 0.0, 0.2]), np.array([-0.3, 0.0, 0.0, 0.3])
+    gap = []
+    p, q, v, w = 0.0, -0.3, 0.2, 0.3
+    while v > 0.0 or w > 0.0:  # both braking along the x axis
+        step = lim.a_max * dt
+        p, q, v, w = p + v * dt, q + w * dt, max(v - step, 0.0), max(w - step, 0.0)
+        gap.append(p - q)
+    assert min(gap) < 2 * r + HARD_MARGIN  # beyond the premise
+    follower = np.array([[*behind, r]])
+    for u in ([0.0, -lim.a_max], [0.0, 0.0], [0.0, lim.a_max], [lim.omega_max, -lim.a_max],
+              [-lim.omega_max, lim.a_max]):
+        assert braking_paths_clear(ahead, np.array(u), r + HARD_MARGIN, follower, dt, lim,
+                                   STOPPED), u
+    ahead = np.array([0.0, 0.0, 0.0, 0.15])  # a follower crossing behind it, towards its line
+    crossing = np.array([[-0.15, -0.3, 0.6, 0.3, r]])
+    assert braking_paths_clear(ahead, np.array([0.0, -lim.a_max]), r + HARD_MARGIN, crossing,
+                               dt, lim, STOPPED)
+    for u in ([0.0, lim.a_max], [-lim.omega_max, -lim.a_max]):
+        assert not braking_paths_clear(ahead, np.array(u), r + HARD_MARGIN, crossing, dt, lim,
+                                       STOPPED), u
 
 
 def test_a_robot_at_rest_is_clear_to_stay_and_checks_everyone_to_start() -> None:

@@ -254,10 +254,12 @@ def bounds(state: np.ndarray, others: np.ndarray, n_others: int, free: float,
 def braking_paths_clear(px: float, py: float, th: float, v: float, u0: float, u1: float,
                         others: np.ndarray, n_others: int, roles: np.ndarray,
                         prm: np.ndarray) -> bool:
-    """:func:`mpc_smg.control.safety.invariant.braking_paths_clear`: a row with a role is
-    checked wherever it is, and against a row this robot goes first before only its braking is
-    sampled; a robot at rest that stays is clear, one that starts checks every row with all
-    nine samples, but a row at rest with only the starts its own clause 2 allows."""
+    """:func:`mpc_smg.control.safety.invariant.braking_paths_clear`: every moving row is
+    checked, by the nine samples if it is ahead or this robot yields to it, by its braking
+    only if it is behind (no role) or yields to this robot (no nearer than this robot's
+    braking comes, where that meets it too); a robot at rest that stays is
+    clear, one that starts checks every row with all nine samples, but a row at rest with only
+    the starts its own clause 2 allows."""
     dt, a_max, v_max = prm[L.DT], prm[L.A_MAX], prm[L.V_MAX]
     radius = prm[L.REACH]
     stopped = prm[L.STOPPED] + prm[L.SPEED_TOL]
@@ -271,8 +273,7 @@ def braking_paths_clear(px: float, py: float, th: float, v: float, u0: float, u1
         return True  # an obstacle that stays where it is: clause 2 of every other robot
     for j in range(n_others):
         x, y, th_j, v_j, r_j = others[j, 0], others[j, 1], others[j, 2], others[j, 3], others[j, 4]
-        if not starting and (v_j <= stopped or (roles[j] < 0
-                                                and (x - px) * c + (y - py) * s <= 0.0)):
+        if not starting and v_j <= stopped:
             continue
         reach = radius + r_j
         v_j_top = min(v_j + step, v_max)
@@ -281,44 +282,68 @@ def braking_paths_clear(px: float, py: float, th: float, v: float, u0: float, u1
         if math.hypot(x - px, y - py) >= reach + travel:
             continue
         near = _nearest_allowed(x - px, y - py, reach, prm[L.HARD])
+        jc0, js0 = math.cos(th_j), math.sin(th_j)
+        behind = (x - px) * c + (y - py) * s <= 0.0
+        if (roles[j] == 1 or (roles[j] < 0 and behind)) and not starting:
+            # a yielder, or a robot behind: its fallback only, braking along its heading
+            vj_brake = max(v_j - step, 0.0)
+            on_track = _closest(px, py, c, s, v, c_next, s_next, v_next, x, y, jc0, js0, v_j,
+                                jc0, js0, vj_brake, dt, step, -math.inf)
+            if near < 0.0 or on_track < near:
+                on_braking = _closest(px, py, c, s, v, c, s, max(v - step, 0.0), x, y, jc0,
+                                      js0, v_j, jc0, js0, vj_brake, dt, step, -math.inf)
+                if on_track < min(math.inf if near < 0.0 else near, on_braking):
+                    return False
+            continue
         if near < 0.0:
             return False
-        jc0, js0 = math.cos(th_j), math.sin(th_j)
-        leads = roles[j] == 1 and not starting  # the yielder's fallback only: braking
         both_rest = v_j <= stopped  # (this robot starts: the others at rest are skipped else)
         top_line = braking_distance(v_j_top, dt, a_max)
-        for which in range(1 if leads else 3):
+        for which in range(3):
             if both_rest and which == 1:
                 continue  # it stays (which 0) or starts (which 2)
             vj_next = max(v_j - step, 0.0) if which == 0 else (v_j if which == 1 else v_j_top)
-            for k_turn in range(1 if leads else 3):
-                w = 0.0 if leads else k_turn - 1.0
-                jc_next, js_next = ((jc0, js0) if leads else
-                                    (math.cos(th_j + w * turn), math.sin(th_j + w * turn)))
+            for k_turn in range(3):
+                w = k_turn - 1.0
+                jc_next, js_next = math.cos(th_j + w * turn), math.sin(th_j + w * turn)
                 if both_rest and which == 2 and not top_line <= (_free_to_standing(
                         x, y, jc_next, js_next, px, py, reach, prm[L.HARD])
                         + prm[L.LENGTH_TOL]):
                     continue  # a start its own clause 2 refuses while this robot stands
-                ex, ey, ec, es, ev = px, py, c, s, max(v, 0.0)
-                jx, jy, jc, js, jv = x, y, jc0, js0, max(v_j, 0.0)
-                k = 0
-                while True:
-                    dx, dy = jx - ex, jy - ey
-                    wx, wy = jv * jc - ev * ec, jv * js - ev * es
-                    w2 = wx * wx + wy * wy
-                    t = min(max(-(dx * wx + dy * wy) / w2, 0.0), dt) if w2 > 0.0 else 0.0
-                    if (dx + wx * t) ** 2 + (dy + wy * t) ** 2 < near:
-                        return False
-                    if k > 0 and ev <= 0.0 and jv <= 0.0:
-                        break
-                    ex, ey = ex + ev * ec * dt, ey + ev * es * dt
-                    jx, jy = jx + jv * jc * dt, jy + jv * js * dt
-                    if k == 0:
-                        ec, es, ev, jc, js, jv = c_next, s_next, v_next, jc_next, js_next, vj_next
-                    else:
-                        ev, jv = max(ev - step, 0.0), max(jv - step, 0.0)
-                    k += 1
+                if _closest(px, py, c, s, v, c_next, s_next, v_next, x, y, jc0, js0, v_j,
+                            jc_next, js_next, vj_next, dt, step, near) < near:
+                    return False
     return True
+
+
+@jit
+def _closest(px: float, py: float, c: float, s: float, v: float, c_next: float, s_next: float,
+             v_next: float, x: float, y: float, jc0: float, js0: float, v_j: float,
+             jc_next: float, js_next: float, vj_next: float, dt: float, step: float,
+             floor: float) -> float:
+    """The squared closest approach of this robot (at ``p`` along ``(c, s)`` at ``v``, then
+    ``v_next`` along ``(c_next, s_next)``, braking) and the other (the same with its
+    values) over all steps until both have stopped, each step's exact; cut short once it falls
+    below ``floor``: the loop of the reference's ``_closest_approaches`` for one sample."""
+    ex, ey, ec, es, ev = px, py, c, s, max(v, 0.0)
+    jx, jy, jc, js, jv = x, y, jc0, js0, max(v_j, 0.0)
+    closest = math.inf
+    k = 0
+    while True:
+        dx, dy = jx - ex, jy - ey
+        wx, wy = jv * jc - ev * ec, jv * js - ev * es
+        w2 = wx * wx + wy * wy
+        t = min(max(-(dx * wx + dy * wy) / w2, 0.0), dt) if w2 > 0.0 else 0.0
+        closest = min(closest, (dx + wx * t) ** 2 + (dy + wy * t) ** 2)
+        if closest < floor or (k > 0 and ev <= 0.0 and jv <= 0.0):
+            return closest
+        ex, ey = ex + ev * ec * dt, ey + ev * es * dt
+        jx, jy = jx + jv * jc * dt, jy + jv * js * dt
+        if k == 0:
+            ec, es, ev, jc, js, jv = c_next, s_next, v_next, jc_next, js_next, vj_next
+        else:
+            ev, jv = max(ev - step, 0.0), max(jv - step, 0.0)
+        k += 1
 
 
 @jit

@@ -205,8 +205,9 @@ class SmgCbfController(MpcCbfController):
     def _robot_row_steps(self, others: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """A leader checks its yielder over ``leader_check_steps`` only, and a robot behind this
         one (:func:`~mpc_smg.model.liveness.ahead_of`) not at all: the one behind keeps this one
-        clear (its own robot rows, and the braking invariant's clauses for a robot ahead), as
-        the invariant leaves robots behind to them. A robot that kept rows for a follower at
+        clear (its own robot rows, and the braking invariant's clauses for a robot ahead), and
+        the check face holds this robot only to the braking of a robot behind it (clause 4),
+        not to rows that assume it drives on. A robot that kept rows for a follower at
         constant velocity was pushed on past its goal, from where it cannot back up (issue 14)."""
         decay, hard = super()._robot_row_steps(others)
         lead = self.params.leader_check_steps

@@ -16,16 +16,22 @@ heading from ``x`` (:func:`mpc_smg.model.dynamics.braking_control`, which covers
    (:func:`~mpc_smg.model.dynamics.full_throttle_travel` and
    :func:`~mpc_smg.model.dynamics.braking_distance`),
 
-and when, in addition, for every other moving robot (speed above ``stopped_speed``) that is
-ahead (its centre in front of this robot's heading normal) or shares a liveness conflict with
-this one (their roles, :func:`mpc_smg.model.liveness.decide_order`, passed as ``roles``),
-wherever it is, this robot applying its control now and braking fully from the next step never
-touches that robot doing the same after its own control this step (clause 4,
-:func:`braking_paths_clear`), for that control sampled as
+and when, in addition, for every other moving robot (speed above ``stopped_speed``), this
+robot applying its control now and braking fully from the next step never touches that robot
+doing the same after its own control this step (clause 4, :func:`braking_paths_clear`), for
+that control sampled as
 
 * next speeds ``v_j - a dt``, ``v_j`` and ``v_j + a dt`` and next headings ``theta_j`` and
-  ``theta_j +- omega_max dt`` (nine samples), in general;
-* braking along its heading only, when that robot yields to this one.
+  ``theta_j +- omega_max dt`` (nine samples), for a robot ahead (its centre in front of this
+  robot's heading normal) with no liveness role, and for one this robot yields to (their
+  roles, :func:`mpc_smg.model.liveness.decide_order`, passed as ``roles``) wherever it is;
+* braking along its heading only, for a robot that yields to this one, and for one behind
+  this robot (its centre not in front of the heading normal) with no liveness role: the
+  fallback of a robot that has this one ahead and checks it by the nine samples. Where that
+  braking meets this robot braking too (beyond the premise of the four cases below: the pair
+  was left safe for both braking; under an observation spread, a robot behind may be seen
+  faster than it is), the control must only bring this robot no nearer to it than braking
+  would (:func:`_no_nearer_than_braking`): this robot may still brake or drive away.
 
 A robot at rest that stays at rest meets clause 4 (it is an obstacle the others' clause 2 keeps
 away from); one that starts from rest meets it against every other robot, stopped or moving,
@@ -84,17 +90,21 @@ acceptable control can always brake, and:
   BarrierNet candidate, ``doorway3-s99-00166``, -1.9 cm; the test replays its step 20).
   Positions short of the stopping point the leader holds only while it brakes, which clause 4
   samples in time (its braking from its next step); profiles that brake and then speed up
-  again are covered by the randomized test, not by that argument. Outside the statement: the
-  leader's turn (clause 4 samples this step's; bounded by ``omega_max`` over a whole stop,
-  0.5 rad/s for the 3.2 s of a stop from 0.3 m/s with the built-in limits, the path would
-  become a fan of +-92 degrees), and a robot that this one overtakes:
-  once this robot is ahead of the other's heading normal it is the other's leader, for the
-  other's clause 3;
+  again are covered by the randomized test, not by that argument. The leader's turn is
+  outside clause 3 (bounded by ``omega_max`` over a whole stop, 0.5 rad/s for the 3.2 s of a
+  stop from 0.3 m/s with the built-in limits, the path would become a fan of +-92 degrees):
+  the leader answers for it instead, by its clause 4 against the braking of every robot
+  behind it, so it never turns (or speeds) into the braking path of a follower, and the pair
+  stays safe for both braking (the four cases below). Outside the statement: a robot that
+  this one overtakes: once this robot is ahead of the other's heading normal it is the
+  other's leader, for the other's clause 3;
 * against robots crossing ahead, the guarantee covers exactly the sampled next speeds and
   turns of the other robot this step (the extremes and the middle), *assuming* that robot
   brakes from its next step on when it must: the induction holds when every robot keeps the
-  invariant. A pair with no role is checked by the robot that has the other ahead (two robots
-  behind each other's heading normals move apart while both brake). A pair with liveness roles
+  invariant. A pair with no role is checked by both robots: the one that has the other
+  ahead against its nine samples, the other against its braking (two robots behind each
+  other's heading normals check each other's braking, which they can always do: they move
+  apart while both brake). A pair with liveness roles
   (both robots decide them identically, from the same two states) is checked by both, wherever
   they are: with the "ahead" rule alone, a leader coming from behind a yielder's normal was
   checked by no one (closed-loop validation of the shipped LiveNet, doorway-3 perturbations 62
@@ -109,8 +119,17 @@ acceptable control can always brake, and:
   reckless leader turned into its yielder (the reckless-network test, -6.9 mm). MPC-CBF and
   BarrierNet, whose roles bind no one, pass no roles.
 
-Robots behind this one are not its concern (for a leader, braking only makes a follower's task
-harder; the follower keeps the leader clear). With noisy or delayed observations the others
+A robot behind this one is its concern only through that robot's braking: the one behind
+checks this one against all nine samples (it has it ahead), so the same four cases hold with
+this robot as the "leader". Without that check a leader could turn across the braking path of
+a follower that relied on clause 3's straight path, and nothing answered for the turn (a
+LiveNet file of a DAgger round, ``doorway3`` #800 of seed 0, -22.6 mm from a brake-safe
+start; the randomized test of a leader turning at the full rate across a fast follower's line
+touched in 16 of 300 draws). The check never refuses this robot's braking. Beyond the
+premise it asks for no more than braking: refusing every control there, robots ahead braked
+for followers that the spread only made look unable to stop (the issue's noise and delay:
+LiveNet's ``doorway3`` 84 -> 69 of 100, ``intersection`` 96 -> 88). With noisy or delayed
+observations the others
 are grown by the sensing margin (where they are) and every clause takes their true speeds and
 headings anywhere within the observation :class:`~mpc_smg.control.safety.sensing.Spread`
 (where they stop, which way they turn): clause 3's segment from the slowest speed's near end
@@ -158,6 +177,9 @@ __all__ = [
 ]
 
 _NO_WALLS = Capsules.empty()
+
+_Track = list[tuple[float, float, float, float, bool]]
+"""A robot's path in :func:`braking_paths_clear`, step by step (:func:`_braking_track`)."""
 
 BRAKING_LINE_FRACTIONS = (0.5, 1.0)
 """Where the experts' NLP samples the braking line of every planned state (a smooth encoding;
@@ -247,14 +269,16 @@ def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others:
                         roles: Mapping[int, bool] = MappingProxyType({}),
                         spread: Spread = EXACT) -> bool:
     """Clause 4 of the module docstring: this robot, applying ``u`` now and braking fully from
-    the next step, stays clear of every other moving robot ahead of it (speed above
-    ``stopped_speed``; clause 2 covers the others) that does the same after its own control this
-    step (which does not move it this step, under forward Euler), for next speeds
-    ``v - a_max dt``, ``v`` and ``v + a_max dt`` within ``[0, v_max]`` and next headings
-    ``theta - omega_max dt``, ``theta`` and ``theta + omega_max dt`` (nine samples of what it can
-    do this step). ``roles``: row -> whether this robot goes first before that robot; such rows
-    are checked wherever they are, and against a row this robot goes first before only the
-    yielder's own fallback is sampled: it brakes along its heading from now on. A robot at rest
+    the next step, stays clear of every other moving robot (speed above ``stopped_speed``;
+    clause 2 covers the others) that does the same after its own control this step (which does
+    not move it this step, under forward Euler), for next speeds ``v - a_max dt``, ``v`` and
+    ``v + a_max dt`` within ``[0, v_max]`` and next headings ``theta - omega_max dt``,
+    ``theta`` and ``theta + omega_max dt`` (nine samples of what it can do this step) if it is
+    ahead of this robot, and braking along its heading from now on (its fallback) if it is
+    behind; against that braking, where this robot's own braking would meet it too, the
+    control must come no nearer than braking would. ``roles``: row -> whether this robot goes
+    first before that robot, wherever it is: a yielder is sampled braking, a robot this one
+    yields to by the nine samples. A robot at rest
     that stays at rest is clear (the others' clause 2 keeps away from it); one that starts
     checks every other robot, stopped ones included (they may start too), with all nine
     samples: the others took it for an obstacle that stays, so none of them covered its start;
@@ -280,10 +304,10 @@ def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others:
     if at_rest and not starting:
         return True  # an obstacle that stays where it is: clause 2 of every other robot
     rows = np.asarray(others, dtype=float).reshape(-1, 5).tolist()
-    track: np.ndarray | None = None  # this robot's, made once
+    track: _Track | None = None  # this robot's, made once
+    braking: _Track | None = None  # this robot's if it brakes instead, made once if needed
     for row, (x, y, th_j, v_j, r_j) in enumerate(rows):
-        if not starting and (v_j <= stopped_speed + SPEED_TOL or (
-                row not in roles and (x - px) * c + (y - py) * s <= 0.0)):
+        if not starting and v_j <= stopped_speed + SPEED_TOL:
             continue
         reach = radius + r_j
         top, top_wide = min(v_j + step, limits.v_max), min(v_j + step + dv, limits.v_max)
@@ -295,21 +319,28 @@ def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others:
         if track is None:
             track = _braking_track(px, py, c, s, max(v, 0.0), c_next, s_next, v_next, dt, step)
         jc0, js0 = math.cos(th_j), math.sin(th_j)
-        if roles.get(row, False) and not starting:
-            brakes = sorted({low_wide, low, max(v_j - step + dv, 0.0)})
-            samples = [(brakes, _fan(th_j, 0.0, dth))]
-        else:
-            turns = _fan(th_j, turn, dth)
-            if v_j <= stopped_speed + SPEED_TOL:  # both at rest
-                line = braking_distance(top, dt, limits.a_max)
-                samples = [([0.0], [(jc0, js0)]),
-                           (sorted({top, top_wide}), _starts_past(x, y, turns, px, py, reach,
-                                                                  line))]
-            else:
-                samples = [(sorted({low_wide, low, v_j, top, top_wide}), turns)]
         near = _nearest_allowed(x - px, y - py, reach)
+        if roles.get(row, (x - px) * c + (y - py) * s <= 0.0) and not starting:
+            # a yielder, or a robot behind: its fallback only, braking along its heading
+            other = ((x, y, max(v_j, 0.0), jc0, js0),
+                     sorted({low_wide, low, max(v_j - step + dv, 0.0)}), _fan(th_j, 0.0, dth))
+            if near is None or _paths_meet(track, *other, near, dt, step):
+                if braking is None:
+                    braking = _braking_track(px, py, c, s, max(v, 0.0), c, s,
+                                             max(v - step, 0.0), dt, step)
+                if not _no_nearer_than_braking(track, braking, *other, near, dt, step):
+                    return False
+            continue
         if near is None:
             return False
+        turns = _fan(th_j, turn, dth)
+        if v_j <= stopped_speed + SPEED_TOL:  # both at rest
+            line = braking_distance(top, dt, limits.a_max)
+            samples = [([0.0], [(jc0, js0)]),
+                       (sorted({top, top_wide}), _starts_past(x, y, turns, px, py, reach,
+                                                              line))]
+        else:
+            samples = [(sorted({low_wide, low, v_j, top, top_wide}), turns)]
         for speeds, headings in samples:
             if headings and _paths_meet(track, (x, y, max(v_j, 0.0), jc0, js0), speeds,
                                         headings, near, dt, step):
@@ -348,8 +379,7 @@ def _starts_past(x: float, y: float, headings: list[tuple[float, float]], px: fl
 
 
 def _braking_track(px: float, py: float, c: float, s: float, v: float, c_next: float,
-                   s_next: float, v_next: float, dt: float, step: float
-                   ) -> list[tuple[float, float, float, float, bool]]:
+                   s_next: float, v_next: float, dt: float, step: float) -> _Track:
     """This robot's path in :func:`braking_paths_clear`, step by step until it has stopped:
     ``(x, y, v cos, v sin, stopped)`` at the start of each step (step 0 at speed ``v`` along
     ``(c, s)``, then ``v_next`` along ``(c_next, s_next)``, falling by ``step`` a step). The
@@ -366,23 +396,48 @@ def _braking_track(px: float, py: float, c: float, s: float, v: float, c_next: f
         speed = max(speed - step, 0.0)
 
 
-def _paths_meet(track: list[tuple[float, float, float, float, bool]],
-                other: tuple[float, float, float, float, float], speeds: list[float],
-                turns: list[tuple[float, float]], reach2: float, dt: float, step: float) -> bool:
+def _paths_meet(track: _Track, other: tuple[float, float, float, float, float],
+                speeds: list[float], turns: list[tuple[float, float]], reach2: float, dt: float,
+                step: float) -> bool:
     """Whether the other robot ``other = (x, y, v, cos, sin)``, taking any next speed of
     ``speeds`` and heading of ``turns`` this step and braking from the next, comes closer than
-    ``sqrt(reach2)`` to this robot on its ``track`` (:func:`_braking_track`) in some step: the
-    closest approach of each step (both on straight lines at constant speeds), until both have
-    stopped. The first step is every sample's (the other's control does not move it yet): the
-    first sample checks it, the others start from its end."""
+    ``sqrt(reach2)`` to this robot on its ``track`` (:func:`_braking_track`) in some step."""
+    return min(_closest_approaches(track, other, speeds, turns, dt, step, reach2)) < reach2
+
+
+def _no_nearer_than_braking(track: _Track, braking: _Track,
+                            other: tuple[float, float, float, float, float],
+                            speeds: list[float], turns: list[tuple[float, float]],
+                            reach2: float | None, dt: float, step: float) -> bool:
+    """Whether every sample of the other robot comes no nearer to this robot on ``track`` than
+    ``sqrt(reach2)`` or than it comes to this robot braking (``braking``), whichever is nearer
+    (``reach2`` ``None``: than braking)."""
+    bound = math.inf if reach2 is None else reach2
+    on_braking = _closest_approaches(braking, other, speeds, turns, dt, step, -math.inf)
+    on_track = _closest_approaches(track, other, speeds, turns, dt, step, -math.inf)
+    return all(d2 >= min(bound, b2) for d2, b2 in zip(on_track, on_braking, strict=True))
+
+
+def _closest_approaches(track: _Track, other: tuple[float, float, float, float, float],
+                        speeds: list[float], turns: list[tuple[float, float]], dt: float,
+                        step: float, floor: float) -> list[float]:
+    """Per sample of the other robot ``other = (x, y, v, cos, sin)`` (a next speed of
+    ``speeds`` and a heading of ``turns`` this step, braking from the next), the squared
+    closest approach to this robot on ``track`` over all steps (each step's exact: both on
+    straight lines at constant speeds), until both have stopped; cut short, with the last
+    sample's approach so far, as soon as one falls below ``floor``. The first step is every
+    sample's (the other's control does not move it yet): it is computed once."""
     x, y, v, c, s = other
     track = track + [track[-1]] * (int(max(speeds) / step) + 3)  # a stopped robot stays put
     x1, y1 = x + v * c * dt, y + v * s * dt
-    start = 0
+    out: list[float] = []
+    first = math.inf
     for vj_next in speeds:
         for jc_next, js_next in turns:
+            start = 0 if not out else 1
             jx, jy, jc, js, jv = ((x, y, c, s, v) if start == 0
                                   else (x1, y1, jc_next, js_next, vj_next))
+            closest = first
             for k in itertools.count(start):  # ends: both speeds fall by ``step`` a step
                 ex, ey, evc, evs, ego_stopped = track[k]
                 jvc, jvs = jv * jc, jv * js
@@ -394,8 +449,13 @@ def _paths_meet(track: list[tuple[float, float, float, float, bool]],
                     t = 0.0 if t < 0.0 else (dt if dt < t else t)
                 else:
                     t = 0.0
-                if (dx + wx * t) ** 2 + (dy + wy * t) ** 2 < reach2:
-                    return True
+                d2 = (dx + wx * t) ** 2 + (dy + wy * t) ** 2
+                if k == 0:
+                    first = d2
+                closest = d2 if d2 < closest else closest
+                if closest < floor:
+                    out.append(closest)
+                    return out
                 if k > 0 and ego_stopped and jv <= 0.0:
                     break
                 jx, jy = jx + jvc * dt, jy + jvs * dt
@@ -405,8 +465,8 @@ def _paths_meet(track: list[tuple[float, float, float, float, bool]],
                     jv -= step
                     if jv < 0.0:
                         jv = 0.0
-            start = 1
-    return False
+            out.append(closest)
+    return out
 
 
 @dataclass(frozen=True)

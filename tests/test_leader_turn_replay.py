@@ -1,18 +1,17 @@
-"""A known hole of the braking invariant, pinned so that its fix shows (docs/safety.md, "Known
-hole: a leader that turns across its follower").
+"""A leader that turns across its follower, replayed (docs/safety.md, "A leader that turns
+across its follower").
 
 ``models/livenet-dagger-r1.npz`` is the LiveNet file of one DAgger round (``smg retrain --kinds
 livenet --dagger-rounds 1``; not shipped). In ``doorway3`` #800 of seed 0, a brake-safe start,
 its robot 2 brakes and turns at the full turn rate across the line of robot 1, which follows at
-0.30 m/s relying on clause 3 (a leader keeps its heading), and the two touch: no clause makes a
-leader answer for its followers. The test expects no collision and is a strict xfail until the
-hole is closed; then it passes, the marker fails the run, and it must be removed."""
+0.30 m/s, 0.43 m behind. While no clause made a robot answer for the robots behind it, the two
+touched (-22.6 mm): the follower relied on clause 3 (a leader keeps its heading). Clause 4 now
+checks the braking of every moving robot behind, so the turn is refused while the follower's
+braking path is in the way."""
 
 from __future__ import annotations
 
 from pathlib import Path
-
-import pytest
 
 from distill.runtime import make_distilled
 from mpc_smg.control.safety import brake_safe_start
@@ -23,8 +22,6 @@ from mpc_smg.sim import simulate
 MODEL = Path(__file__).parent / "models" / "livenet-dagger-r1.npz"
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="known hole: a leader that turns across its follower")
 def test_a_leader_turning_across_its_follower_keeps_clear() -> None:
     scen = sample("doorway3", 0, 800)
     assert brake_safe_start(scen)  # a contact from here is the controller's
