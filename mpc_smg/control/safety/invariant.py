@@ -324,11 +324,13 @@ def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others:
             # a yielder, or a robot behind: its fallback only, braking along its heading
             other = ((x, y, max(v_j, 0.0), jc0, js0),
                      sorted({low_wide, low, max(v_j - step + dv, 0.0)}), _fan(th_j, 0.0, dth))
-            if near is None or _paths_meet(track, *other, near, dt, step):
+            on_track = _closest_approaches(track, *other, dt, step, -math.inf)
+            if near is None or min(on_track) < near:
                 if braking is None:
                     braking = _braking_track(px, py, c, s, max(v, 0.0), c, s,
                                              max(v - step, 0.0), dt, step)
-                if not _no_nearer_than_braking(track, braking, *other, near, dt, step):
+                on_braking = _closest_approaches(braking, *other, dt, step, -math.inf)
+                if not _no_nearer_than_braking(on_track, on_braking, near):
                     return False
             continue
         if near is None:
@@ -405,16 +407,13 @@ def _paths_meet(track: _Track, other: tuple[float, float, float, float, float],
     return min(_closest_approaches(track, other, speeds, turns, dt, step, reach2)) < reach2
 
 
-def _no_nearer_than_braking(track: _Track, braking: _Track,
-                            other: tuple[float, float, float, float, float],
-                            speeds: list[float], turns: list[tuple[float, float]],
-                            reach2: float | None, dt: float, step: float) -> bool:
-    """Whether every sample of the other robot comes no nearer to this robot on ``track`` than
-    ``sqrt(reach2)`` or than it comes to this robot braking (``braking``), whichever is nearer
-    (``reach2`` ``None``: than braking)."""
+def _no_nearer_than_braking(on_track: list[float], on_braking: list[float],
+                            reach2: float | None) -> bool:
+    """Whether every sample of the other robot comes no nearer to this robot on its track than
+    ``sqrt(reach2)`` or than it comes to this robot braking, whichever is nearer (``reach2``
+    ``None``: than braking); the squared closest approaches per sample of
+    :func:`_closest_approaches` on the two tracks."""
     bound = math.inf if reach2 is None else reach2
-    on_braking = _closest_approaches(braking, other, speeds, turns, dt, step, -math.inf)
-    on_track = _closest_approaches(track, other, speeds, turns, dt, step, -math.inf)
     return all(d2 >= min(bound, b2) for d2, b2 in zip(on_track, on_braking, strict=True))
 
 
