@@ -14,7 +14,7 @@ pytest.importorskip("torch")
 
 from distill.dataset import recorded_student, student_digest
 from distill.export import load_model
-from distill.retrain import Recipe, retrain
+from distill.retrain import DAGGER_FAMILIES, Recipe, retrain
 
 
 def test_retrain_chooses_by_validation_and_resumes(tmp_path: Path) -> None:
@@ -33,7 +33,8 @@ def test_retrain_chooses_by_validation_and_resumes(tmp_path: Path) -> None:
     assert driver.parent == tmp_path / "work" / "rounds" / "r0"
     assert recorded_student(data / "dagger-barriernet-r1") == student_digest(driver.read_bytes())
     dagger = json.loads((data / "dagger-barriernet-r1" / "manifest.json").read_text())
-    assert dagger["perturbations"] == 1 and dagger["samples"] > 0  # doorway4 of seed 3
+    assert dagger["perturbations"] == 1 and dagger["samples"] > 0
+    assert dagger["families"] == [DAGGER_FAMILIES[0]]  # every family, the paper's first
     assert any(line.startswith("barriernet seed 1: epoch 1/1") for line in lines)  # progress
     chosen = summary["chosen"]["barriernet"]
     model = load_model(tmp_path / "out" / "barriernet.npz")
