@@ -43,7 +43,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -53,7 +52,7 @@ from typing import Any
 import numpy as np
 
 from distill.errors import DatasetError
-from distill.export import ModelFile
+from distill.export import ModelFile, read_model
 from distill.features import FeatureExtractor, FeatureSpec, PaddedTerms, pad_terms
 from mpc_smg import __version__
 from mpc_smg.control.controllers import SmgCbfController, SmgCbfParams, read_params_for
@@ -150,17 +149,15 @@ def student_digest(data: bytes) -> str:
 
 
 def student_model(data: bytes) -> ModelFile:
-    """The model file of ``data``, read once per process: written under its digest in the
-    temporary folder (atomically, so concurrent workers never read half a file) and loaded with
-    the format's checks."""
-    from distill.runtime import get_model
+    """The model file of ``data``, read and checked once per process (keyed by its digest):
+    from the bytes themselves, so a worker writes no file for it."""
+    digest = student_digest(data)
+    if digest not in _STUDENTS:
+        _STUDENTS[digest] = read_model(data, f"DAgger student {digest[:12]}")
+    return _STUDENTS[digest]
 
-    path = Path(tempfile.gettempdir()) / f"distill-student-{student_digest(data)}.npz"
-    if not path.is_file():
-        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-        tmp.write_bytes(data)
-        os.replace(tmp, path)
-    return get_model(path)
+
+_STUDENTS: dict[str, ModelFile] = {}
 
 
 def make_student(model: ModelFile) -> Controller:

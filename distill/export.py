@@ -33,6 +33,7 @@ it with ``smg retrain``.
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
 import zipfile
@@ -50,7 +51,7 @@ from distill.qp_spec import QpSpec
 from mpc_smg.control.safety import SafetySpec
 
 __all__ = ["ARRAY_KEYS", "FORMAT", "FORMAT_VERSION", "ModelFile", "ModelHeader", "load_model",
-           "save_model"]
+           "read_model", "save_model"]
 
 FORMAT = "mpc-smg-livenet"
 FORMAT_VERSION = 2
@@ -160,50 +161,54 @@ def load_model(path: str | Path) -> ModelFile:
         raise ModelFileError(f"{path}: is a folder; give a model file (.npz)")
     if not path.is_file():
         raise ModelFileError(f"{path}: model file not found")
-    with open(path, "rb") as fh:
-        magic = fh.read(4)
-    if magic != b"PK\x03\x04":
-        raise ModelFileError(f"{path}: not a model file (.npz archive), or truncated or "
+    return read_model(path.read_bytes(), str(path), path)
+
+
+def read_model(data: bytes, name: str, path: Path | None = None) -> ModelFile:
+    """Check and load a model file's bytes (no unpickling); ``name`` starts every error. A
+    model that travels as bytes (a DAgger student on a Dask worker) needs no file."""
+    if data[:4] != b"PK\x03\x04":
+        raise ModelFileError(f"{name}: not a model file (.npz archive), or truncated or "
                              f"corrupted at its start")
     try:
-        with np.load(path, allow_pickle=False) as data:
-            keys = set(data.files)
+        with np.load(io.BytesIO(data), allow_pickle=False) as archive:
+            keys = set(archive.files)
             if "meta" not in keys:
-                raise ModelFileError(f"{path}: not a LiveNet model file (no 'meta' entry)")
-            header = str(data["meta"])
-            header_sum = str(data[HEADER_SUM]) if HEADER_SUM in keys else None
-            arrays = {k: np.array(data[k], dtype=np.float64) for k in ARRAY_KEYS if k in keys}
+                raise ModelFileError(f"{name}: not a LiveNet model file (no 'meta' entry)")
+            header = str(archive["meta"])
+            header_sum = str(archive[HEADER_SUM]) if HEADER_SUM in keys else None
+            arrays = {k: np.array(archive[k], dtype=np.float64) for k in ARRAY_KEYS if k in keys}
     except ModelFileError:
         raise
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, zipfile.LargeZipFile,
             RuntimeError) as exc:
-        raise ModelFileError(f"{path}: cannot read the model file, it is truncated or "
+        raise ModelFileError(f"{name}: cannot read the model file, it is truncated or "
                              f"corrupted ({type(exc).__name__}: {exc})") from exc
     try:
         meta = json.loads(header, parse_constant=_reject_constant)
     except ValueError as exc:
-        raise ModelFileError(f"{path}: corrupted model file, the header is not valid JSON "
+        raise ModelFileError(f"{name}: corrupted model file, the header is not valid JSON "
                              f"({exc})") from exc
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise ModelFileError(f"{path}: not a LiveNet model file (format "
+        raise ModelFileError(f"{name}: not a LiveNet model file (format "
                              f"{meta.get('format') if isinstance(meta, dict) else None!r})")
     if meta.get("format_version") != FORMAT_VERSION:
-        raise ModelFileError(f"{path}: format version {meta.get('format_version')!r} is not "
+        raise ModelFileError(f"{name}: format version {meta.get('format_version')!r} is not "
                              f"supported (this package reads {FORMAT_VERSION}); rebuild it with "
                              f"`smg retrain` (docs/distillation.md)")
     if header_sum != hashlib.sha256(header.encode()).hexdigest():
-        raise ModelFileError(f"{path}: corrupted model file, checksum mismatch in the header")
+        raise ModelFileError(f"{name}: corrupted model file, checksum mismatch in the header")
     try:
         head = ModelHeader.model_validate(meta)
     except ValidationError as exc:
-        raise ModelFileError(f"{path}: invalid header: {_header_error(exc)}") from exc
+        raise ModelFileError(f"{name}: invalid header: {_header_error(exc)}") from exc
     missing = [k for k in ARRAY_KEYS if k not in arrays]
     if missing:
-        raise ModelFileError(f"{path}: corrupted model file, missing arrays {missing}")
+        raise ModelFileError(f"{name}: corrupted model file, missing arrays {missing}")
     bad = [k for k in ARRAY_KEYS if head.sha256[k] != _digest(arrays[k])]
     if bad:
-        raise ModelFileError(f"{path}: corrupted model file, checksum mismatch in {bad}")
-    _check_shapes(path, arrays, head.features, head.heads)
+        raise ModelFileError(f"{name}: corrupted model file, checksum mismatch in {bad}")
+    _check_shapes(name, arrays, head.features, head.heads)
     return ModelFile(head.kind, arrays, head.features, head.qp, head.safety, list(head.heads),
                      dict(head.training), path)
 
@@ -221,7 +226,7 @@ def _header_error(exc: ValidationError) -> str:
     return f"{field}: {reason}" if field else reason
 
 
-def _check_shapes(path: Path, a: dict[str, np.ndarray], f: FeatureSpec,
+def _check_shapes(name: str, a: dict[str, np.ndarray], f: FeatureSpec,
                   heads: Sequence[str]) -> None:
     n, H = f.size, len(heads)
     W0, W1 = a["shared.W"], a["heads.W1"]
@@ -232,9 +237,9 @@ def _check_shapes(path: Path, a: dict[str, np.ndarray], f: FeatureSpec,
               "scaler.mean": (n,), "scaler.scale": (n,), "u_scale": (2,)}
     for k, shape in expect.items():
         if a[k].shape != shape or hidden <= 0 or width <= 0:
-            raise ModelFileError(f"{path}: array {k!r} has shape {a[k].shape}, the feature spec "
+            raise ModelFileError(f"{name}: array {k!r} has shape {a[k].shape}, the feature spec "
                                  f"({n} features, {H} heads) needs {shape}")
     if not all(np.all(np.isfinite(v)) for v in a.values()):
-        raise ModelFileError(f"{path}: corrupted model file, non-finite weights")
+        raise ModelFileError(f"{name}: corrupted model file, non-finite weights")
     if np.any(a["scaler.scale"] <= 0):
-        raise ModelFileError(f"{path}: corrupted model file, non-positive scaler scale")
+        raise ModelFileError(f"{name}: corrupted model file, non-positive scaler scale")

@@ -4,6 +4,7 @@ expert's answers at the student's states are the labels, and a failed episode is
 from __future__ import annotations
 
 import json
+import tempfile
 from dataclasses import replace
 from pathlib import Path
 
@@ -24,7 +25,8 @@ from distill.dataset import (
     student_digest,
     student_model,
 )
-from distill.errors import DatasetError
+from distill.errors import DatasetError, ModelFileError
+from distill.export import load_model
 from distill.features import FeatureSpec
 from mpc_smg.control.controllers import SmgCbfController
 from mpc_smg.scenario import scenario_from_dict
@@ -74,6 +76,27 @@ def test_the_student_drives_and_the_expert_labels_its_states(tmp_path: Path,
         assert np.abs(labels - applied).max() > 0.05  # ... not the student's
         z_prev = np.array([z[1:3] for _, z, _, _, _ in rec.rows])
         np.testing.assert_array_equal(z_prev[1:], applied[:-1])  # the previous control applied
+
+
+def test_a_student_is_read_from_its_bytes_and_leaves_no_file(tmp_path: Path, student: bytes,
+                                                            monkeypatch: pytest.MonkeyPatch
+                                                            ) -> None:
+    monkeypatch.setenv("TMPDIR", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    tempfile.tempdir = None  # re-read TMPDIR
+    try:
+        model = student_model(student)
+    finally:
+        tempfile.tempdir = None
+    assert list((tmp_path / "tmp").iterdir()) == []
+    assert student_model(student) is model  # once per process
+    on_disk = load_model(tmp_path / "student.npz")
+    assert model.kind == on_disk.kind and model.heads == on_disk.heads
+    for key, array in on_disk.arrays.items():
+        np.testing.assert_array_equal(model.arrays[key], array)
+    with pytest.raises(ModelFileError, match=f"DAgger student {student_digest(student[:-9])[:12]}"
+                       ": .*truncated"):
+        student_model(student[:-9])
 
 
 def test_a_failed_student_episode_is_recorded_with_its_driver(tmp_path: Path,
