@@ -365,7 +365,8 @@ class FeatureExtractor:
         mem = self.memory
         ego = (px, py, theta, v, radius)
         seen_rows = [ego, *(tuple(r) for r in rows)]
-        conflicts = kept_conflicts(mem.book, dict(enumerate(seen_rows)), 0, spec.v_floor)
+        conflicts = kept_conflicts(mem.book, dict(enumerate(seen_rows)), 0, spec.v_floor,
+                                   settle=not self.setup.exact_observations)
         mem.roles = {}
         for slot, index in enumerate(order):
             row = rows[index]

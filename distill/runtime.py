@@ -311,7 +311,7 @@ class LiveNetController:
         u, code, status = out.u, out.fallback, out.status
         turn = None  # only a robot at rest turns on the spot
         if way is not None and state[3] <= self.setup.goal_tolerance.speed:
-            turn = way.turn(state, obs.others, self.extractor.held_at_goal(state),
+            turn = way.turn(state, others, self.extractor.held_at_goal(state),
                             self.setup.limits, accept)
         if turn is not None:
             u, code, status = turn, Fallback.NONE, TURN_STATUS

@@ -252,6 +252,38 @@ def test_a_new_pair_takes_the_order_the_kept_ones_imply():
     assert plain.goes_first(2, 1)
 
 
+@pytest.mark.parametrize(("speeds", "settled"), [
+    ((0.0, 0.0), True), ((0.03, 0.049), True),  # both slower than the floor: decided afresh
+    ((0.0, 0.05), False), ((0.3, 0.0), False),  # one at the floor or faster: kept
+])
+def test_a_settled_pair_is_decided_afresh(speeds, settled):
+    """``doorway3`` #24 of seed 0 (LiveNet, the issue's noise and delay): robots 0 and 2 each
+    yielded to the other from the first step (their noisy views ordered the pair each its own
+    way) and both stopped 13 cm apart for good, while the fresh decisions came to agree. A pair
+    of robots both slower than the floor of the arrival times has no approach to protect: it
+    takes this step's decision; otherwise the kept order stands."""
+    rows = {0: (0.0, 0.0, 0.0, speeds[0], 0.1), 1: (0.5, -0.5, math.pi / 2, speeds[1], 0.1)}
+    book = RoleBook()
+    book.first = {(0, 1): True}  # kept: 0 first
+    book.update(rows, lambda a, b: False, settle_below=V_FLOOR)  # this step: 1 first
+    assert book.goes_first(1, 0) is settled
+    book.update(rows, lambda a, b: True, settle_below=V_FLOOR)
+    assert book.goes_first(0, 1)  # kept, or decided afresh again
+
+
+def test_a_settled_pair_takes_the_order_a_chain_implies():
+    """Decided afresh as a new pair, a settled pair still follows the chains: no cycle."""
+    rows = {0: (0.0, 0.0, 0.0, 0.0, 0.1), 1: (0.5, -0.5, math.pi / 2, 0.0, 0.1),
+            2: (-1.0, 1.0, 0.0, 0.3, 0.1)}
+    book = RoleBook()
+    book.first = {(0, 1): True, (0, 2): True, (1, 2): False}  # 0 before 2 before 1
+    book.update(rows, lambda a, b: {(0, 1): False, (0, 2): True, (1, 2): False}[(a, b)],
+                settle_below=V_FLOOR)  # this step: 1 before 0, against the chain via 2
+    assert book.goes_first(0, 1) and not _has_cycle(book, rows)
+    book.update(rows, lambda a, b: {(0, 1): False}.get((a, b)), settle_below=V_FLOOR)
+    assert book.goes_first(1, 0)  # no chain left: this step's decision
+
+
 def test_a_queue_forces_its_pairs_order_over_a_kept_one():
     """``doorway3`` #16 of seed 0 (LiveNet): a robot kept going first over the one that had come
     to stand in its way, which yielded to it, and neither ever moved. A robot queued behind

@@ -10,11 +10,14 @@ import pytest
 
 import mpc_smg.control.make_way as make_way
 from distill.fast.batch import simulate_batch
-from mpc_smg.control.safety import BrakingInvariant
+from distill.runtime import LiveNetController
+from mpc_smg.control.controllers import Observation, SmgCbfController
+from mpc_smg.control.safety import BrakingInvariant, with_margin
 from mpc_smg.control.safety.tolerances import HARD_MARGIN
 from mpc_smg.control.turn_first import (
     ESCAPE_ROOM,
     ESCAPE_STEP,
+    TURN_STATUS,
     escape_heading,
     room_ahead,
     standing,
@@ -24,8 +27,10 @@ from mpc_smg.control.turn_first import (
 from mpc_smg.metrics import compute_metrics
 from mpc_smg.model.dynamics import euler_step
 from mpc_smg.model.geometry import Capsules, point_distances
-from mpc_smg.scenario import GoalTolerance, Limits
+from mpc_smg.scenario import GoalTolerance, Limits, Scenario, scenario_from_dict
 from mpc_smg.scenarios.families import sample
+from mpc_smg.sensing import Sensing
+from mpc_smg.sim import robot_setups
 
 R, TOL, LIM, DT = 0.1, GoalTolerance(), Limits(), 0.1
 # a wall along y = -(R + HARD_MARGIN) that ends at x = 0.5: the robot at the origin touches it
@@ -155,3 +160,45 @@ def test_livenet_turns_where_it_stood_blocked(episode, stuck, monkeypatch: pytes
     (without,) = simulate_batch([scen])
     assert compute_metrics(without, None).outcome == "deadlock"
     assert _stuck(scen, without) == stuck
+
+
+NOISE = Sensing(position=0.01, heading=0.01, speed=0.01, delay=1)  # the issue's (margin 5.06 cm)
+BESIDE = np.array([[-0.246, 0.0, 0.0, 0.0, R]])  # at rest at its side, 4.6 cm away, facing it
+DOWN = -1.8  # rad; the robot's heading: 77 degrees off the other's side, past it by 3.9 cm
+
+
+def _side_by_side() -> Scenario:
+    """Robot 0 at the origin, heading past robot 1 to its goal 1 m on; robot 1 beside it."""
+    goal = [float(np.cos(DOWN)), float(np.sin(DOWN))]
+    return scenario_from_dict({
+        "name": "side-by-side", "dt": 0.2, "duration": 10.0,
+        "limits": {"v_max": 0.3, "a_max": 0.1, "omega_max": 0.5},
+        "goal_tolerance": {"position": 0.05, "speed": 0.05}, "obstacles": [],
+        "agents": [{"start": {"x": 0.0, "y": 0.0, "theta": DOWN, "v": 0.0}, "goal": goal,
+                    "radius": R},
+                   {"start": {"x": -0.246, "y": 0.0, "theta": 0.0, "v": 0.0},
+                    "goal": [1.0, 0.0], "radius": R}]})
+
+
+@pytest.mark.parametrize("controller", [LiveNetController, SmgCbfController])
+def test_blocked_is_what_the_invariant_sees_under_the_sensing_margin(controller) -> None:
+    """Blocked is measured on the others as the braking invariant checks them, radii grown by
+    the sensing margin: the heading clears the robot beside it as observed (by 3.9 cm) but runs
+    into it as grown, so the invariant lets the robot only brake, and it turns away. Measured
+    on the observed radii, the rule saw room, no robot turned, and the pair stood 4.6 cm apart
+    for good (``intersection4`` #0 of seed 0 with the issue's noise and delay)."""
+    setup = robot_setups(_side_by_side(), NOISE)[0]
+    assert setup.sensing_margin == pytest.approx(0.0506, abs=1e-4)
+    here = np.array([0.0, 0.0, DOWN, 0.0])
+    assert room_ahead(here[:2], DOWN, R, Capsules.empty(),
+                      standing(BESIDE, TOL.speed)) >= start_room(setup.limits, setup.dt)
+    grown = with_margin(BESIDE, setup.sensing_margin, here, R)
+    inv = BrakingInvariant(R, Capsules.empty(), setup.dt, setup.limits, 0.0, 0.5,
+                           setup.sensing_spread)
+    assert not inv.holds_after(here, np.array([0.0, setup.limits.a_max]), grown)  # can't start
+    robot = controller()
+    robot.reset(setup)
+    u, info = robot.act(Observation(here, BESIDE.copy()))
+    assert info.solver_status == TURN_STATUS
+    assert u[0] > 0.0  # away from it: its side is on the right of the heading
+    assert euler_step(here, u, setup.dt)[3] == 0.0  # on the spot

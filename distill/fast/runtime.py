@@ -30,7 +30,6 @@ from distill.runtime import (
     one_blas_thread,
 )
 from mpc_smg.control.controllers.base import Fallback, Observation, RobotSetup, StepInfo
-from mpc_smg.control.safety.sensing import EXACT
 from mpc_smg.control.turn_first import TURN_STATUS
 from mpc_smg.errors import ParamsError
 
@@ -91,7 +90,7 @@ class FastLiveNetController(LiveNetController):
         self._ready = False
 
     def reset(self, setup: RobotSetup) -> None:
-        if setup.observation_delay or setup.sensing_margin or setup.sensing_spread != EXACT:
+        if not setup.exact_observations:
             raise ParamsError(
                 f"{self.name}: runtime fast has no sensing model (observation delay "
                 f"{setup.observation_delay}, margin {setup.sensing_margin:g} m, spread "

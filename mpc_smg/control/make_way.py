@@ -135,8 +135,9 @@ class MakeWay:
         expert's path reference has arrived at the path's end, the distilled controller's goal
         cap holds it; a robot stopped beside or past its goal); on the way, away from a wall
         or robot at rest just ahead (:func:`~mpc_smg.control.turn_first.turn_when_blocked`;
-        ``others``: the observed rows); ``None`` when no rule applies or ``accept`` (the
-        braking invariant's check) refuses."""
+        ``others``: the rows ``accept`` checks, as the braking invariant sees them, radii
+        grown by the sensing margin, so that "blocked" means what the invariant says);
+        ``None`` when no rule applies or ``accept`` (the braking invariant's check) refuses."""
         target = self.target if self.target is not None else (self.goal if path_done else None)
         if target is None:  # on the way: only a blocked heading turns it
             return turn_when_blocked(state, self.goal, self.radius, self.walls, others,

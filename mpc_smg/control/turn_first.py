@@ -17,7 +17,8 @@ within :data:`TURN_FIRST`) the NLP drives: the position terms then see the targe
 
 **Blocked.** A robot at rest with a wall or a robot at rest ahead at its hard margin (less free
 distance along its heading than :func:`start_room`, to the static map and to the robots at rest,
-as the braking invariant's clauses 1-2 measure it) cannot start: its box leaves it no
+as the braking invariant's clauses 1-2 measure it: under sensing noise, on the others' radii grown
+by the sensing margin, as the invariant checks them) cannot start: its box leaves it no
 acceleration, and only its turn rate can free it. A controller that steers for its target
 through the obstacle keeps it there: the distilled controller's turn rate comes from a network
 that never saw the expert stopped against a wall or another robot, and LiveNet robots stood 1 mm
@@ -27,7 +28,12 @@ robot, most at the hard margin, in 41 more (``doorway4`` #9: one with the other 
 rule: such a robot, farther from its goal than the goal tolerance, turns on the spot, braking,
 towards :func:`escape_heading`: the heading nearest the goal's direction along which the walls
 and the robots at rest leave it :data:`ESCAPE_ROOM`, provided the braking invariant accepts the
-control. "At rest" is the goal tolerance's speed, for this robot and for the others.
+control. "At rest" is the goal tolerance's speed, for this robot and for the others. Measured on
+the observed radii instead, a heading that cleared a robot at rest 4.6 cm away by 3.9 cm looked
+free while the invariant, on its radius grown by the 5.06 cm margin, let the robot only brake:
+neither robot of the pair moved again (``intersection4`` #0 of seed 0 with the issue's noise and
+delay; on the view the invariant checks, LiveNet's successes in the first 100 of that family went
+from 71 to 91).
 
 Why "cannot start" and not "near": with any nearer obstacle counted (0.1 m was tried), an
 SMG-CBF robot queued a few centimetres behind another at rest turned aside, and ``doorway6``
@@ -127,7 +133,8 @@ def turn_when_blocked(state: np.ndarray, goal: np.ndarray, radius: float, walls:
     """The control that turns a blocked robot at rest towards :func:`escape_heading` on the
     spot, or ``None`` when it is not blocked, is at its goal, no heading has room, or ``accept``
     (the braking invariant's check) refuses (the module docstring's rule). ``others``: the
-    observed rows ``(x, y, theta, v, r)``."""
+    rows ``(x, y, theta, v, r)`` that ``accept`` checks (under sensing noise, the radii grown
+    by the margin, :func:`mpc_smg.control.safety.with_margin`)."""
     state = np.asarray(state, float)
     if state[3] > tolerance.speed or float(np.linalg.norm(state[:2] - goal)) < tolerance.position:
         return None

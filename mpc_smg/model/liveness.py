@@ -352,6 +352,21 @@ class RoleBook:
     (``doorway5`` #9, LiveNet: with the rows' order alone robot 1 took the way over robot 2,
     nearer the door, rather than robot 3, far behind, and all five deadlocked).
 
+    **Settled pairs** (noisy or delayed observations only). The rule above makes every robot
+    keep the same book *from the same observations*. Under sensing noise or delay each robot
+    decides from its own view, and near a tie, or where a queue floor counts in one view and
+    not in the other, two robots can order a pair each its own way at first sight, and the
+    book then keeps the disagreement for good: in ``doorway3`` #24 of seed 0 (LiveNet, the
+    issue's noise and delay) robots 0 and 2 each yielded to the other from the first step,
+    both stopped 13 cm apart, and the fresh decisions, which came to agree, were never taken.
+    Such a pair comes to rest (both yielding), or is stopped by the braking invariant (both
+    going first). So with noisy or delayed observations a pair whose robots are both slower
+    than the speed floor of the arrival times (``v_floor``) is decided again each step as a
+    new pair: it has no approach to protect, its times are its distances over the floor, and
+    a disagreement is drawn anew each step. With exact observations the books agree by
+    construction and a kept order is kept: applied there, the rule turned orders that need
+    not turn and cost LiveNet's crowds 5 of 250 (198 to 193, seed 0).
+
     A robot sees such a chain only if it keeps the orders of the pairs it is not in as well,
     hence the book of every pair. Every robot keeps the same book from the same observations
     with the same rule (new pairs in the order of their rows, never of labels), so all reach
@@ -369,11 +384,14 @@ class RoleBook:
         f = self.first.get((b, a))
         return None if f is None else not f
 
-    def update(self, rows: Mapping[Hashable, Row], decide: Decide) -> None:
+    def update(self, rows: Mapping[Hashable, Row], decide: Decide, settle_below: float = 0.0
+               ) -> None:
         """Decide this step's pairs: force the queued ones, keep the orders of the pairs seen
         before unless the queues and the kept orders before them imply the other (a cycle),
         and give each new pair the order all of those imply. ``rows``: label -> robot row of
-        every robot seen (the labels must sort)."""
+        every robot seen (the labels must sort). A pair whose robots are both slower than
+        ``settle_below`` is decided as a new pair (the class docstring's "Settled pairs"; 0:
+        none is)."""
         labels = sorted(rows)
         n = len(labels)
         behind = queue_pairs([rows[label] for label in labels])
@@ -390,7 +408,7 @@ class RoleBook:
                 a, b = rows[labels[i]], rows[labels[j]]
                 if behind[i][j] or behind[j][i]:
                     kept[(i, j)] = behind[j][i]  # forced: i goes first iff j queues behind it
-                elif old is None:
+                elif old is None or max(a[3], b[3]) < settle_below:  # new, or settled
                     new.append((False, (min(a, b), max(a, b)), i, j, f))
                 else:  # the orders this step's decision still supports are taken first
                     old_pairs.append((old != f, (min(a, b), max(a, b)), i, j, old))
@@ -417,13 +435,15 @@ def by_arrival(a: Row, b: Row, conflict: Conflict) -> bool | None:
 
 
 def kept_conflicts(book: RoleBook, rows: Mapping[Hashable, Row], ego: Hashable, v_floor: float,
-                   order: Callable[[Row, Row, Conflict], bool | None] = by_arrival
-                   ) -> dict[Hashable, Conflict]:
+                   order: Callable[[Row, Row, Conflict], bool | None] = by_arrival,
+                   settle: bool = False) -> dict[Hashable, Conflict]:
     """Update ``book`` with this step's pairs of ``rows`` (label -> row, every robot seen, the
     queue floors included) and return the conflicts of robot ``ego`` (its label must sort first)
     by the other's label. Each pair is decided by :func:`decide_order`; ``order`` may turn a
-    conflict into a decision otherwise (``None``: no role; the threshold strategy's rule). The
-    one rule of the expert and of the distilled features."""
+    conflict into a decision otherwise (``None``: no role; the threshold strategy's rule).
+    ``settle``: the observations are noisy or delayed, so a pair both slower than ``v_floor``
+    is decided afresh (:class:`RoleBook`, "Settled pairs"). The one rule of the expert and of
+    the distilled features."""
     if rows and ego != min(rows):
         raise ValueError(f"kept_conflicts: the ego's label {ego!r} must sort first")
     seen = list(rows.values())
@@ -436,5 +456,5 @@ def kept_conflicts(book: RoleBook, rows: Mapping[Hashable, Row], ego: Hashable, 
             mine[b] = conflict
         return first
 
-    book.update(rows, decide)
+    book.update(rows, decide, v_floor if settle else 0.0)
     return mine

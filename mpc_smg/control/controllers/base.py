@@ -40,6 +40,13 @@ class RobotSetup:
     """How far the others' true speeds and headings may lie from the observed ones, which the
     braking invariant widens its samples by (:func:`mpc_smg.control.safety.observation_spread`)."""
 
+    @property
+    def exact_observations(self) -> bool:
+        """The robot sees the others as they are (no noise, no delay): then every robot decides
+        the liveness orders from the same numbers (:class:`mpc_smg.model.liveness.RoleBook`)."""
+        return (self.observation_delay == 0 and self.sensing_margin == 0.0
+                and self.sensing_spread == EXACT)
+
 
 @dataclass(frozen=True)
 class Observation:

@@ -156,10 +156,10 @@ class SmgCbfController(MpcCbfController):
         self._step += 1
         if detour is not None:
             self._detour = PathReference(detour)
+        checked = self._checked_view(state, seen)
         turn = self.make_way.turn(
-            state, seen.others, self.reference.arrived, self.setup.limits,
-            lambda u: self.invariant.holds_after(state, u, self._checked_view(state, seen),
-                                                 self._roles()))
+            state, checked, self.reference.arrived, self.setup.limits,
+            lambda u: self.invariant.holds_after(state, u, checked, self._roles()))
         if turn is not None:
             self.u_prev, self.plan_x, self.plan_u = turn, None, None
             return turn, StepInfo(Fallback.NONE, TURN_STATUS, 0,
@@ -186,7 +186,8 @@ class SmgCbfController(MpcCbfController):
         rows: dict[int, Row] = {EGO: ego}
         rows.update((int(r[5]), tuple(r[:5].tolist())) for r in others if r[5] >= 0)
         order = self._slower_yields if p.strategy == "threshold" else by_arrival
-        conflicts = kept_conflicts(self.book, rows, EGO, p.v_floor, order)
+        conflicts = kept_conflicts(self.book, rows, EGO, p.v_floor, order,
+                                   settle=not self.setup.exact_observations)
         self.roles = {index: bool(self.book.goes_first(EGO, index)) for index in conflicts}
         self.behind = frozenset(index for index, row in rows.items()
                                 if index != EGO and ahead_of(ego, row))
