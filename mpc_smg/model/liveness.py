@@ -358,7 +358,8 @@ class RoleBook:
     not in the other, two robots can order a pair each its own way at first sight, and the
     book then keeps the disagreement for good: in ``doorway3`` #24 of seed 0 (LiveNet, the
     issue's noise and delay) robots 0 and 2 each yielded to the other from the first step,
-    both stopped 13 cm apart, and the fresh decisions, which came to agree, were never taken.
+    both stopped 13 cm apart, and the fresh decisions, which agreed at most steps, were never
+    taken.
     Such a pair comes to rest (both yielding), or is stopped by the braking invariant (both
     going first). So with noisy or delayed observations a pair whose robots are both slower
     than the speed floor of the arrival times (``v_floor``) is decided again each step as a
