@@ -148,6 +148,10 @@ def student_digest(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
+_STUDENTS: dict[str, ModelFile] = {}
+"""The students this process has read, by digest (a round has one; each is about 0.5 MB)."""
+
+
 def student_model(data: bytes) -> ModelFile:
     """The model file of ``data``, read and checked once per process (keyed by its digest):
     from the bytes themselves, so a worker writes no file for it."""
@@ -155,9 +159,6 @@ def student_model(data: bytes) -> ModelFile:
     if digest not in _STUDENTS:
         _STUDENTS[digest] = read_model(data, f"DAgger student {digest[:12]}")
     return _STUDENTS[digest]
-
-
-_STUDENTS: dict[str, ModelFile] = {}
 
 
 def make_student(model: ModelFile) -> Controller:
