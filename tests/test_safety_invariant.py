@@ -216,6 +216,12 @@ def _robot(x: float, y: float, theta: float, v: float, r: float = 0.1) -> list[f
     return [x, y, theta, v, r]
 
 
+def _random_control(rng: np.random.Generator) -> np.ndarray:
+    """A turn rate and an acceleration drawn uniformly from the box of :data:`LIMITS`."""
+    return np.array([rng.uniform(-LIMITS.omega_max, LIMITS.omega_max),
+                     rng.uniform(-LIMITS.a_max, LIMITS.a_max)])
+
+
 def test_braking_paths_clear_cases() -> None:
     lim, dt, r = LIMITS, 0.2, 0.1
     ego = np.array([-1.0, 0.0, 0.0, 0.3])
@@ -373,8 +379,7 @@ def test_a_pair_that_keeps_its_roles_never_collides_whatever_the_leader_does() -
         for _ in range(40):
             u = []
             for i in range(2):
-                pick = np.array([rng.uniform(-LIMITS.omega_max, LIMITS.omega_max),
-                                 rng.uniform(-LIMITS.a_max, LIMITS.a_max)])
+                pick = _random_control(rng)
                 ok = inv.holds_after(x[i], pick, np.array([[*x[1 - i], r]]), roles[i])
                 u.append(pick if ok else braking_control(float(x[i, 3]), dt, LIMITS.a_max))
             x = euler_step(x, np.array(u), dt)
@@ -452,19 +457,107 @@ def test_a_robot_ahead_is_held_to_no_nearer_than_braking_beyond_the_premise() ->
 
 def test_a_robot_at_rest_is_clear_to_stay_and_checks_everyone_to_start() -> None:
     """Staying at rest needs no clause 4 (the others keep clear of a stopped robot); starting
-    checks every robot, a stopped one and one behind included, with all nine samples."""
+    checks every robot, a stopped one included, with all nine samples and no role relief."""
     lim, dt, r = LIMITS, 0.2, 0.1
     resting = np.array([0.0, 0.0, 0.0, 0.0])
     stay, start = np.array([0.3, 0.0]), np.array([0.0, lim.a_max])
     closing_from_behind = np.array([_robot(-0.25, -0.02, 0.0, 0.3)])
     assert braking_paths_clear(resting, stay, r, closing_from_behind, dt, lim, 0.0)
-    assert not braking_paths_clear(resting, start, r, closing_from_behind, dt, lim, 0.0)
-    assert not braking_paths_clear(resting, start, r, closing_from_behind, dt, lim, 0.0,
+    # crossing in front, 2 mm clear of this robot where it stands: not of it one start on
+    crossing = np.array([_robot(2 * r + HARD_MARGIN + 0.002, -0.3, math.pi / 2, 0.2)])
+    reach = r + HARD_MARGIN
+    assert braking_paths_clear(resting, stay, reach, crossing, dt, lim, 0.0)
+    assert not braking_paths_clear(resting, start, reach, crossing, dt, lim, 0.0)
+    assert not braking_paths_clear(resting, start, reach, crossing, dt, lim, 0.0,
                                    {0: True})  # no role relief for a start
     parked_close = np.array([_robot(0.203, 0.0, math.pi, 0.0)])  # may start towards this one
     assert not braking_paths_clear(resting, start, r, parked_close, dt, lim, 0.0)
     assert braking_paths_clear(resting, start, r, np.array([_robot(1.0, 0.0, math.pi, 0.0)]),
                                dt, lim, 0.0)
+
+
+@pytest.mark.parametrize("heading", [0.0, 0.7, -2.0])
+def test_a_start_answers_only_for_what_the_others_may_do_to_it_standing(heading: float
+                                                                         ) -> None:
+    """A sample of another robot that comes nearer to this robot standing than the pair may is
+    one that robot's own invariant refuses while this one stands (clause 2 if it sees it at
+    rest; clause 4, against its braking, which at rest is standing, if it sees it moving).
+    Against such a sample a start need only come no nearer than standing. Checked in full, a
+    robot could not start away from a follower creeping up 2.5 cm behind it at 0.05 m/s (its
+    braking stops it 7 mm short; driving on 0.2 s longer, it would not). Under the issue's noise
+    a robot at rest is seen moving at half the steps (its speed's noise, clipped at 0), and
+    sampled up to 0.07 m/s: a robot stopped just behind another held it where it stood
+    (LiveNet's noisy ``intersection4`` x 1,000, seed 0: 925 -> 970 successes with this rule).
+    Starting towards an oncoming robot is still refused (nearer than standing), and so is any
+    start into a sample the other may take (the crossing robot of the test above)."""
+    lim, dt, r = LIMITS, 0.2, 0.1
+    reach, gap = r + HARD_MARGIN, 0.025
+    c, s = math.cos(heading), math.sin(heading)
+    resting = np.array([0.0, 0.0, heading, 0.0])
+    start, stay = np.array([0.0, lim.a_max]), np.array([0.0, 0.0])
+    back = 2 * r + HARD_MARGIN + gap
+    follower = np.array([_robot(-back * c, -back * s, heading, 0.05)])
+    oncoming = np.array([_robot(back * c, back * s, heading + math.pi, 0.05)])
+    assert braking_distance(0.05 - lim.a_max * dt, dt, lim.a_max) + 0.05 * dt < gap  # brakes
+    assert braking_distance(0.05, dt, lim.a_max) + 0.05 * dt > gap  # driving on, it would not
+    assert braking_paths_clear(resting, start, reach, follower, dt, lim, 0.0)
+    assert not braking_paths_clear(resting, start, reach, oncoming, dt, lim, 0.0)
+    for other in (follower, oncoming):
+        assert braking_paths_clear(resting, stay, reach, other, dt, lim, 0.0)
+
+
+def test_robots_that_stop_and_start_again_never_collide() -> None:
+    """Three robots with no roles, each picking random turns and throttle (and full braking at
+    half of the steps, so that they come to rest and start again), taking a pick only if the
+    check face holds (else braking), from random states that are safe to brake from: no
+    contact, with exact observations and with the margin and spread of speed and heading
+    noise."""
+    rng = np.random.default_rng(11)
+    dt, r, sigma = 0.2, 0.1, 0.02
+    margin = sensing_margin(0.0, sigma, sigma, 0, dt, LIMITS.v_max, LIMITS.a_max,
+                            LIMITS.omega_max)
+    spread = observation_spread(sigma, sigma, 0, dt, LIMITS.a_max)
+    starts = 0
+    for noisy in (False, True):
+        inv = BrakingInvariant.from_spec(r, Capsules.empty(), dt, LIMITS, SafetySpec(),
+                                         spread if noisy else EXACT)
+
+        def seen(x: np.ndarray, i: int, noisy: bool = noisy) -> np.ndarray:
+            rows = np.array([[*x[j], r] for j in range(3) if j != i])
+            if not noisy:
+                return rows
+            rows[:, 2] += np.clip(rng.normal(0.0, sigma, 2), -3 * sigma, 3 * sigma)
+            rows[:, 3] = np.maximum(rows[:, 3] + np.clip(rng.normal(0.0, sigma, 2), -3 * sigma,
+                                                         3 * sigma), 0.0)
+            return with_margin(rows, margin, x[i], r)
+
+        tried = 0
+        while tried < 150:
+            x = np.column_stack([rng.uniform(-0.6, 0.6, 3), rng.uniform(-0.6, 0.6, 3),
+                                 rng.uniform(-math.pi, math.pi, 3),
+                                 rng.choice([0.0, 0.1, 0.2], 3)])
+            grown = r + (2 * margin if noisy else 0.0)
+            apart = min(np.linalg.norm(x[i, :2] - x[j, :2]) for i, j in ((0, 1), (0, 2), (1, 2)))
+            safe = all(inv.holds_after(x[i], braking_control(float(x[i, 3]), dt, LIMITS.a_max),
+                                       np.array([[*x[j], grown] for j in range(3) if j != i]))
+                       for i in range(3))
+            if apart < r + grown + HARD_MARGIN or not safe:
+                continue  # touching, or already too late to brake
+            tried += 1
+            for _ in range(40):
+                u = []
+                for i in range(3):
+                    pick = _random_control(rng)
+                    if rng.random() < 0.5:
+                        pick[1] = -LIMITS.a_max
+                    ok = inv.holds_after(x[i], pick, seen(x, i))
+                    starts += bool(ok and x[i, 3] == 0.0 and pick[1] > 0.0)
+                    u.append(pick if ok else braking_control(float(x[i, 3]), dt, LIMITS.a_max))
+                x = euler_step(x, np.array(u), dt)
+                x[:, 3] = np.clip(x[:, 3], 0.0, LIMITS.v_max)
+                for i, j in ((0, 1), (0, 2), (1, 2)):
+                    assert np.linalg.norm(x[i, :2] - x[j, :2]) >= 2 * r
+    assert starts > 500
 
 
 def _closest_in_step(a: np.ndarray, a_next: np.ndarray, b: np.ndarray, b_next: np.ndarray
@@ -753,8 +846,7 @@ def test_a_pair_that_keeps_its_roles_with_noisy_speeds_and_headings_never_collid
         for _ in range(40):
             u = []
             for i in range(2):
-                pick = np.array([rng.uniform(-LIMITS.omega_max, LIMITS.omega_max),
-                                 rng.uniform(-LIMITS.a_max, LIMITS.a_max)])
+                pick = _random_control(rng)
                 ok = inv.holds_after(x[i], pick, seen(x, i), roles[i])
                 u.append(pick if ok else braking_control(float(x[i, 3]), dt, LIMITS.a_max))
             x = euler_step(x, np.array(u), dt)

@@ -259,7 +259,8 @@ def braking_paths_clear(px: float, py: float, th: float, v: float, u0: float, u1
     only if it is behind (no role) or yields to this robot (no nearer than this robot's
     braking comes, where that meets it too); a robot at rest that stays is
     clear, one that starts checks every row with all nine samples, but a row at rest with only
-    the starts its own clause 2 allows."""
+    the starts its own clause 2 allows, and a sample nearer to it standing than allowed only
+    to come no nearer than standing."""
     dt, a_max, v_max = prm[L.DT], prm[L.A_MAX], prm[L.V_MAX]
     radius = prm[L.REACH]
     stopped = prm[L.STOPPED] + prm[L.SPEED_TOL]
@@ -310,9 +311,19 @@ def braking_paths_clear(px: float, py: float, th: float, v: float, u0: float, u1
                         x, y, jc_next, js_next, px, py, reach, prm[L.HARD])
                         + prm[L.LENGTH_TOL]):
                     continue  # a start its own clause 2 refuses while this robot stands
-                if _closest(px, py, c, s, v, c_next, s_next, v_next, x, y, jc0, js0, v_j,
-                            jc_next, js_next, vj_next, dt, step, near) < near:
-                    return False
+                if not starting:
+                    if _closest(px, py, c, s, v, c_next, s_next, v_next, x, y, jc0, js0, v_j,
+                                jc_next, js_next, vj_next, dt, step, near) < near:
+                        return False
+                    continue
+                on_track = _closest(px, py, c, s, v, c_next, s_next, v_next, x, y, jc0, js0,
+                                    v_j, jc_next, js_next, vj_next, dt, step, -math.inf)
+                if on_track < near:  # no nearer than standing, where that is nearer
+                    standing = _closest(px, py, c, s, v, c, s, max(v - step, 0.0), x, y, jc0,
+                                        js0, v_j, jc_next, js_next, vj_next, dt, step,
+                                        -math.inf)
+                    if on_track < standing:
+                        return False
     return True
 
 

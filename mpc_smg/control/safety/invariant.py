@@ -42,7 +42,12 @@ this step, when it sees this robot at rest (*assuming*, as the induction does, t
 the invariant). Without that exception two robots that came to rest a few millimetres apart
 (the hard margin and one start's braking line, ``a_max dt^2``) could never start again: each
 sampled the other driving into it (a LiveNet robot waiting 1 mm behind one parked at its goal,
-``doorway3``).
+``doorway3``). By the same assumption, a sample of a moving robot that comes nearer to this one
+standing than the pair may is one that robot's invariant refuses while this one stands (its
+clause 2, or its clause 4 against this robot's braking, which at rest is standing), so against
+such a sample the start need only come no nearer than standing; every sample it may take is
+checked in full. Checked in full, a robot could not start away from one creeping up behind it,
+and under sensing noise a robot at rest is seen moving at half the steps.
 
 *On the margin's edge*, where braking lines end (to :data:`LENGTH_TOL`), "clear" is read as "not
 nearer": a disc that touches a capsule by at most :data:`HARD_MARGIN` is clear of it along a
@@ -283,7 +288,9 @@ def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others:
     checks every other robot, stopped ones included (they may start too), with all nine
     samples: the others took it for an obstacle that stays, so none of them covered its start;
     another robot at rest is sampled with only the starts its own clause 2 allows against this
-    robot standing (:func:`_starts_past`). ``spread``: the others' true speeds and headings may
+    robot standing (:func:`_starts_past`); against a sample of another robot that comes nearer
+    to this one standing than allowed (one its own invariant refuses) the start need only come
+    no nearer than standing. ``spread``: the others' true speeds and headings may
     lie that far from their rows', so every sampled range gains its widened ends (next speeds
     ``v -+ (a_max dt + spread.speed)``, turns ``+-(omega_max dt + spread.heading)``; a yielder's
     braking from both ends of its speed's spread too, along both ends of its heading's) and
@@ -343,9 +350,23 @@ def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others:
                                                               line))]
         else:
             samples = [(sorted({low_wide, low, v_j, top, top_wide}), turns)]
+        other = (x, y, max(v_j, 0.0), jc0, js0)
         for speeds, headings in samples:
-            if headings and _paths_meet(track, (x, y, max(v_j, 0.0), jc0, js0), speeds,
-                                        headings, near, dt, step):
+            if not headings:
+                continue
+            if not starting:
+                if _paths_meet(track, other, speeds, headings, near, dt, step):
+                    return False
+                continue
+            if braking is None:  # of a robot at rest: standing where it is
+                braking = _braking_track(px, py, c, s, max(v, 0.0), c, s,
+                                         max(v - step, 0.0), dt, step)
+            # a sample nearer to this robot standing than allowed is one the other's own
+            # invariant refuses: against it, the start need only come no nearer than standing
+            if not _no_nearer_than_braking(
+                    _closest_approaches(track, other, speeds, headings, dt, step, -math.inf),
+                    _closest_approaches(braking, other, speeds, headings, dt, step, -math.inf),
+                    near):
                 return False
     return True
 
