@@ -47,7 +47,9 @@ standing than the pair may is one that robot's invariant refuses while this one 
 clause 2, or its clause 4 against this robot's braking, which at rest is standing), so against
 such a sample the start need only come no nearer than standing; every sample it may take is
 checked in full. Checked in full, a robot could not start away from one creeping up behind it,
-and under sensing noise a robot at rest is seen moving at half the steps.
+and under sensing noise a robot at rest is seen moving at half the steps. (Under noise the other
+robot checks this one's braking from the speed it sees, so "standing" holds to the spread; the
+randomized noisy tests cover it.)
 
 *On the margin's edge*, where braking lines end (to :data:`LENGTH_TOL`), "clear" is read as "not
 nearer": a disc that touches a capsule by at most :data:`HARD_MARGIN` is clear of it along a
