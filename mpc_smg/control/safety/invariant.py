@@ -354,12 +354,10 @@ def braking_paths_clear(state: np.ndarray, u: np.ndarray, radius: float, others:
             samples = [(sorted({low_wide, low, v_j, top, top_wide}), turns)]
         other = (x, y, max(v_j, 0.0), jc0, js0)
         for speeds, headings in samples:
-            if not headings:
+            if not headings or not _paths_meet(track, other, speeds, headings, near, dt, step):
                 continue
             if not starting:
-                if _paths_meet(track, other, speeds, headings, near, dt, step):
-                    return False
-                continue
+                return False
             if braking is None:  # of a robot at rest: standing where it is
                 braking = _braking_track(px, py, c, s, max(v, 0.0), c, s,
                                          max(v - step, 0.0), dt, step)
