@@ -48,6 +48,7 @@ import numpy as np
 from distill.errors import ModelFileError
 from mpc_smg.control.controllers.base import Observation, RobotSetup
 from mpc_smg.control.safety import BrakingInvariant
+from mpc_smg.control.turn_first import TURN_FIRST
 from mpc_smg.model.barriers import BarrierTerms, obstacle_barrier_terms
 from mpc_smg.model.geometry import Capsules, segment_contacts
 from mpc_smg.model.liveness import (
@@ -65,10 +66,14 @@ Pair = tuple[float, float]
 __all__ = [
     "FEATURE_SPEC_VERSION",
     "GOAL_CAP_REACH",
+    "Z_GOAL_X",
+    "Z_GOAL_Y",
+    "Z_SPEED",
     "FeatureExtractor",
     "FeatureSpec",
     "PaddedTerms",
     "StepTerms",
+    "approach_floor",
     "free_distance_to_goal",
     "held_at_goal",
     "pad_terms",
@@ -80,6 +85,11 @@ GOAL = ("goal_x", "goal_y", "path_remaining")
 CAPSULE = ("x", "y", "clearance", "mask")
 ROBOT = ("x", "y", "cos_dtheta", "sin_dtheta", "v", "radius", "clearance", "conflict",
          "delta", "t_ego", "t_other", "mask")
+Z_SPEED = OWN.index("v")
+Z_GOAL_X = len(OWN) + GOAL.index("goal_x")
+Z_GOAL_Y = len(OWN) + GOAL.index("goal_y")
+"""Where ``z`` holds the robot's speed and its goal (own frame): what :func:`approach_floor`
+reads, on every runtime alike."""
 
 
 GOAL_CAP_REACH = 2.0
@@ -105,6 +115,39 @@ def free_distance_to_goal(state: np.ndarray, goal: np.ndarray, reach: float) -> 
     if lateral > reach or along < -reach:
         return math.inf
     return max(along, 0.0)
+
+
+def approach_floor(v: float, goal_x: float, goal_y: float, tolerance: float, reach: float,
+                   speed: float, a_max: float) -> float:
+    """The lowest acceleration a distilled robot's reference may ask for: ``a_max`` for a robot
+    at rest short of its goal, ``-inf`` (no floor) otherwise.
+
+    "At rest short of its goal": at most ``speed`` fast (the goal tolerance's speed, the
+    turn on the spot's "at rest"), farther from its goal than ``tolerance`` (the goal
+    tolerance's distance) but within ``reach`` of it (the goal cap's, ``GOAL_CAP_REACH``
+    tolerances), the goal within :data:`~mpc_smg.control.turn_first.TURN_FIRST` of its heading
+    (beyond that the robot turns on the spot first); ``goal_x, goal_y``: the goal in the robot's
+    frame, as ``z`` holds it (:data:`Z_GOAL_X`).
+
+    Why: the learned reference has a resting point there that the expert has not. The expert's
+    data hold about 26,000 samples of robots parked 1-3 cm from their goals, which ask for no
+    acceleration (the box holds them anyway), against about 1,300 of a robot at rest 5-10 cm
+    short of a goal ahead, which ask for +0.03 m/s^2 (median; shipped data, ``smg retrain``).
+    The network blurs the two: in LiveNet's crowds (seed 0, the first 200 episodes of each
+    family) half of the robots left away from their goals at the end of a failed episode stood
+    within 12 cm of them, 60 % of these at rest within 10 cm with the goal ahead, its
+    acceleration about 0 (``doorway4`` #20, robot 1: 7.7 cm short from step 88 to the end).
+    The QP cannot push a robot that its reference does not move. The expert's own reference
+    (its path reference) accelerates at ``a_max`` towards the fastest speed that still stops
+    at the goal; the floor is that reference, and the box bounds it as it bounds any
+    ``u_ref``: the goal cap stops the robot at its goal, the braking invariant short of
+    everything else, and the liveness rows still hold a robot that yields. Within the goal
+    tolerance the box holds a parked robot, and the floor does not act.
+    """
+    d = math.hypot(goal_x, goal_y)
+    if v > speed or d <= tolerance or d > reach or goal_x < d * math.cos(TURN_FIRST):
+        return -math.inf
+    return a_max
 
 
 def held_at_goal(state: np.ndarray, goal: np.ndarray | list[float],
@@ -299,6 +342,13 @@ class FeatureExtractor:
     def held_at_goal(self, state: np.ndarray) -> bool:
         """:func:`held_at_goal` of this robot's goal of the moment."""
         return held_at_goal(state, self._goal_xy, self.setup.goal_tolerance)
+
+    def approach_floor(self, z: np.ndarray) -> float:
+        """:func:`approach_floor` of the feature vector ``z`` this extractor made."""
+        tol = self.setup.goal_tolerance
+        return approach_floor(float(z[Z_SPEED]), float(z[Z_GOAL_X]), float(z[Z_GOAL_Y]),
+                              tol.position, self._goal_reach, tol.speed,
+                              self.setup.limits.a_max)
 
     def _progress(self, px: float, py: float) -> float:
         """The projection on the preferred path with the expert's monotone progress (its

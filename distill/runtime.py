@@ -299,6 +299,7 @@ class LiveNetController:
         self._step += 1
         z, terms = self.extractor(obs, self.u_prev)
         u_ref, p = self.policy.outputs(z)
+        u_ref[1] = max(u_ref[1], self.extractor.approach_floor(z))  # at rest short of the goal
         others = with_margin(obs.others, self.setup.sensing_margin, state,
                              self.setup.radius)  # the invariant's view of the others
         # roles bind only a controller with liveness rows (not BarrierNet)

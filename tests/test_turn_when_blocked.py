@@ -148,8 +148,9 @@ def _stuck(scen, rollout) -> str | None:
     # robot 0 stopped 1 mm from a wall's end, 0.41 m from its goal, facing past the end where
     # its goal lies, and the network kept it facing there
     (("merge", 0, 14), "wall"),
-    # two robots stopped touching, 0.35 m and 0.10 m from their goals, one with the other ahead
-    (("doorway4", 0, 9), "robot"),
+    # two robots stopped touching at the hard margin, 0.48 m and 0.06 m from their goals (#9,
+    # the case of before, succeeds without the rule since the approach floor)
+    (("doorway4", 0, 24), "robot"),
 ])
 def test_livenet_turns_where_it_stood_blocked(episode, stuck, monkeypatch: pytest.MonkeyPatch
                                               ) -> None:

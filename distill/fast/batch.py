@@ -4,7 +4,8 @@ Per step, over every robot of every unfinished episode at once: one compiled cal
 features, QP terms and boxes (:func:`distill.fast.kernels.batch_features`), one matrix product
 per layer (:meth:`distill.runtime.Policy.outputs` on the stacked ``z``, with the weights the
 per-robot kernel uses: :func:`distill.fast.network.rounded_policy`), one compiled call for
-the shields and the simulator's clip (:func:`distill.fast.kernels.batch_shield`), and one
+the reference's floor, the shields and the simulator's clip
+(:func:`distill.fast.kernels.batch_shield`), and one
 vectorised Euler step (:func:`mpc_smg.model.dynamics.euler_step`). LiveNet's making way runs in
 Python around them, for the few robots it concerns: the rule of each robot parked at its goal
 or aside (a detour rewrites its row of the path tables) before the features, the turn on the
@@ -151,9 +152,9 @@ def simulate_batch(scenarios: Sequence[Scenario], model: ModelFile | str | Path 
                        look, cap, prm, buf.mem, buf.roles, buf.book, buf.z, buf.ob, buf.lv,
                        buf.box, buf.counts, others)
         u_ref, p = net.outputs(buf.z.reshape(E * n, -1), layers)
-        batch_shield(x, radii, active, u_ref.reshape(E, n, 2), p.reshape(E, n, -1), buf.ob,
-                     buf.lv, buf.box, buf.counts, buf.roles, stages, cap, prm, others, buf.u,
-                     applied, stage, solves)
+        batch_shield(x, radii, active, buf.z, u_ref.reshape(E, n, 2), p.reshape(E, n, -1),
+                     buf.ob, buf.lv, buf.box, buf.counts, buf.roles, stages, cap, prm, others,
+                     buf.u, applied, stage, solves)
         if ways is not None:  # the turn's target, if any, is the features' goal: parked skip
             turning = (active[:, None] & (x[..., 3] <= tol.speed)
                        & (_distance(x, goal) >= tol.position - MASK_SLACK))

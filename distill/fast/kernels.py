@@ -17,15 +17,19 @@ here                             mirrors
                                  :mod:`mpc_smg.control.safety.shield`,
                                  :func:`mpc_smg.control.safety.step_qp`)
 :func:`solve_exact`              :func:`mpc_smg.control.safety.solve_exact`
+:func:`floor_reference`          :meth:`distill.features.FeatureExtractor.approach_floor` on
+                                 ``u_ref`` (:meth:`distill.runtime.LiveNetController.act`)
 :func:`robot_shield`             :meth:`distill.runtime.Policy.shield` with the exact solver
                                  (:func:`mpc_smg.control.safety.first_safe`)
-:func:`robot_step`               :meth:`distill.runtime.LiveNetController.act`: the three
-                                 above in one call, with the forward pass of
-                                 :func:`distill.fast.network.forward`
+:func:`robot_step`               :meth:`distill.runtime.LiveNetController.act`:
+                                 :func:`robot_features`, the forward pass of
+                                 :func:`distill.fast.network.forward`, :func:`floor_reference`
+                                 and :func:`robot_shield` in one call
 :func:`clip_control`             :func:`mpc_smg.model.dynamics.clip_control`
 ===============================  ===============================================================
 
-The goal cap is the reference :func:`distill.features.free_distance_to_goal`, and the shield's
+The goal cap is the reference :func:`distill.features.free_distance_to_goal`, the floor of the
+reference :func:`distill.features.approach_floor`, and the shield's
 test of two stages' QPs for one problem :func:`mpc_smg.control.safety.same_numbers`, compiled as
 they are.
 ``tests/test_distill_fast_kernels.py`` checks the mirrors against the reference over random
@@ -53,12 +57,13 @@ from mpc_smg.control.safety import tolerances
 from mpc_smg.model import dynamics
 
 __all__ = ["BOX_MODES", "LIVENESS_MODES", "batch_features", "batch_shield", "clip_control",
-           "decide_order", "robot_features", "robot_shield", "robot_step", "solve_exact",
-           "stage_qp", "update_book"]
+           "decide_order", "floor_reference", "robot_features", "robot_shield", "robot_step",
+           "solve_exact", "stage_qp", "update_book"]
 
 jit = numba.njit(cache=True, nogil=True)
 
 free_distance_to_goal = jit(reference_features.free_distance_to_goal)
+approach_floor = jit(reference_features.approach_floor)
 same_numbers = jit(tolerances.same_numbers)
 
 LIVENESS_MODES = {"all": 0, "saturated": 1, "yielding": 2, "none": 3}
@@ -559,6 +564,16 @@ def _same_qp(G: np.ndarray, h: np.ndarray, m: int, sbox: np.ndarray, G2: np.ndar
 
 
 @jit
+def floor_reference(z: np.ndarray, u_ref: np.ndarray, prm: np.ndarray) -> None:
+    """:meth:`distill.features.FeatureExtractor.approach_floor` on ``u_ref``'s acceleration,
+    in place: the reference of a robot at rest short of its goal."""
+    u_ref[1] = max(u_ref[1], approach_floor(
+        z[reference_features.Z_SPEED], z[reference_features.Z_GOAL_X],
+        z[reference_features.Z_GOAL_Y], prm[L.GOAL_TOL], prm[L.GOAL_REACH], prm[L.GOAL_SPEED],
+        prm[L.A_MAX]))
+
+
+@jit
 def robot_shield(state: np.ndarray, others: np.ndarray, n_others: int, roles: np.ndarray,
                  u_ref: np.ndarray, p: np.ndarray, ob: np.ndarray, n_ob: int, lv: np.ndarray,
                  n_live: int, box: np.ndarray, stages: np.ndarray, cap: np.ndarray,
@@ -610,10 +625,11 @@ def robot_step(state: np.ndarray, others: np.ndarray, u_prev: np.ndarray, goal: 
                roles: np.ndarray, book: np.ndarray, w: np.ndarray, b: np.ndarray,
                dims: np.ndarray, stages: np.ndarray, out: np.ndarray) -> tuple[int, int, int]:
     """One robot-step of :meth:`distill.runtime.LiveNetController.act` in one call:
-    :func:`robot_features`, the forward pass (:func:`distill.fast.network.forward`) and
-    :func:`robot_shield`. ``out``: the control (2), then the penalties; returns (the stage,
-    -1 for braking; the QPs solved; the liveness rows). One call instead of three, and its
-    buffers allocated here: numba's dispatcher checks every array argument of every call."""
+    :func:`robot_features`, the forward pass (:func:`distill.fast.network.forward`),
+    :func:`floor_reference` and :func:`robot_shield`. ``out``: the control (2), then the
+    penalties; returns (the stage, -1 for braking; the QPs solved; the liveness rows). One call
+    instead of four, and its buffers allocated here: numba's dispatcher checks every array
+    argument of every call."""
     n_others = others.shape[0]
     n_ob, n_lv = int(prm[L.N_CAPSULES] + prm[L.N_ROBOTS]), int(prm[L.N_ROBOTS])
     z, ob = np.empty(dims[0]), np.empty((n_ob, 5))
@@ -625,6 +641,7 @@ def robot_step(state: np.ndarray, others: np.ndarray, u_prev: np.ndarray, goal: 
     nonzero = np.empty(max(dims[0], dims[1], dims[2]), dtype=np.int64)
     u_ref, p = np.empty(2), out[2:]
     network.forward(z, w, b, dims, h0, h1, y, nonzero, u_ref, p)
+    floor_reference(z, u_ref, prm)
     stage, solves = robot_shield(state, others, n_others, roles, u_ref, p, ob, n_caps + n_rob,
                                  lv, n_live, box, stages, cap, prm, out)
     return stage, solves, n_live
@@ -682,18 +699,20 @@ def batch_features(states: np.ndarray, radii: np.ndarray, active: np.ndarray,
 
 
 @jit
-def batch_shield(states: np.ndarray, radii: np.ndarray, active: np.ndarray,
+def batch_shield(states: np.ndarray, radii: np.ndarray, active: np.ndarray, z: np.ndarray,
                  u_ref: np.ndarray, p: np.ndarray, ob: np.ndarray, lv: np.ndarray,
                  box: np.ndarray, counts: np.ndarray, roles: np.ndarray, stages: np.ndarray,
                  cap: np.ndarray, prm: np.ndarray, others: np.ndarray, u: np.ndarray,
                  applied: np.ndarray, stage: np.ndarray, solves: np.ndarray) -> None:
-    """:func:`robot_shield` for every robot of every active episode: the controls ``u``, the
-    simulator's clipped ``applied`` (:func:`clip_control`), the stages and QP counts."""
+    """:func:`floor_reference` and :func:`robot_shield` for every robot of every active
+    episode (``u_ref``: the network's, floored in place): the controls ``u``, the simulator's
+    clipped ``applied`` (:func:`clip_control`), the stages and QP counts."""
     n = states.shape[1]
     for e in range(states.shape[0]):
         if not active[e]:
             continue
         for i in range(n):
+            floor_reference(z[e, i], u_ref[e, i], prm[e, i])
             _others_of(states[e], radii[e], i, others)
             k, s = robot_shield(
                 states[e, i], others, n - 1, roles[e, i], u_ref[e, i], p[e, i], ob[e, i],

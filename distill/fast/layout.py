@@ -35,7 +35,8 @@ STOPPED, FOLLOW_COS, SPEED_TOL, LENGTH_TOL = 7, 8, 9, 10
 V_FLOOR, TIME_CAP, N_CAPSULES, N_ROBOTS = 11, 12, 13, 14
 PARALLEL_TOL, TIE_TOL, FEAS_TOL, MARGIN, LIVENESS = 15, 16, 17, 18, 19
 QUEUE, SAME_TOL, HARD = 20, 21, 22
-SIZE = 23
+GOAL_TOL, GOAL_SPEED = 23, 24
+SIZE = 25
 CAP_COLUMNS = 9
 """Columns of a capsule row (:func:`cap_array`)."""
 
@@ -56,6 +57,7 @@ def robot_params(setup: RobotSetup, features: FeatureSpec, qp: QpSpec, safety: S
         PARALLEL_TOLERANCE, TIE_TOLERANCE, FEASIBILITY_TOL, qp.liveness_margin,
         1.0 if qp.liveness else 0.0)
     prm[QUEUE], prm[SAME_TOL], prm[HARD] = QUEUE_COS, SAME_QP_TOL, HARD_MARGIN
+    prm[GOAL_TOL], prm[GOAL_SPEED] = setup.goal_tolerance.position, setup.goal_tolerance.speed
     return prm
 
 
