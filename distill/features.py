@@ -123,11 +123,12 @@ def approach_floor(v: float, goal_x: float, goal_y: float, tolerance: float, rea
     at rest short of its goal, ``-inf`` (no floor) otherwise.
 
     "At rest short of its goal": at most ``speed`` fast (the goal tolerance's speed, the
-    turn on the spot's "at rest"), farther from its goal than ``tolerance`` (the goal
-    tolerance's distance) but within ``reach`` of it (the goal cap's, ``GOAL_CAP_REACH``
-    tolerances), the goal within :data:`~mpc_smg.control.turn_first.TURN_FIRST` of its heading
-    (beyond that the robot turns on the spot first); ``goal_x, goal_y``: the goal in the robot's
-    frame, as ``z`` holds it (:data:`Z_GOAL_X`).
+    turn on the spot's "at rest"), not within ``tolerance`` of its goal (the goal tolerance's
+    distance, as the goal test and the turn on the spot count it) but within ``reach`` of it
+    (the goal cap's, ``GOAL_CAP_REACH`` tolerances), the goal within
+    :data:`~mpc_smg.control.turn_first.TURN_FIRST` of its heading (beyond that the robot turns
+    on the spot first); ``goal_x, goal_y``: the goal in the robot's frame, as ``z`` holds it
+    (:data:`Z_GOAL_X`).
 
     Why: the learned reference has a resting point there that the expert has not. The expert's
     data hold about 26,000 samples of robots parked 1-3 cm from their goals, which ask for no
@@ -145,7 +146,7 @@ def approach_floor(v: float, goal_x: float, goal_y: float, tolerance: float, rea
     tolerance the box holds a parked robot, and the floor does not act.
     """
     d = math.hypot(goal_x, goal_y)
-    if v > speed or d <= tolerance or d > reach or goal_x < d * math.cos(TURN_FIRST):
+    if v > speed or d < tolerance or d > reach or goal_x < d * math.cos(TURN_FIRST):
         return -math.inf
     return a_max
 

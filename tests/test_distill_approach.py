@@ -36,7 +36,8 @@ def _floor(v: float, distance: float, bearing: float) -> float:
     (TOL.speed, 0.09, -0.7, True),  # as fast as "at rest" allows, the goal 40 degrees off
     (0.0, REACH, 0.0, True),  # at the goal cap's reach
     (TOL.speed + 1e-3, 0.07, 0.0, False),  # moving: the network's approach
-    (0.0, TOL.position, 0.0, False),  # within the tolerance: parked, the box holds it
+    (0.0, TOL.position, 0.0, True),  # on the tolerance's edge: not yet at the goal
+    (0.0, TOL.position - 1e-3, 0.0, False),  # within the tolerance: parked, the box holds it
     (0.0, REACH + 1e-3, 0.0, False),  # beyond the goal cap's reach
     (0.0, 0.07, TURN_FIRST + 1e-3, False),  # the goal beside: the turn on the spot first
     (0.0, 0.07, math.pi, False),  # the goal behind
